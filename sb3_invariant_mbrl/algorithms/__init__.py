@@ -1,0 +1,1 @@
+"""SB3 algorithm classes (subclasses of SB3's SAC)."""

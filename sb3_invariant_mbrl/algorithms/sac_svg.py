@@ -1,0 +1,453 @@
+"""SACSVG: SB3's SAC with a learned world model and value expansion for the actor (Amos et al., 2021)."""
+
+import copy
+from typing import Any, ClassVar, TypeVar
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3 import SAC
+from stable_baselines3.common.base_class import maybe_make_env
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.noise import ActionNoise
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.utils import polyak_update
+from stable_baselines3.sac.policies import SACPolicy
+from torch.nn import functional as F
+
+from sb3_invariant_mbrl.algorithms.entropy import TargetEntropySchedule
+from sb3_invariant_mbrl.algorithms.policies import NormalizedFlattenExtractor
+from sb3_invariant_mbrl.algorithms.value_expansion import sac_actor_loss, value_expansion_loss
+from sb3_invariant_mbrl.buffers import TransitionWindows, chronological_size, sample_windows
+from sb3_invariant_mbrl.timing import PhaseTimer
+from sb3_invariant_mbrl.trainers import ModelTrainer, make_trainer
+from sb3_invariant_mbrl.world_model.heads import RewardModel, TerminationModel
+from sb3_invariant_mbrl.world_model.normalizer import ObservationStatistics, RunningNormalizer
+
+SelfSACSVG = TypeVar("SelfSACSVG", bound="SACSVG")
+
+#: Steps ``learn()`` runs when called without ``total_timesteps``: the paper reports its tables at 200k steps.
+DEFAULT_TOTAL_TIMESTEPS = 200_000
+
+
+class SACSVG(SAC):
+    """
+    SAC-SVG(H): Soft Actor-Critic whose actor maximizes a value expansion through a learned world model.
+
+    Paper: "On the model-based stochastic value gradient for continuous reinforcement learning"
+    (Amos, Stanton, Yarats, Wilson, 2021); this package adds the model-invariant trainer of Tomar et al.
+    Every SAC argument keeps SB3's meaning; the defaults follow the SAC-SVG reference and the invariance
+    paper's Table 3 (learning rates, batch sizes, temperature, 4 model updates per step, 1000 random steps).
+
+    Per gradient step, ``train()`` runs: model updates (the trainer) -> critic on real data -> actor by value
+    expansion through the model -> temperature -> reward and termination models -> target networks. SAC's
+    temperature loss uses the log-probabilities of the actor's first actions, so taking it after the actor
+    gives exactly the numbers SB3 gets by taking it first; with ``horizon=0`` the algorithm is SB3's SAC.
+
+    All networks see observations normalized by running statistics (std clipped to [0.1, 10]); the world
+    model works in that normalized space, rewards stay raw and actions are SB3's [-1, 1] actions.
+
+    :param policy: The policy model ("MlpPolicy" or a SACPolicy class). ``SACSVG("Pendulum-v1")`` is also
+        accepted: a lone environment id is taken as ``env`` with "MlpPolicy".
+    :param env: The environment to learn from (a Gymnasium env, a VecEnv or a registered id).
+    :param horizon: H, the number of actions in the actor's value expansion (the reference's and the paper's
+        convention; "H-3" is ``horizon=3``): the actor rolls H - 1 model steps and ends on the critic.
+        ``horizon=0`` is plain SAC with no world model at all; ``horizon=1`` gives SAC's actor loss while still
+        fitting the world model (e.g. to monitor its error).
+    :param model_trainer: How the dynamics model is fit: a name ("mle", "invariant"), a ``ModelTrainer``
+        subclass, or an instance that has not been set up.
+    :param model_trainer_kwargs: Extra keyword arguments of the trainer class (e.g. ``detach_feedback``).
+    :param dynamics_kwargs: Sizes of the recurrent dynamics model (``RecurrentDynamics``'s ``encoder_hidden``,
+        ``latent_dim``, ``gru_hidden``, ``gru_layers``, ``decoder_hidden``); reference sizes by default.
+    :param reward_net_arch: Hidden layers of the reward model (reference: [512, 512]).
+    :param termination_net_arch: Hidden layers of the termination model (reference: [512, 512]).
+    :param model_learning_rate: Adam learning rate of the dynamics, reward and termination models (1e-3).
+    :param model_batch_size: Windows per dynamics-model update (512).
+    :param model_gradient_steps: Dynamics-model updates per SAC gradient step (4).
+    :param model_horizon: Transitions per training window of the dynamics model; defaults to ``horizon``.
+    :param model_max_grad_norm: Gradient-norm clip of each dynamics-model update (1.0).
+    :param value_expansion_starts: Environment steps during which the actor uses the plain SAC loss before
+        switching to value expansion (reference: 10,000).
+    :param target_entropy: "auto" (-dim(A)), a float, or the reference's schedule: a
+        ``TargetEntropySchedule``, an ``(init, final, decay)`` tuple or a dict with those keys.
+    :param obs_std_bounds: ``(min, max)`` clip of the running observation std (reference: (0.1, 10)).
+
+    The remaining parameters are SB3's SAC's, see ``stable_baselines3.SAC``; defaults differ where the
+    reference does: ``learning_rate=1e-4``, ``batch_size=1024``, ``learning_starts=1000``,
+    ``ent_coef="auto_0.1"`` and ``policy_kwargs=dict(net_arch=[512] * 4)``.
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": SACPolicy}
+    policy: SACPolicy
+
+    def __init__(
+        self,
+        policy: str | type[SACPolicy] = "MlpPolicy",
+        env: GymEnv | str | None = None,
+        learning_rate: float | Schedule = 1e-4,
+        buffer_size: int = 1_000_000,
+        learning_starts: int = 1000,
+        batch_size: int = 1024,
+        tau: float = 0.005,
+        gamma: float = 0.99,
+        train_freq: int | tuple[int, str] = 1,
+        gradient_steps: int = 1,
+        action_noise: ActionNoise | None = None,
+        replay_buffer_class: type[ReplayBuffer] | None = None,
+        replay_buffer_kwargs: dict[str, Any] | None = None,
+        optimize_memory_usage: bool = False,
+        ent_coef: str | float = "auto_0.1",
+        target_update_interval: int = 1,
+        target_entropy: str | float | TargetEntropySchedule | tuple | dict = "auto",
+        horizon: int = 3,
+        model_trainer: str | type[ModelTrainer] | ModelTrainer = "mle",
+        model_trainer_kwargs: dict[str, Any] | None = None,
+        dynamics_kwargs: dict[str, Any] | None = None,
+        reward_net_arch: list[int] | tuple[int, ...] = (512, 512),
+        termination_net_arch: list[int] | tuple[int, ...] = (512, 512),
+        model_learning_rate: float = 1e-3,
+        model_batch_size: int = 512,
+        model_gradient_steps: int = 4,
+        model_horizon: int | None = None,
+        model_max_grad_norm: float = 1.0,
+        value_expansion_starts: int = 10_000,
+        obs_std_bounds: tuple[float, float] = (0.1, 10.0),
+        use_sde: bool = False,
+        sde_sample_freq: int = -1,
+        use_sde_at_warmup: bool = False,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+    ):
+        policy, env = self._resolve_policy_and_env(policy, env, verbose)
+        if env is None and _init_setup_model:
+            raise ValueError(f"{type(self).__name__} needs an environment: pass env=... (an id such as 'Pendulum-v1' or an env).")
+        if not isinstance(horizon, (int, np.integer)) or horizon < 0:
+            raise ValueError(f"horizon must be an integer >= 0 (0 is plain SAC), got {horizon!r}.")
+        if model_horizon is not None and model_horizon < 1:
+            raise ValueError(f"model_horizon must be >= 1 (transitions per training window), got {model_horizon!r}.")
+        if optimize_memory_usage and horizon > 0:
+            raise ValueError(
+                "optimize_memory_usage=True drops next_observations, which the world model's training "
+                "windows need; use optimize_memory_usage=False (or horizon=0 for plain SAC)."
+            )
+        if isinstance(model_trainer, str):
+            make_trainer(model_trainer)  # fail now, with the list of names, rather than at setup
+        self._target_entropy_spec = target_entropy
+        policy_kwargs = {"net_arch": [512] * 4, "features_extractor_class": NormalizedFlattenExtractor, **(policy_kwargs or {})}
+        super().__init__(
+            policy,
+            env,  # type: ignore[arg-type]
+            learning_rate=learning_rate,
+            buffer_size=buffer_size,
+            learning_starts=learning_starts,
+            batch_size=batch_size,
+            tau=tau,
+            gamma=gamma,
+            train_freq=train_freq,
+            gradient_steps=gradient_steps,
+            action_noise=action_noise,
+            replay_buffer_class=replay_buffer_class,
+            replay_buffer_kwargs=replay_buffer_kwargs,
+            optimize_memory_usage=optimize_memory_usage,
+            ent_coef=ent_coef,
+            target_update_interval=target_update_interval,
+            target_entropy="auto",
+            use_sde=use_sde,
+            sde_sample_freq=sde_sample_freq,
+            use_sde_at_warmup=use_sde_at_warmup,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            policy_kwargs=policy_kwargs,
+            verbose=verbose,
+            seed=seed,
+            device=device,
+            _init_setup_model=False,
+        )
+        self.horizon = int(horizon)
+        self.model_trainer_spec = copy.deepcopy(model_trainer) if isinstance(model_trainer, ModelTrainer) else model_trainer
+        self.model_trainer_kwargs = dict(model_trainer_kwargs or {})
+        self.dynamics_kwargs = dict(dynamics_kwargs or {})
+        self.reward_net_arch = list(reward_net_arch)
+        self.termination_net_arch = list(termination_net_arch)
+        self.model_learning_rate = model_learning_rate
+        self.model_batch_size = model_batch_size
+        self.model_gradient_steps = model_gradient_steps
+        self.model_horizon = model_horizon
+        self.model_max_grad_norm = model_max_grad_norm
+        self.value_expansion_starts = value_expansion_starts
+        self.obs_std_bounds = tuple(obs_std_bounds)
+        if _init_setup_model:
+            self._setup_model()
+
+    # ------------------------------------------------------------------ construction
+
+    @classmethod
+    def _resolve_policy_and_env(cls, policy: Any, env: Any, verbose: int) -> tuple[Any, Any]:
+        """Accept ``Algo("Env-v0")`` besides SB3's ``Algo(policy, env)`` and check the spaces early."""
+        if isinstance(policy, str) and policy not in cls.policy_aliases and env is None:
+            policy, env = "MlpPolicy", policy
+        if env is None:
+            return policy, env  # SB3's load() builds the object without an env
+        env = maybe_make_env(env, verbose)
+        cls._check_spaces(env.observation_space, env.action_space)
+        return policy, env
+
+    @classmethod
+    def _check_spaces(cls, observation_space: spaces.Space, action_space: spaces.Space) -> None:
+        name = cls.__name__
+        if not isinstance(action_space, spaces.Box):
+            raise ValueError(
+                f"{name} supports continuous (gymnasium.spaces.Box) actions only; this env has "
+                f"{type(action_space).__name__} actions. Use DQN/PPO from SB3 for discrete actions."
+            )
+        if isinstance(observation_space, (spaces.Dict, spaces.Tuple)):
+            raise ValueError(
+                f"{name} needs flat vector observations; got a {type(observation_space).__name__} space. "
+                "Wrap the env with gymnasium.wrappers.FlattenObservation."
+            )
+        if not isinstance(observation_space, spaces.Box) or len(observation_space.shape) != 1:
+            shape = getattr(observation_space, "shape", None)
+            raise ValueError(
+                f"{name} needs 1-D Box observations (a state vector), got {observation_space} with shape {shape}; "
+                "image observations are not supported by its world model."
+            )
+
+    def _setup_model(self) -> None:
+        super()._setup_model()
+        self._check_spaces(self.observation_space, self.action_space)
+        self._setup_target_entropy()
+        obs_dim = int(self.observation_space.shape[0])
+        action_dim = int(self.action_space.shape[0])
+        self.obs_normalizer = RunningNormalizer(obs_dim, *self.obs_std_bounds).to(self.device)
+        self._input_statistics = [m for m in self.policy.modules() if isinstance(m, ObservationStatistics)]
+        if not self._input_statistics and self.verbose >= 1:
+            print(f"{type(self).__name__}: the policy has no NormalizedFlattenExtractor; actor and critic see raw observations.")
+        self.phase_timer = PhaseTimer()
+        self.model_trainer: ModelTrainer | None = None
+        if self.horizon == 0:
+            return  # plain SAC: no world model at all
+        spec = copy.deepcopy(self.model_trainer_spec) if isinstance(self.model_trainer_spec, ModelTrainer) else self.model_trainer_spec
+        trainer_kwargs = (
+            {}
+            if isinstance(spec, ModelTrainer)
+            else {
+                "dynamics_kwargs": self.dynamics_kwargs,
+                "learning_rate": self.model_learning_rate,
+                "batch_size": self.model_batch_size,
+                "max_grad_norm": self.model_max_grad_norm,
+                **self.model_trainer_kwargs,
+            }
+        )
+        self.model_trainer = make_trainer(spec, **trainer_kwargs)
+        self.model_trainer.setup(obs_dim, action_dim, self.device)
+        self.reward_model = RewardModel(obs_dim, action_dim, self.reward_net_arch).to(self.device)
+        self.termination_model = TerminationModel(obs_dim, action_dim, self.termination_net_arch).to(self.device)
+        self.head_optimizer = th.optim.Adam(
+            [*self.reward_model.parameters(), *self.termination_model.parameters()], lr=self.model_learning_rate
+        )
+
+    def _setup_target_entropy(self) -> None:
+        spec = self._target_entropy_spec
+        self.target_entropy_schedule: TargetEntropySchedule | None = None
+        if isinstance(spec, str):
+            if spec != "auto":
+                raise ValueError(f"target_entropy must be 'auto', a float or a schedule, got {spec!r}.")
+            self.target_entropy = float(-np.prod(self.action_space.shape))
+        elif isinstance(spec, (int, float)):
+            self.target_entropy = float(spec)
+        else:
+            self.target_entropy_schedule = TargetEntropySchedule.parse(spec)
+            self.target_entropy = self.target_entropy_schedule(1.0)
+
+    # ------------------------------------------------------------------ data
+
+    def _store_transition(self, replay_buffer: ReplayBuffer, *args: Any, **kwargs: Any) -> None:
+        super()._store_transition(replay_buffer, *args, **kwargs)
+        newest_row = (replay_buffer.pos - 1) % replay_buffer.buffer_size
+        self.obs_normalizer.update(replay_buffer.observations[newest_row])
+
+    def _sync_input_statistics(self) -> None:
+        """Give the actor's and critics' input layers the current running statistics."""
+        for statistics in self._input_statistics:
+            self.obs_normalizer.copy_statistics_to(statistics)
+
+    @property
+    def _window_length(self) -> int:
+        return self.model_horizon or self.horizon
+
+    def _sample_model_windows(self, batch_size: int) -> TransitionWindows:
+        """Normalized windows of ``model_horizon`` real transitions for the trainer."""
+        windows = sample_windows(self.replay_buffer, batch_size, self._window_length, device=self.device)  # type: ignore[arg-type]
+        windows.observations = self.obs_normalizer.normalize(windows.observations)
+        return windows
+
+    # ------------------------------------------------------------------ training
+
+    def train(self, gradient_steps: int, batch_size: int = 64) -> None:
+        self.policy.set_training_mode(True)
+        self._sync_input_statistics()
+        optimizers = [self.actor.optimizer, self.critic.optimizer]
+        if self.ent_coef_optimizer is not None:
+            optimizers += [self.ent_coef_optimizer]
+        self._update_learning_rate(optimizers)
+        if self.target_entropy_schedule is not None:
+            self.target_entropy = self.target_entropy_schedule(self._current_progress_remaining)
+        use_expansion = self.horizon > 1 and self.num_timesteps >= self.value_expansion_starts
+        metrics: dict[str, list[float]] = {}
+        timer = self.phase_timer
+
+        for gradient_step in range(gradient_steps):
+            if self.model_trainer is not None and chronological_size(self.replay_buffer) >= self._window_length:  # type: ignore[arg-type]
+                with timer.measure("model"):
+                    for _ in range(self.model_gradient_steps):
+                        for key, value in self.model_trainer.update(self._sample_model_windows).items():
+                            metrics.setdefault(key, []).append(value)
+
+            with timer.measure("critic"):
+                replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
+                if self.use_sde:
+                    self.actor.reset_noise()
+                # u_0 ~ pi(.|x_0) first, as SB3 does: the critic step does not change the actor.
+                actions_pi, log_prob = self.actor.action_log_prob(replay_data.observations)
+                log_prob = log_prob.reshape(-1, 1)
+                ent_coef = th.exp(self.log_ent_coef.detach()) if self.log_ent_coef is not None else self.ent_coef_tensor
+                critic_loss = self._critic_loss(replay_data, ent_coef)
+                self.critic.optimizer.zero_grad()
+                critic_loss.backward()
+                self.critic.optimizer.step()
+
+            with timer.measure("actor"):
+                if use_expansion:
+                    actor_loss = self._value_expansion_loss(replay_data.observations, actions_pi, log_prob, ent_coef)
+                else:
+                    min_qf_pi, _ = th.min(th.cat(self.critic(replay_data.observations, actions_pi), dim=1), dim=1, keepdim=True)
+                    actor_loss = sac_actor_loss(log_prob, min_qf_pi, ent_coef)
+                self.actor.optimizer.zero_grad()
+                actor_loss.backward(inputs=list(self.actor.parameters()))
+                self.actor.optimizer.step()
+
+            with timer.measure("temperature"):
+                if self.ent_coef_optimizer is not None and self.log_ent_coef is not None:
+                    ent_coef_loss = -(self.log_ent_coef * (log_prob + self.target_entropy).detach()).mean()
+                    self.ent_coef_optimizer.zero_grad()
+                    ent_coef_loss.backward()
+                    self.ent_coef_optimizer.step()
+                    metrics.setdefault("ent_coef_loss", []).append(ent_coef_loss.item())
+
+            if self.model_trainer is not None:
+                with timer.measure("reward_termination"):
+                    for key, value in self._update_reward_and_termination(replay_data).items():
+                        metrics.setdefault(key, []).append(value)
+
+            with timer.measure("target"):
+                if gradient_step % self.target_update_interval == 0:
+                    polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
+                    polyak_update(self.batch_norm_stats, self.batch_norm_stats_target, 1.0)
+
+            metrics.setdefault("ent_coef", []).append(ent_coef.item())
+            metrics.setdefault("actor_loss", []).append(actor_loss.item())
+            metrics.setdefault("critic_loss", []).append(critic_loss.item())
+
+        self._n_updates += gradient_steps
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        self.logger.record("train/target_entropy", self.target_entropy)
+        self.logger.record("train/value_expansion", float(use_expansion))
+        for key, values in metrics.items():
+            self.logger.record(f"train/{key}", float(np.mean(values)))
+        if self.model_trainer is not None:
+            self.logger.record("train/model_skipped_updates", self.model_trainer.skipped_updates)
+
+    def _critic_loss(self, replay_data: Any, ent_coef: th.Tensor) -> th.Tensor:
+        """SAC's double-Q loss on real transitions, exactly as SB3 computes it."""
+        discounts = replay_data.discounts if replay_data.discounts is not None else self.gamma
+        with th.no_grad():
+            next_actions, next_log_prob = self.actor.action_log_prob(replay_data.next_observations)
+            next_q_values = th.cat(self.critic_target(replay_data.next_observations, next_actions), dim=1)
+            next_q_values, _ = th.min(next_q_values, dim=1, keepdim=True)
+            next_q_values = next_q_values - ent_coef * next_log_prob.reshape(-1, 1)
+            target_q_values = replay_data.rewards + (1 - replay_data.dones) * discounts * next_q_values
+        current_q_values = self.critic(replay_data.observations, replay_data.actions)
+        return 0.5 * sum(F.mse_loss(current_q, target_q_values) for current_q in current_q_values)  # type: ignore[return-value]
+
+    def _value_expansion_loss(self, observations: th.Tensor, actions_pi: th.Tensor, log_prob: th.Tensor, ent_coef: th.Tensor) -> th.Tensor:
+        """The actor's value expansion through the trainer's rollout model (see ``value_expansion_loss``)."""
+        normalizer = self.obs_normalizer
+        assert self.model_trainer is not None
+
+        def policy(states: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+            return self.actor.action_log_prob(normalizer.denormalize(states))
+
+        def terminal_value(states: th.Tensor, actions: th.Tensor) -> th.Tensor:
+            return th.min(th.cat(self.critic(normalizer.denormalize(states), actions), dim=1), dim=1).values
+
+        return value_expansion_loss(
+            x0=normalizer.normalize(observations),
+            first_action=actions_pi,
+            first_log_prob=log_prob.reshape(-1),
+            horizon=self.horizon,
+            policy=policy,
+            dynamics=self.model_trainer.rollout_model,
+            reward_fn=self.reward_model,
+            continuation_fn=self.termination_model.continuation_probability,
+            terminal_value_fn=terminal_value,
+            alpha=ent_coef,
+            gamma=self.gamma,
+        )
+
+    def _update_reward_and_termination(self, replay_data: Any) -> dict[str, float]:
+        """One step of the reward (MSE) and termination (weighted BCE) models on the SAC batch."""
+        states = self.obs_normalizer.normalize(replay_data.observations)
+        reward_loss = self.reward_model.loss(states, replay_data.actions, replay_data.rewards.reshape(-1))
+        termination_loss = self.termination_model.loss(states, replay_data.actions, replay_data.dones.reshape(-1))
+        loss = reward_loss + termination_loss
+        self.head_optimizer.zero_grad()
+        if th.isfinite(loss):
+            loss.backward()
+            self.head_optimizer.step()
+        return {"reward_loss": reward_loss.item(), "termination_loss": termination_loss.item()}
+
+    # ------------------------------------------------------------------ SB3 plumbing
+
+    def learn(
+        self: SelfSACSVG,
+        total_timesteps: int = DEFAULT_TOTAL_TIMESTEPS,
+        callback: MaybeCallback = None,
+        log_interval: int = 4,
+        tb_log_name: str | None = None,
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfSACSVG:
+        """See SB3's ``learn``; ``total_timesteps`` defaults to ``DEFAULT_TOTAL_TIMESTEPS`` (200k)."""
+        return super().learn(
+            total_timesteps=total_timesteps,
+            callback=callback,
+            log_interval=log_interval,
+            tb_log_name=tb_log_name or type(self).__name__,
+            reset_num_timesteps=reset_num_timesteps,
+            progress_bar=progress_bar,
+        )
+
+    def _excluded_save_params(self) -> list[str]:
+        return [
+            *super()._excluded_save_params(),
+            "model_trainer",
+            "reward_model",
+            "termination_model",
+            "head_optimizer",
+            "obs_normalizer",
+            "_input_statistics",
+            "phase_timer",
+        ]
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        state_dicts, variables = super()._get_torch_save_params()
+        state_dicts = [*state_dicts, "obs_normalizer"]
+        if self.model_trainer is not None:
+            state_dicts += ["model_trainer", "reward_model", "termination_model", "head_optimizer"]
+        return state_dicts, variables

@@ -1,0 +1,120 @@
+"""The ``ModelTrainer`` interface: how a dynamics model is fit, behind one small API that SACSVG calls."""
+
+import warnings
+from abc import ABC, abstractmethod
+from collections.abc import Callable, Iterable
+from typing import Any
+
+import torch as th
+from torch import nn
+
+from sb3_invariant_mbrl.buffers import TransitionWindows
+from sb3_invariant_mbrl.world_model.dynamics import RecurrentDynamics
+
+#: ``sample(batch_size) -> windows``: normalized windows of real transitions, drawn afresh on every call.
+WindowSampler = Callable[[int], TransitionWindows]
+
+
+class ModelTrainer(ABC):
+    """
+    Owns one or more dynamics models and their optimizers and fits them to windows of real data.
+
+    The algorithm only calls :meth:`setup` once, :meth:`update` every model gradient step, reads
+    :attr:`rollout_model` (the model the actor rolls through) and saves :meth:`state_dict`; it never
+    knows how the fit is done. A subclass implements :meth:`_build`, :meth:`update`, :attr:`rollout_model`
+    and :meth:`components`. Pass a subclass, or an instance that has not been set up, as ``model_trainer``.
+
+    :param dynamics_kwargs: Keyword arguments of :class:`RecurrentDynamics` (sizes of the model).
+    :param learning_rate: Adam learning rate of the dynamics model(s) (reference: 1e-3).
+    :param batch_size: Windows per model update (reference: 512).
+    :param max_grad_norm: Gradient-norm clip of each model update (reference: 1.0).
+    """
+
+    def __init__(
+        self,
+        dynamics_kwargs: dict[str, Any] | None = None,
+        learning_rate: float = 1e-3,
+        batch_size: int = 512,
+        max_grad_norm: float = 1.0,
+    ) -> None:
+        self.dynamics_kwargs = dict(dynamics_kwargs or {})
+        self.learning_rate = learning_rate
+        self.batch_size = batch_size
+        self.max_grad_norm = max_grad_norm
+        self.obs_dim = 0
+        self.action_dim = 0
+        self.device = th.device("cpu")
+        self.skipped_updates = 0
+        self.is_setup = False
+
+    def setup(self, obs_dim: int, action_dim: int, device: th.device | str = "cpu") -> None:
+        """Build the models and optimizers for the given sizes, on ``device``."""
+        self.obs_dim, self.action_dim, self.device = obs_dim, action_dim, th.device(device)
+        self._build()
+        self.is_setup = True
+
+    @abstractmethod
+    def _build(self) -> None:
+        """Create the models and optimizers (called by :meth:`setup`)."""
+
+    @abstractmethod
+    def update(self, sample: WindowSampler) -> dict[str, float]:
+        """One optimization step of the model(s); returns metrics named as they should be logged."""
+
+    @property
+    @abstractmethod
+    def rollout_model(self) -> RecurrentDynamics:
+        """The dynamics model the actor's value expansion rolls through."""
+
+    @abstractmethod
+    def components(self) -> dict[str, nn.Module | th.optim.Optimizer]:
+        """Every module and optimizer whose state must survive save/load, by a stable name."""
+
+    def dynamics_models(self) -> dict[str, RecurrentDynamics]:
+        """Every dynamics model the trainer fits, by name (model-error measurements score each)."""
+        return {name: part for name, part in self.components().items() if isinstance(part, RecurrentDynamics)}
+
+    def make_dynamics(self) -> RecurrentDynamics:
+        """A freshly, independently initialized dynamics model of the configured size."""
+        return RecurrentDynamics(self.obs_dim, self.action_dim, **self.dynamics_kwargs).to(self.device)
+
+    def make_optimizer(self, parameters: Iterable[nn.Parameter]) -> th.optim.Adam:
+        return th.optim.Adam(parameters, lr=self.learning_rate)
+
+    def optimizer_step(self, loss: th.Tensor, optimizer: th.optim.Optimizer, parameters: list[nn.Parameter]) -> bool:
+        """
+        Backpropagate ``loss`` and step ``optimizer`` with gradient-norm clipping, unless the loss or the
+        gradient is not finite: then the update is skipped with a warning and the weights stay untouched.
+
+        :return: Whether the step was taken.
+        """
+        optimizer.zero_grad(set_to_none=True)
+        if not th.isfinite(loss):
+            return self._skip(optimizer, f"non-finite model loss ({loss.item()})")
+        loss.backward()
+        grad_norm = nn.utils.clip_grad_norm_(parameters, self.max_grad_norm)
+        if not th.isfinite(grad_norm):
+            return self._skip(optimizer, "non-finite model gradient")
+        optimizer.step()
+        return True
+
+    def _skip(self, optimizer: th.optim.Optimizer, reason: str) -> bool:
+        optimizer.zero_grad(set_to_none=True)
+        self.skipped_updates += 1
+        warnings.warn(f"{type(self).__name__}: skipped a model update because of a {reason}; weights unchanged.", RuntimeWarning, stacklevel=3)
+        return False
+
+    def state_dict(self) -> dict[str, Any]:
+        """State of every component, in a form SB3 saves and loads with ``weights_only=True``."""
+        return {name: part.state_dict() for name, part in self.components().items()}
+
+    def load_state_dict(self, state: dict[str, Any], strict: bool = True) -> None:
+        components = self.components()
+        if strict and set(state) != set(components):
+            raise ValueError(f"{type(self).__name__} state has parts {sorted(state)}, expected {sorted(components)}.")
+        for name, part in components.items():
+            if name in state:
+                if isinstance(part, nn.Module):
+                    part.load_state_dict(state[name], strict=strict)
+                else:
+                    part.load_state_dict(state[name])

@@ -1,0 +1,39 @@
+"""Installs sb3_invariant_mbrl. On machines without a GPU, `scripts/install.sh` picks a CPU build of torch first."""
+
+from pathlib import Path
+
+from setuptools import find_packages, setup
+
+here = Path(__file__).parent
+
+setup(
+    name="sb3_invariant_mbrl",
+    version="0.1.0",
+    description="Model-invariant world models for model-based RL (SAC-SVG) in the Stable-Baselines3 ecosystem",
+    long_description=(here / "README.md").read_text(encoding="utf-8") if (here / "README.md").exists() else "",
+    long_description_content_type="text/markdown",
+    packages=find_packages(include=["sb3_invariant_mbrl", "sb3_invariant_mbrl.*"]),
+    package_data={"sb3_invariant_mbrl": ["py.typed"]},
+    python_requires=">=3.10",
+    install_requires=[
+        "stable-baselines3>=2.4.0,<3",
+        "sb3-contrib>=2.4.0,<3",
+        "rl_zoo3>=2.4.0,<3",
+        "gymnasium[mujoco]>=0.29.1,<2",
+        "mujoco>=3.0,<5",
+        "torch>=2.3,<3",
+        "tensorboard>=2.10,<3",
+        "numpy>=1.24,<3",
+        "matplotlib>=3.7,<4",
+        "tqdm>=4.60",
+        "rich>=12",
+        "pyyaml>=6",
+    ],
+    extras_require={
+        "tests": ["pytest>=7", "causalicp>=0.1.1", "nbclient>=0.8", "nbformat>=5.7", "ipykernel>=6", "optuna>=3"],
+        "notebooks": ["nbclient>=0.8", "nbformat>=5.7", "ipykernel>=6", "jupyterlab>=4"],
+        "cluster": ["submitit>=1.5"],
+    },
+    entry_points={"console_scripts": ["sb3-invariant-zoo=sb3_invariant_mbrl.zoo.__main__:main"]},
+    classifiers=["Programming Language :: Python :: 3", "Topic :: Scientific/Engineering :: Artificial Intelligence"],
+)
