@@ -3,6 +3,7 @@
 import copy
 from typing import Any, ClassVar, TypeVar
 
+import gymnasium as gym
 import numpy as np
 import torch as th
 from gymnasium import spaces
@@ -13,6 +14,7 @@ from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 from stable_baselines3.common.utils import polyak_update
+from stable_baselines3.common.vec_env import VecEnv
 from stable_baselines3.sac.policies import SACPolicy
 from torch.nn import functional as F
 
@@ -49,7 +51,7 @@ class SACSVG(SAC):
     model works in that normalized space, rewards stay raw and actions are SB3's [-1, 1] actions.
 
     :param policy: The policy model ("MlpPolicy" or a SACPolicy class). ``SACSVG("Pendulum-v1")`` is also
-        accepted: a lone environment id is taken as ``env`` with "MlpPolicy".
+        accepted: a lone environment (id or instance) is taken as ``env`` with "MlpPolicy".
     :param env: The environment to learn from (a Gymnasium env, a VecEnv or a registered id).
     :param horizon: H, the number of actions in the actor's value expansion (the reference's and the paper's
         convention; "H-3" is ``horizon=3``): the actor rolls H - 1 model steps and ends on the critic.
@@ -189,8 +191,9 @@ class SACSVG(SAC):
 
     @classmethod
     def _resolve_policy_and_env(cls, policy: Any, env: Any, verbose: int) -> tuple[Any, Any]:
-        """Accept ``Algo("Env-v0")`` besides SB3's ``Algo(policy, env)`` and check the spaces early."""
-        if isinstance(policy, str) and policy not in cls.policy_aliases and env is None:
+        """Accept ``Algo("Env-v0")`` or ``Algo(env)`` besides SB3's ``Algo(policy, env)``; check the spaces early."""
+        lone_env = isinstance(policy, (gym.Env, VecEnv)) or (isinstance(policy, str) and policy not in cls.policy_aliases)
+        if env is None and lone_env:
             policy, env = "MlpPolicy", policy
         if env is None:
             return policy, env  # SB3's load() builds the object without an env

@@ -1,0 +1,55 @@
+"""Save/load carries every network, optimizer and normalizer: identical predictions, training continues."""
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+
+from sb3_invariant_mbrl import SACSVG
+from tests.conftest import tiny_sac_svg_kwargs
+
+
+def state_equal(first: dict, second: dict) -> bool:
+    """Deep equality of (possibly nested) state dicts."""
+    if isinstance(first, dict):
+        return first.keys() == second.keys() and all(state_equal(first[k], second[k]) for k in first)
+    if isinstance(first, (list, tuple)):
+        return len(first) == len(second) and all(state_equal(a, b) for a, b in zip(first, second))
+    if isinstance(first, th.Tensor):
+        return th.equal(first, second)
+    return first == second
+
+
+def test_save_load_round_trip_gives_identical_predictions_and_training_continues(tmp_path):
+    model = SACSVG("Pendulum-v1", **tiny_sac_svg_kwargs()).learn(250)
+    model.save(tmp_path / "model.zip")
+    model.save_replay_buffer(tmp_path / "buffer.pkl")
+    loaded = SACSVG.load(tmp_path / "model.zip", env=gym.make("Pendulum-v1"), device="cpu")
+    loaded.load_replay_buffer(tmp_path / "buffer.pkl")
+
+    observations = np.random.default_rng(0).uniform(-1, 1, size=(8, 3)).astype(np.float32)
+    np.testing.assert_array_equal(model.predict(observations, deterministic=True)[0], loaded.predict(observations, deterministic=True)[0])
+    for name in ("obs_normalizer", "reward_model", "termination_model", "head_optimizer", "model_trainer", "policy", "actor.optimizer"):
+        ours = model.get_parameters()[name] if name in model.get_parameters() else None
+        assert ours is not None, name
+        assert state_equal(ours, loaded.get_parameters()[name]), name
+    x0 = th.as_tensor(observations)
+    actions = th.zeros(3, 8, 1)
+    np.testing.assert_array_equal(
+        model.model_trainer.rollout_model.rollout(x0, 3, actions=actions).states.detach().numpy(),
+        loaded.model_trainer.rollout_model.rollout(x0, 3, actions=actions).states.detach().numpy(),
+    )
+    assert loaded.replay_buffer.pos == model.replay_buffer.pos
+    assert loaded.log_ent_coef.item() == model.log_ent_coef.item()
+
+    loaded.learn(100, reset_num_timesteps=False)
+    assert loaded.num_timesteps == 350
+    assert not state_equal(model.model_trainer.state_dict(), loaded.model_trainer.state_dict()), "the loaded model kept training"
+
+
+def test_horizon_0_model_saves_and_loads_without_world_model(tmp_path):
+    model = SACSVG("Pendulum-v1", **tiny_sac_svg_kwargs(horizon=0)).learn(150)
+    model.save(tmp_path / "sac.zip")
+    loaded = SACSVG.load(tmp_path / "sac.zip")
+    assert loaded.horizon == 0 and loaded.model_trainer is None
+    obs = np.zeros(3, dtype=np.float32)
+    np.testing.assert_array_equal(model.predict(obs, deterministic=True)[0], loaded.predict(obs, deterministic=True)[0])

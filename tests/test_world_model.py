@@ -1,0 +1,99 @@
+"""The world-model networks and the MLE trainer on problems with known answers."""
+
+import numpy as np
+import pytest
+import torch as th
+
+from sb3_invariant_mbrl.buffers import TransitionWindows
+from sb3_invariant_mbrl.trainers import MLEModelTrainer, make_trainer
+from sb3_invariant_mbrl.trainers.losses import multistep_mse
+from sb3_invariant_mbrl.world_model import RecurrentDynamics, RunningNormalizer, TerminationModel
+
+TINY_DYNAMICS = dict(encoder_hidden=(64,), latent_dim=64, gru_hidden=64, gru_layers=1)
+
+
+def linear_system_sampler(seed: int = 0, obs_dim: int = 3, action_dim: int = 2, length: int = 3):
+    """Windows of x' = A x + B u with a stable random A and random inputs, as a trainer's ``sample``."""
+    generator = th.Generator().manual_seed(seed)
+    a_matrix = 0.9 * th.linalg.qr(th.randn(obs_dim, obs_dim, generator=generator))[0]
+    b_matrix = 0.5 * th.randn(obs_dim, action_dim, generator=generator)
+
+    def sample(batch_size: int) -> TransitionWindows:
+        states = [th.randn(batch_size, obs_dim, generator=generator)]
+        actions = th.rand(length, batch_size, action_dim, generator=generator) * 2 - 1
+        for t in range(length):
+            states.append(states[-1] @ a_matrix.T + actions[t] @ b_matrix.T)
+        return TransitionWindows(th.stack(states), actions, th.zeros(length, batch_size), th.zeros(length, batch_size))
+
+    return sample
+
+
+def test_mle_trainer_fits_a_known_linear_system_to_a_small_error():
+    th.manual_seed(0)
+    sample = linear_system_sampler()
+    trainer = MLEModelTrainer(dynamics_kwargs=TINY_DYNAMICS, batch_size=64)
+    trainer.setup(obs_dim=3, action_dim=2)
+    test = sample(512)
+    initial = multistep_mse(trainer.model.rollout(test.observations[0], 3, actions=test.actions).states[1:], test.observations[1:]).item()
+    for _ in range(600):
+        trainer.update(sample)
+    with th.no_grad():
+        final = multistep_mse(trainer.model.rollout(test.observations[0], 3, actions=test.actions).states[1:], test.observations[1:]).item()
+    # the targets have variance ~1; a model that ignores its input would stay near `initial`
+    assert final < 0.02 < initial
+    assert final < 0.02 * initial
+
+
+def test_rollout_is_open_loop_with_actions_and_closed_loop_with_a_policy():
+    model = RecurrentDynamics(2, 1, **TINY_DYNAMICS)
+    x0 = th.zeros(4, 2)
+    open_loop = model.rollout(x0, 3, actions=th.zeros(3, 4, 1))
+    assert open_loop.states.shape == (4, 4, 2) and open_loop.log_probs is None
+    closed = model.rollout(x0, 3, actions=th.zeros(1, 4, 1), policy=lambda x: (th.zeros(x.shape[0], 1), th.ones(x.shape[0])))
+    th.testing.assert_close(closed.states, open_loop.states)
+    assert closed.log_probs.shape == (2, 4), "one log-prob per step the policy chose"
+    with pytest.raises(ValueError, match="needs 3 actions"):
+        model.rollout(x0, 3, actions=th.zeros(2, 4, 1))
+
+
+def test_detached_feedback_stops_gradients_through_predicted_states_only():
+    model = RecurrentDynamics(2, 1, **TINY_DYNAMICS)
+    x0 = th.randn(4, 2, requires_grad=True)
+    actions = th.zeros(2, 4, 1)
+    model.rollout(x0, 2, actions=actions, detach_feedback=True).states[-1].sum().backward()
+    detached_grad = x0.grad.clone()
+    x0.grad = None
+    model.rollout(x0, 2, actions=actions, detach_feedback=False).states[-1].sum().backward()
+    # with detached feedback, x0 reaches x2 only through the GRU state (and not via the x1 residual path)
+    assert not th.allclose(detached_grad, x0.grad)
+
+
+def test_normalizer_floors_std_and_round_trips():
+    normalizer = RunningNormalizer(3)
+    data = np.column_stack([np.random.default_rng(0).normal(5.0, 2.0, 1000), np.zeros(1000), np.full(1000, 3.0)])
+    normalizer.update(data[:600])
+    normalizer.update(data[600:])
+    np.testing.assert_allclose(normalizer.mean.numpy(), data.mean(axis=0), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(normalizer.std.numpy(), [data[:, 0].std(), 0.1, 0.1], rtol=1e-4)
+    x = th.randn(5, 3)
+    th.testing.assert_close(normalizer.denormalize(normalizer.normalize(x)), x)
+
+
+def test_termination_loss_weights_the_rare_positive_class():
+    model = TerminationModel(2, 1, net_arch=[8])
+    states, actions = th.zeros(10, 2), th.zeros(10, 1)
+    labels = th.tensor([1.0] + [0.0] * 9)
+    logit = model(states, actions)[0].item()
+    p = 1 / (1 + np.exp(-logit))
+    expected = (-9.0 * np.log(p) - 9 * np.log(1 - p)) / 10  # pos_weight = 9 non-terminal / 1 terminal
+    assert model.loss(states, actions, labels).item() == pytest.approx(expected, rel=1e-5)
+    assert np.isfinite(model.loss(states, actions, th.zeros(10)).item())
+
+
+def test_make_trainer_rejects_a_set_up_instance_and_unknown_types():
+    trainer = MLEModelTrainer(dynamics_kwargs=TINY_DYNAMICS)
+    trainer.setup(2, 1)
+    with pytest.raises(ValueError, match="already set up"):
+        make_trainer(trainer)
+    with pytest.raises(TypeError, match="must be a name"):
+        make_trainer(42)
