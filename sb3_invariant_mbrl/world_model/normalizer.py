@@ -46,7 +46,8 @@ class RunningNormalizer(nn.Module):
         self.std.copy_(var.sqrt().clamp(self.min_std, self.max_std).to(self.std.dtype))
 
     def normalize(self, observations: th.Tensor) -> th.Tensor:
-        return (observations - self.mean) / self.std
+        """``(x - mean) / std`` in the statistics' dtype (float32), whatever the observations' dtype (MuJoCo's is float64)."""
+        return (observations.to(self.mean.dtype) - self.mean) / self.std
 
     def denormalize(self, normalized: th.Tensor) -> th.Tensor:
         return normalized * self.std + self.mean
