@@ -1,14 +1,33 @@
-"""sb3_invariant_mbrl: model-based RL with model-invariant world models, in the Stable-Baselines3 world."""
+"""
+sb3_invariant_mbrl: model-based RL with model-invariant world models, in the Stable-Baselines3 world.
 
-from sb3_invariant_mbrl.algorithms.entropy import TargetEntropySchedule
-from sb3_invariant_mbrl.algorithms.invariant_sac_svg import InvariantSACSVG
-from sb3_invariant_mbrl.algorithms.sac_svg import SACSVG
-from sb3_invariant_mbrl.trainers import InvariantModelTrainer, MLEModelTrainer, ModelTrainer, register_trainer
+The public names are imported on first use, so that the numpy-only parts (``sb3_invariant_mbrl.tabular``)
+load without torch or SB3.
+"""
+
+import importlib
+from typing import Any
 
 __version__ = "0.1.0"
 
-__all__ = [
-    "SACSVG",
-    "InvariantModelTrainer",
-    "InvariantSACSVG",
-    "MLEModelTrainer", "ModelTrainer", "TargetEntropySchedule", "__version__", "register_trainer"]
+_PUBLIC = {
+    "SACSVG": "sb3_invariant_mbrl.algorithms.sac_svg",
+    "InvariantSACSVG": "sb3_invariant_mbrl.algorithms.invariant_sac_svg",
+    "TargetEntropySchedule": "sb3_invariant_mbrl.algorithms.entropy",
+    "ModelTrainer": "sb3_invariant_mbrl.trainers",
+    "MLEModelTrainer": "sb3_invariant_mbrl.trainers",
+    "InvariantModelTrainer": "sb3_invariant_mbrl.trainers",
+    "register_trainer": "sb3_invariant_mbrl.trainers",
+}
+
+__all__ = [*_PUBLIC, "__version__"]
+
+
+def __getattr__(name: str) -> Any:
+    if name in _PUBLIC:
+        return getattr(importlib.import_module(_PUBLIC[name]), name)
+    raise AttributeError(f"module 'sb3_invariant_mbrl' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(__all__)
