@@ -6,7 +6,13 @@ load without torch or SB3.
 """
 
 import importlib
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:  # what type checkers and IDEs see
+    from sb3_invariant_mbrl.algorithms.entropy import TargetEntropySchedule
+    from sb3_invariant_mbrl.algorithms.invariant_sac_svg import InvariantSACSVG
+    from sb3_invariant_mbrl.algorithms.sac_svg import SACSVG
+    from sb3_invariant_mbrl.trainers import InvariantModelTrainer, MLEModelTrainer, ModelTrainer, register_trainer
 
 __version__ = "0.1.0"
 

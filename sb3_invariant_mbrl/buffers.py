@@ -163,3 +163,27 @@ def sample_windows(
     """Sample ``batch_size`` valid windows of ``length`` transitions (see :func:`sample_window_starts`)."""
     starts, envs = sample_window_starts(buffer, batch_size, length, time_range=time_range, rng=rng)
     return gather_windows(buffer, starts, envs, length, device=device)
+
+
+def chronological_rows(buffer: ReplayBuffer, start: int, stop: int) -> np.ndarray:
+    """Storage rows of the chronological rows ``start:stop`` (clipped to the valid ones), oldest first."""
+    n_rows = chronological_size(buffer)
+    start, stop = max(start, 0), min(stop, n_rows)
+    return (_oldest_row(buffer) + np.arange(start, max(stop, start))) % buffer.buffer_size
+
+
+def all_window_starts(buffer: ReplayBuffer, length: int, time_range: tuple[int, int] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """
+    Every valid window of ``length`` transitions lying wholly in ``time_range`` (chronological rows, the whole
+    buffer by default), in time order and, at equal time, env order; for scoring on a fixed set of windows.
+
+    :return: Chronological start indices and env columns, each of shape ``(n,)`` (``n`` may be 0).
+    """
+    check_window_buffer(buffer)
+    n_rows = chronological_size(buffer)
+    lo, hi = time_range if time_range is not None else (0, n_rows)
+    lo, hi = max(lo, 0), min(hi, n_rows)
+    starts = np.repeat(np.arange(lo, max(hi - length + 1, lo)), buffer.n_envs)
+    envs = np.tile(np.arange(buffer.n_envs), len(starts) // buffer.n_envs)
+    keep = window_start_is_valid(buffer, starts, envs, length)
+    return starts[keep], envs[keep]
