@@ -12,8 +12,10 @@ setup(
     description="Model-invariant world models for model-based RL (SAC-SVG) in the Stable-Baselines3 ecosystem",
     long_description=(here / "README.md").read_text(encoding="utf-8") if (here / "README.md").exists() else "",
     long_description_content_type="text/markdown",
-    packages=find_packages(include=["sb3_invariant_mbrl", "sb3_invariant_mbrl.*"]),
-    package_data={"sb3_invariant_mbrl": ["py.typed"]},
+    # zoo_hyperparams/ (top level, where rl-zoo users look) also ships inside the package for installed use
+    packages=[*find_packages(include=["sb3_invariant_mbrl", "sb3_invariant_mbrl.*"]), "sb3_invariant_mbrl.zoo.hyperparams"],
+    package_dir={"sb3_invariant_mbrl.zoo.hyperparams": "zoo_hyperparams"},
+    package_data={"sb3_invariant_mbrl": ["py.typed"], "sb3_invariant_mbrl.zoo.hyperparams": ["*.yml"]},
     python_requires=">=3.10",
     install_requires=[
         "stable-baselines3>=2.4.0,<3",
@@ -28,6 +30,7 @@ setup(
         "tqdm>=4.60",
         "rich>=12",
         "pyyaml>=6",
+        "requests>=2",  # rl-zoo3's enjoy imports it without depending on it
     ],
     extras_require={
         "tests": ["pytest>=7", "causalicp>=0.1.1", "nbclient>=0.8", "nbformat>=5.7", "ipykernel>=6", "optuna>=3"],

@@ -222,3 +222,13 @@ def test_device_auto_picks_cuda_when_present():
     model = SACSVG("Pendulum-v1", **tiny_sac_svg_kwargs(device="auto"))
     assert model.device.type == ("cuda" if th.cuda.is_available() else "cpu")
     assert next(model.model_trainer.model.parameters()).device.type == model.device.type
+
+
+def test_target_entropy_schedule_with_total_steps_follows_env_steps_not_the_learn_call():
+    schedule = TargetEntropySchedule.parse({"init": 0.0, "final": -2.0, "decay": 1.0, "total_steps": 1000})
+    assert schedule.at(num_timesteps=250, progress_remaining=0.0) == pytest.approx(-0.5)
+    assert schedule.at(num_timesteps=5000, progress_remaining=1.0) == pytest.approx(-2.0)
+    model = trained(300, target_entropy={"init": 0.0, "final": -2.0, "total_steps": 1000})
+    assert logged(model)["train/target_entropy"] == pytest.approx(-2.0 * 299 / 1000, abs=0.01)
+    with pytest.raises(ValueError, match="target_entropy must be"):
+        TargetEntropySchedule.parse({"init": 0.0, "finale": 1.0})

@@ -6,31 +6,40 @@ from dataclasses import dataclass
 @dataclass(frozen=True)
 class TargetEntropySchedule:
     """
-    ``target(progress) = final + (init - final) * progress_remaining ** decay``, the SAC-SVG reference's
-    ``final + (init - final) * (1 - step / total_steps) ** decay`` written with SB3's progress remaining
-    (1 at the start of ``learn()``, 0 at its end).
+    The SAC-SVG reference's ``target(step) = final + (init - final) * (1 - step / total_steps) ** decay``.
 
     :param init: Target entropy at the start of training.
     :param final: Target entropy at the end of training.
-    :param decay: Exponent of the decay; larger values reach ``final`` sooner.
+    :param decay: Exponent of the decay; smaller values stay near ``init`` longer.
+    :param total_steps: Steps over which the target moves from ``init`` to ``final`` (the reference's run
+        length, e.g. 1M for Hopper). None: the length of the current ``learn()`` call (SB3's progress).
     """
 
     init: float
     final: float
     decay: float = 1.0
+    total_steps: int | None = None
 
     def __call__(self, progress_remaining: float) -> float:
+        """The target at a given ``1 - step / total_steps`` (clipped at 0)."""
         return self.final + (self.init - self.final) * max(progress_remaining, 0.0) ** self.decay
+
+    def at(self, num_timesteps: int, progress_remaining: float) -> float:
+        """The target after ``num_timesteps`` steps, or at SB3's progress when ``total_steps`` is None."""
+        if self.total_steps is None:
+            return self(progress_remaining)
+        return self(1.0 - num_timesteps / self.total_steps)
 
     @classmethod
     def parse(cls, value: "TargetEntropySchedule | tuple | list | dict") -> "TargetEntropySchedule":
-        """Accept a schedule, an ``(init, final[, decay])`` sequence or a dict with those keys (yml files)."""
+        """Accept a schedule, an ``(init, final[, decay[, total_steps]])`` sequence or a dict with those keys (yml files)."""
         if isinstance(value, cls):
             return value
-        if isinstance(value, dict):
+        if isinstance(value, dict) and {"init", "final"} <= set(value) <= {"init", "final", "decay", "total_steps"}:
             return cls(**value)
-        if isinstance(value, (tuple, list)) and len(value) in (2, 3):
-            return cls(*map(float, value))
+        if isinstance(value, (tuple, list)) and len(value) in (2, 3, 4):
+            return cls(*value)
         raise ValueError(
-            f"target_entropy must be 'auto', a float, or a schedule (init, final[, decay]) / dict(init=, final=, decay=); got {value!r}."
+            "target_entropy must be 'auto', a float, or a schedule (init, final[, decay[, total_steps]]) / "
+            f"dict(init=, final=, decay=, total_steps=); got {value!r}."
         )

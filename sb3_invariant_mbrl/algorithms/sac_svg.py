@@ -72,7 +72,8 @@ class SACSVG(SAC):
     :param value_expansion_starts: Environment steps during which the actor uses the plain SAC loss before
         switching to value expansion (reference: 10,000).
     :param target_entropy: "auto" (-dim(A)), a float, or the reference's schedule: a
-        ``TargetEntropySchedule``, an ``(init, final, decay)`` tuple or a dict with those keys.
+        ``TargetEntropySchedule``, an ``(init, final, decay[, total_steps])`` tuple or a dict with those keys
+        (without ``total_steps`` the schedule spans each ``learn()`` call).
     :param obs_std_bounds: ``(min, max)`` clip of the running observation std (reference: (0.1, 10)).
 
     The remaining parameters are SB3's SAC's, see ``stable_baselines3.SAC``; defaults differ where the
@@ -300,7 +301,7 @@ class SACSVG(SAC):
             optimizers += [self.ent_coef_optimizer]
         self._update_learning_rate(optimizers)
         if self.target_entropy_schedule is not None:
-            self.target_entropy = self.target_entropy_schedule(self._current_progress_remaining)
+            self.target_entropy = self.target_entropy_schedule.at(self.num_timesteps, self._current_progress_remaining)
         use_expansion = self.horizon > 1 and self.num_timesteps >= self.value_expansion_starts
         metrics: dict[str, list[float]] = {}
         timer = self.phase_timer
