@@ -37,6 +37,11 @@ setup(
         "notebooks": ["nbclient>=0.8", "nbformat>=5.7", "ipykernel>=6", "jupyterlab>=4"],
         "cluster": ["submitit>=1.5"],
     },
-    entry_points={"console_scripts": ["sb3-invariant-zoo=sb3_invariant_mbrl.zoo.__main__:main"]},
+    entry_points={
+        "console_scripts": [
+            "sb3-invariant-zoo=sb3_invariant_mbrl.zoo.__main__:main",
+            "sb3-model-error=sb3_invariant_mbrl.offline.cli:main",
+        ]
+    },
     classifiers=["Programming Language :: Python :: 3", "Topic :: Scientific/Engineering :: Artificial Intelligence"],
 )

@@ -12,6 +12,7 @@ if TYPE_CHECKING:  # what type checkers and IDEs see
     from sb3_invariant_mbrl.algorithms.entropy import TargetEntropySchedule
     from sb3_invariant_mbrl.algorithms.invariant_sac_svg import InvariantSACSVG
     from sb3_invariant_mbrl.algorithms.sac_svg import SACSVG
+    from sb3_invariant_mbrl.callbacks import ModelTestErrorCallback
     from sb3_invariant_mbrl.trainers import InvariantModelTrainer, MLEModelTrainer, ModelTrainer, register_trainer
 
 __version__ = "0.1.0"
@@ -24,6 +25,7 @@ _PUBLIC = {
     "MLEModelTrainer": "sb3_invariant_mbrl.trainers",
     "InvariantModelTrainer": "sb3_invariant_mbrl.trainers",
     "register_trainer": "sb3_invariant_mbrl.trainers",
+    "ModelTestErrorCallback": "sb3_invariant_mbrl.callbacks",
 }
 
 __all__ = [*_PUBLIC, "__version__"]

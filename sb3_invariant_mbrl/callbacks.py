@@ -1,0 +1,118 @@
+"""Callbacks for the world model of :class:`~sb3_invariant_mbrl.SACSVG`: model test-error logging."""
+
+import copy
+import warnings
+
+import numpy as np
+from stable_baselines3.common.callbacks import BaseCallback
+
+from sb3_invariant_mbrl.buffers import all_window_starts, chronological_size
+from sb3_invariant_mbrl.evaluation import buffer_prediction_error, evenly_spaced
+from sb3_invariant_mbrl.world_model.dynamics import RecurrentDynamics
+from sb3_invariant_mbrl.world_model.normalizer import RunningNormalizer
+
+
+class ModelTestErrorCallback(BaseCallback):
+    """
+    Log the open-loop test error of the world model(s) on data they have never been trained on.
+
+    Every ``eval_freq`` calls, the callback scores the copy of each dynamics model that it froze at its
+    previous evaluation, on the transitions collected since then, and then freezes fresh copies. Those
+    transitions come from the newest policies and were written to the buffer after the copy was taken, so
+    the copy cannot have trained on any of them: this is the model's generalization to new policy data, one
+    ``eval_freq`` ahead in time. (Scoring the live model on its newest data would not be held out: SB3 trains
+    every step and samples the buffer uniformly, so recent transitions may already be in its training batches.)
+    The frozen copy keeps the observation normalizer of its time too. The first evaluation only takes the
+    copies, so the first values appear after ``2 * eval_freq`` calls. The numbers therefore describe models
+    ``eval_freq`` calls old; keep ``eval_freq`` small against the length of training.
+
+    It logs, through ``self.logger.record`` (TensorBoard, CSV, stdout), for ``k = 1..horizon``:
+
+    - ``model_error/<name>/h<k>``: mean squared ``k``-step error on normalized states;
+    - ``model_error_raw/<name>/h<k>``: the same in the observation's own units;
+    - ``model_error/n_windows``: number of held-out windows scored.
+
+    ``<name>`` is each dynamics model of the trainer (``model_trainer.dynamics_models()``, a leading
+    ``model_`` dropped): ``model`` for the MLE trainer, ``f`` and ``h`` for the invariant one. Each window is
+    a run of ``horizon`` consecutive transitions of one env within one episode, lying wholly in the new rows.
+
+    Works with any algorithm that has ``model_trainer`` and ``obs_normalizer`` attributes, such as
+    ``SACSVG`` with ``horizon >= 1``. From an rl-zoo yml: ``callback: sb3_invariant_mbrl.callbacks.ModelTestErrorCallback``
+    (with keyword arguments, e.g. ``- sb3_invariant_mbrl.callbacks.ModelTestErrorCallback: {eval_freq: 1000}``).
+
+    :param eval_freq: Evaluate every ``eval_freq`` calls of the callback (one call per ``env.step()``, i.e.
+        ``n_envs`` transitions; the held-out data are the ``eval_freq`` newest rows of every env).
+    :param horizon: Largest prediction horizon scored; by default the model's training window length
+        (``model._window_length``, i.e. ``model_horizon`` or ``horizon``).
+    :param max_windows: At most this many windows, spread evenly over the new rows, are scored.
+    :param verbose: Verbosity level: 0 no output, 1 a line per evaluation.
+    """
+
+    def __init__(self, eval_freq: int = 1000, horizon: int | None = None, max_windows: int = 1000, verbose: int = 0) -> None:
+        super().__init__(verbose=verbose)
+        if eval_freq < 1:
+            raise ValueError(f"eval_freq must be >= 1, got {eval_freq}.")
+        if horizon is not None and horizon < 1:
+            raise ValueError(f"horizon must be >= 1, got {horizon}.")
+        self.eval_freq = eval_freq
+        self.horizon = horizon
+        self.max_windows = max_windows
+        self._frozen: dict[str, RecurrentDynamics] = {}
+        self._frozen_normalizer: RunningNormalizer | None = None
+        self._frozen_at_call = 0
+
+    def _init_callback(self) -> None:
+        trainer = getattr(self.model, "model_trainer", None)
+        if trainer is None or getattr(self.model, "obs_normalizer", None) is None:
+            raise ValueError(
+                f"{type(self).__name__} needs an algorithm with a world model (SACSVG with horizon >= 1); "
+                f"{type(self.model).__name__} has no model_trainer."
+            )
+        if self.horizon is None:
+            self.horizon = int(getattr(self.model, "_window_length", 1))
+        self._frozen = {}
+
+    def _freeze(self) -> None:
+        """Keep copies of every dynamics model and of the normalizer as they are now."""
+        models = self.model.model_trainer.dynamics_models()
+        self._frozen = {name.removeprefix("model_"): copy.deepcopy(model).eval() for name, model in models.items()}
+        self._frozen_normalizer = copy.deepcopy(self.model.obs_normalizer)
+        self._frozen_at_call = self.n_calls
+
+    def _on_step(self) -> bool:
+        if self.n_calls % self.eval_freq != 0:
+            return True
+        if self._frozen:
+            self._log_test_error()
+        self._freeze()
+        return True
+
+    def _held_out_windows(self) -> tuple[np.ndarray, np.ndarray]:
+        """Windows lying wholly in the rows written since the models were frozen."""
+        buffer = self.model.replay_buffer
+        n_rows = chronological_size(buffer)
+        # SB3 calls the callback before storing the current step's transition, so the rows written since the
+        # copy are exactly as many as the calls since then; a buffer smaller than that keeps only the newest.
+        new_rows = min(self.n_calls - self._frozen_at_call, n_rows)
+        starts, envs = all_window_starts(buffer, self.horizon, (n_rows - new_rows, n_rows))
+        keep = evenly_spaced(len(starts), self.max_windows)
+        return starts[keep], envs[keep]
+
+    def _log_test_error(self) -> None:
+        starts, envs = self._held_out_windows()
+        if len(starts) == 0:
+            warnings.warn(
+                f"{type(self).__name__}: no window of {self.horizon} transitions within one episode among the last "
+                f"{self.eval_freq} steps; nothing logged. Use a larger eval_freq or a smaller horizon.",
+                RuntimeWarning,
+                stacklevel=2,
+            )
+            return
+        self.logger.record("model_error/n_windows", len(starts))
+        for name, model in self._frozen.items():
+            error = buffer_prediction_error(model, self.model.replay_buffer, starts, envs, self.horizon, self._frozen_normalizer)
+            for k in range(1, self.horizon + 1):
+                self.logger.record(f"model_error/{name}/h{k}", float(error.normalized[k - 1]))
+                self.logger.record(f"model_error_raw/{name}/h{k}", float(error.raw[k - 1]))
+            if self.verbose >= 1:
+                print(f"model test error of {name} at {self.num_timesteps} steps: h1={error.normalized[0]:.4g}, h{self.horizon}={error.normalized[-1]:.4g}")

@@ -1,0 +1,32 @@
+"""
+Saved replay buffers -> model-error tables and figures, without any environment interaction.
+
+``python -m sb3_invariant_mbrl.offline {collect,evaluate,mask}``; the same steps as functions:
+:func:`collect_buffer`, :func:`load_replay_buffer`, :func:`evaluate_trainers` and :func:`mask_experiment`.
+"""
+
+from sb3_invariant_mbrl.offline.collect import collect_buffer
+from sb3_invariant_mbrl.offline.evaluate import EVALUATE_FIELDS, FitConfig, evaluate_trainers
+from sb3_invariant_mbrl.offline.mask import HUMANOID_SCHEMES, MASK_FIELDS, MaskedMLEModelTrainer, joint_observation_indices, mask_experiment
+from sb3_invariant_mbrl.offline.replay import ReplayBufferError, load_replay_buffer, summarize, time_split
+from sb3_invariant_mbrl.offline.report import markdown_table, plot_error_curves, read_csv, write_csv
+
+__all__ = [
+    "EVALUATE_FIELDS",
+    "HUMANOID_SCHEMES",
+    "MASK_FIELDS",
+    "FitConfig",
+    "MaskedMLEModelTrainer",
+    "ReplayBufferError",
+    "collect_buffer",
+    "evaluate_trainers",
+    "joint_observation_indices",
+    "load_replay_buffer",
+    "mask_experiment",
+    "markdown_table",
+    "plot_error_curves",
+    "read_csv",
+    "summarize",
+    "time_split",
+    "write_csv",
+]

@@ -1,0 +1,210 @@
+"""``python -m sb3_invariant_mbrl.offline {collect,evaluate,mask}``: model test error from saved replay buffers."""
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+DESCRIPTION = """\
+Model test error from saved SB3 replay buffers, without any environment interaction.
+
+  collect   train an SB3 off-policy agent and save its replay buffer (the data)
+  evaluate  fit model trainers on the first N transitions of a buffer and score their H-step
+            open-loop error on later, held-out transitions (test error vs. number of samples)
+  mask      the spurious-correlation experiment on a Humanoid buffer: predict the left knee
+            with groups of joints masked from the model's input
+
+Run `python -m sb3_invariant_mbrl.offline COMMAND --help` for each command's options.
+"""
+
+EPILOG = """\
+example:
+  python -m sb3_invariant_mbrl.offline collect --env Hopper-v4 --steps 50000 --output data/hopper.pkl
+  python -m sb3_invariant_mbrl.offline evaluate data/hopper.pkl --sizes 5000 10000 20000 --test-size 5000
+  python -m sb3_invariant_mbrl.offline collect --env Humanoid-v4 --steps 20000 --output data/humanoid.pkl
+  python -m sb3_invariant_mbrl.offline mask data/humanoid.pkl --env Humanoid-v4
+"""
+
+
+def positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text}")
+    return value
+
+
+def json_dict(text: str) -> dict:
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as error:
+        raise argparse.ArgumentTypeError(f"not valid JSON ({error}): {text}") from error
+    if not isinstance(value, dict):
+        raise argparse.ArgumentTypeError(f"expected a JSON object, got {text}")
+    return value
+
+
+def _fit_options() -> argparse.ArgumentParser:
+    """Options shared by ``evaluate`` and ``mask``: how each model is fit and scored."""
+    parser = argparse.ArgumentParser(add_help=False)
+    group = parser.add_argument_group("model fitting (the same for every run)")
+    group.add_argument("--updates", type=positive_int, default=2000, help="model updates per fit (default: %(default)s)")
+    group.add_argument("--updates-per-model", action="store_true", help=(
+        "count --updates per dynamics model: the invariant trainer, which steps one of its two models per update, "
+        "gets twice the update calls, so each model takes about as many gradient steps as the MLE model"
+    ))  # fmt: skip
+    group.add_argument("--batch-size", type=positive_int, default=256, help="windows per update (default: %(default)s)")
+    group.add_argument("--lr", type=float, default=1e-3, help="Adam learning rate (default: %(default)s)")
+    group.add_argument("--hidden", type=positive_int, default=128, help="width of the encoder's 2 hidden layers, its output and the GRU (default: %(default)s)")
+    group.add_argument("--gru-layers", type=positive_int, default=1, help="stacked GRU layers (default: %(default)s)")
+    group.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="seeds of the model initialization and window sampling (default: 0 1 2)")
+    group.add_argument("--device", default="cpu", help="torch device (default: %(default)s)")
+    scoring = parser.add_argument_group("scoring")
+    scoring.add_argument("--test-size", type=positive_int, default=1000, help="held-out transitions (default: %(default)s)")
+    scoring.add_argument("--max-test-windows", type=positive_int, default=2000, help="at most this many held-out windows, spread evenly (default: %(default)s)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--threads", type=positive_int, help="torch CPU threads (default: torch's choice)")
+    return parser
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="python -m sb3_invariant_mbrl.offline", description=DESCRIPTION, epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    fit = _fit_options()
+
+    collect = commands.add_parser("collect", help="train an SB3 off-policy agent and save its replay buffer", description=(
+        "Train an SB3 off-policy agent on ENV for STEPS environment steps and save its replay buffer with "
+        "model.save_replay_buffer (a pickled ReplayBuffer, readable by `evaluate` and `mask`)."
+    ))  # fmt: skip
+    collect.add_argument("--env", required=True, help="Gymnasium env id, e.g. Pendulum-v1, HalfCheetah-v4, Humanoid-v4")
+    collect.add_argument("--steps", type=positive_int, required=True, help="environment steps (transitions over all envs)")
+    collect.add_argument("--output", required=True, help="path of the buffer file (.pkl is added when missing)")
+    collect.add_argument("--algo", default="sac", choices=["sac", "td3", "ddpg", "tqc"], help="off-policy algorithm; tqc needs sb3-contrib (default: %(default)s)")
+    collect.add_argument("--seed", type=int, default=0, help="seed of the agent and the envs (default: %(default)s)")
+    collect.add_argument("--n-envs", type=positive_int, default=1, help="parallel envs (default: %(default)s)")
+    collect.add_argument("--buffer-size", type=positive_int, help="transitions the buffer keeps (default: --steps, so none is overwritten)")
+    collect.add_argument("--learning-starts", type=int, help="random-action steps before learning (default: the algorithm's); "
+                         "--learning-starts equal to --steps gives a buffer of random actions")  # fmt: skip
+    collect.add_argument("--algo-kwargs", type=json_dict, default={}, help='further constructor arguments as JSON, e.g. \'{"policy_kwargs": {"net_arch": [64, 64]}}\'')
+    collect.add_argument("--device", default="cpu", help="torch device (default: %(default)s)")
+    collect.add_argument("--no-progress", action="store_true", help="no progress bar")
+    collect.add_argument("--threads", type=positive_int, help="torch CPU threads (default: torch's choice)")
+
+    evaluate = commands.add_parser("evaluate", parents=[fit], help="test model error against the number of samples (Figure 5)", description=(
+        "For each trainer, seed and size N: fit the world model from scratch on the first N transitions in time "
+        "order (normalizer fit there too; training windows of max(--horizons) transitions drawn only from there) and "
+        "score the k-step open-loop error, k in --horizons, on held-out transitions. Writes a CSV "
+        "(trainer, seed, size, horizon, error, raw_error; error on normalized states, raw_error in the observation's "
+        "units) and a figure of mean test error and standard error over seeds against N, one panel per horizon."
+    ))  # fmt: skip
+    evaluate.add_argument("buffer", help="replay buffer file written by model.save_replay_buffer or `collect`")
+    evaluate.add_argument("--trainers", nargs="+", default=["mle", "invariant"], help="trainer names or 'module:Class' of your ModelTrainer subclass (default: mle invariant)")
+    evaluate.add_argument("--sizes", type=positive_int, nargs="+", required=True, help="training sizes N (transitions)")
+    evaluate.add_argument("--horizons", type=positive_int, nargs="+", default=[1, 3, 5], help="prediction horizons scored (default: 1 3 5)")
+    evaluate.add_argument("--test-slice", choices=["end", "next"], default="end", help=(
+        "held-out data: 'end' = the last --test-size transitions of the buffer, one test set for every size, never "
+        "overlapping the largest training set; 'next' = the --test-size transitions right after each training set (default: %(default)s)"
+    ))  # fmt: skip
+    evaluate.add_argument("--output", default="model_error.csv", help="CSV path (default: %(default)s)")
+    evaluate.add_argument("--figure", help="figure path (default: the CSV path with .png)")
+    evaluate.add_argument("--raw", action="store_true", help="plot raw_error instead of the normalized error")
+
+    mask = commands.add_parser("mask", parents=[fit], help="spurious-correlation experiment on a Humanoid buffer (Figure 4)", description=(
+        "Predict one state variable (default: the left knee's position) with groups of joints zeroed in the model's "
+        "input: No_Mask (none), Mask (left_shoulder1, left_shoulder2, left_elbow) and Mask_2 (left_hip_x, left_hip_y, "
+        "left_hip_z, left_knee), each joint's qpos and qvel entries, indices read from ENV's MuJoCo model. One MLE model "
+        "per scheme and seed is fit on the whole state and scored on the target variable on the last --test-size "
+        "transitions, every --eval-every updates. Writes a CSV (scheme, seed, updates, horizon, error, raw_error) and "
+        "a figure of test error against updates (mean, 1 std. dev. shaded), one panel per horizon."
+    ))  # fmt: skip
+    mask.add_argument("buffer", help="replay buffer of a Humanoid env (v4 or v5)")
+    mask.add_argument("--env", default="Humanoid-v4", help="env id the buffer was collected on, for its MuJoCo model (default: %(default)s)")
+    mask.add_argument("--target-joint", default="left_knee", help="joint whose position is predicted (default: %(default)s)")
+    mask.add_argument("--schemes", nargs="+", default=["No_Mask", "Mask", "Mask_2"], choices=["No_Mask", "Mask", "Mask_2"], help="masking schemes (default: all three)")
+    mask.add_argument("--horizons", type=positive_int, nargs="+", default=[3, 5], help="prediction horizons scored (default: 3 5, as the paper)")
+    mask.add_argument("--train-size", type=positive_int, help="training transitions, the oldest ones (default: all but the held-out ones)")
+    mask.add_argument("--eval-every", type=positive_int, help="score every this many updates (default: --updates / 5)")
+    mask.add_argument("--output", default="mask.csv", help="CSV path (default: %(default)s)")
+    mask.add_argument("--figure", help="figure path (default: the CSV path with .png)")
+    return parser
+
+
+def _fit_config(args: argparse.Namespace):
+    from sb3_invariant_mbrl.offline.evaluate import FitConfig
+
+    return FitConfig(updates=args.updates, updates_per_model=args.updates_per_model, batch_size=args.batch_size, learning_rate=args.lr, hidden=args.hidden, gru_layers=args.gru_layers, device=args.device)
+
+
+def _figure_path(args: argparse.Namespace) -> Path:
+    return Path(args.figure) if args.figure else Path(args.output).with_suffix(".png")
+
+
+def run_collect(args: argparse.Namespace) -> None:
+    from sb3_invariant_mbrl.offline.collect import collect_buffer
+    from sb3_invariant_mbrl.offline.replay import load_replay_buffer, summarize
+
+    path = collect_buffer(
+        args.env, args.steps, args.output, algo=args.algo, seed=args.seed, n_envs=args.n_envs, buffer_size=args.buffer_size,
+        learning_starts=args.learning_starts, algo_kwargs=args.algo_kwargs, progress=not args.no_progress, device=args.device,
+    )  # fmt: skip
+    print(f"wrote {path}: {summarize(load_replay_buffer(path))}")
+
+
+def run_evaluate(args: argparse.Namespace) -> None:
+    from sb3_invariant_mbrl.offline.evaluate import EVALUATE_FIELDS, evaluate_trainers
+    from sb3_invariant_mbrl.offline.replay import load_replay_buffer, summarize
+    from sb3_invariant_mbrl.offline.report import markdown_table, plot_error_curves, write_csv
+
+    buffer = load_replay_buffer(args.buffer)
+    print(f"{args.buffer}: {summarize(buffer)}")
+    rows = evaluate_trainers(
+        buffer, args.trainers, args.sizes, seeds=args.seeds, horizons=args.horizons, test_size=args.test_size,
+        test_slice=args.test_slice, config=_fit_config(args), max_test_windows=args.max_test_windows, progress=not args.no_progress,
+    )  # fmt: skip
+    csv_path = write_csv(rows, args.output, EVALUATE_FIELDS)
+    value = "raw_error" if args.raw else "error"
+    figure = plot_error_curves(rows, _figure_path(args), x="size", line="trainer", value=value, xlabel="number of samples", log_x=True,
+                               title="test model error (mean and std. err. over seeds)")  # fmt: skip
+    print(markdown_table(rows, ("horizon", "trainer"), "size", value))
+    print(f"wrote {csv_path} and {figure}")
+
+
+def run_mask(args: argparse.Namespace) -> None:
+    from sb3_invariant_mbrl.offline.mask import MASK_FIELDS, mask_experiment
+    from sb3_invariant_mbrl.offline.replay import load_replay_buffer, summarize
+    from sb3_invariant_mbrl.offline.report import markdown_table, plot_error_curves, write_csv
+
+    buffer = load_replay_buffer(args.buffer)
+    print(f"{args.buffer}: {summarize(buffer)}")
+    rows = mask_experiment(
+        buffer, env_id=args.env, target_joint=args.target_joint, schemes=args.schemes, seeds=args.seeds, horizons=args.horizons,
+        train_size=args.train_size, test_size=args.test_size, config=_fit_config(args),
+        eval_every=args.eval_every or max(args.updates // 5, 1), max_test_windows=args.max_test_windows, progress=not args.no_progress,
+    )  # fmt: skip
+    csv_path = write_csv(rows, args.output, MASK_FIELDS)
+    figure = plot_error_curves(rows, _figure_path(args), x="updates", line="scheme", spread="std", xlabel="model updates",
+                               title=f"test error of {args.target_joint} position (mean, 1 std. dev.)")  # fmt: skip
+    final = [row for row in rows if row["updates"] == args.updates]
+    print(markdown_table(final, ("scheme",), "horizon", "error"))
+    print(f"wrote {csv_path} and {figure}")
+
+
+COMMANDS = {"collect": run_collect, "evaluate": run_evaluate, "mask": run_mask}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if args.threads:
+        import torch as th
+
+        th.set_num_threads(args.threads)
+    from sb3_invariant_mbrl.offline.replay import ReplayBufferError
+
+    try:
+        COMMANDS[args.command](args)
+    except ReplayBufferError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    return 0

@@ -1,0 +1,211 @@
+"""
+Fit model trainers from scratch on the oldest part of a saved buffer and score them on later, held-out data
+(the paper's Figure 5: test model error against the number of samples, per horizon).
+"""
+
+import importlib
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.buffers import ReplayBuffer
+from tqdm import tqdm
+
+from sb3_invariant_mbrl.buffers import TransitionWindows, all_window_starts, chronological_rows, sample_windows
+from sb3_invariant_mbrl.evaluation import PredictionError, buffer_prediction_error, evenly_spaced
+from sb3_invariant_mbrl.offline.replay import ReplayBufferError, TimeSplit, time_split
+from sb3_invariant_mbrl.trainers import TRAINERS, ModelTrainer, WindowSampler, make_trainer
+from sb3_invariant_mbrl.world_model.normalizer import RunningNormalizer
+
+#: Columns of the ``evaluate`` CSV.
+EVALUATE_FIELDS = ("trainer", "seed", "size", "horizon", "error", "raw_error")
+
+
+@dataclass(frozen=True)
+class FitConfig:
+    """
+    How each model is fit: the same for every trainer, seed and data size.
+
+    :param updates: Model updates (``ModelTrainer.update`` calls) per fit.
+    :param updates_per_model: Count ``updates`` per dynamics model instead: a trainer that fits two models
+        and steps one of them per update (the invariant trainer) gets twice the calls, so that each of its
+        models takes about ``updates`` gradient steps, as the MLE model does.
+    :param batch_size: Windows per update.
+    :param learning_rate: Adam learning rate.
+    :param hidden: Width of the encoder's two hidden layers, its output and the GRU.
+    :param gru_layers: Stacked GRU layers.
+    :param obs_std_bounds: Clip of the normalizer's std, as in SACSVG.
+    :param device: Torch device.
+    """
+
+    updates: int = 2000
+    updates_per_model: bool = False
+    batch_size: int = 256
+    learning_rate: float = 1e-3
+    hidden: int = 128
+    gru_layers: int = 1
+    obs_std_bounds: tuple[float, float] = (0.1, 10.0)
+    device: str = "cpu"
+
+    def trainer_kwargs(self) -> dict[str, Any]:
+        dynamics = {"encoder_hidden": (self.hidden, self.hidden), "latent_dim": self.hidden, "gru_hidden": self.hidden, "gru_layers": self.gru_layers}
+        return {"dynamics_kwargs": dynamics, "learning_rate": self.learning_rate, "batch_size": self.batch_size}
+
+
+def resolve_trainer(name: str) -> str | type[ModelTrainer]:
+    """A trainer name of :data:`TRAINERS`, or ``"module:Class"`` naming a :class:`ModelTrainer` subclass."""
+    if ":" not in name:
+        if name not in TRAINERS:
+            raise ValueError(f"Unknown trainer {name!r}: use one of {sorted(TRAINERS)} or 'module:Class' for your own ModelTrainer.")
+        return name
+    module_name, _, class_name = name.partition(":")
+    try:
+        cls = getattr(importlib.import_module(module_name), class_name)
+    except (ImportError, AttributeError) as error:
+        raise ValueError(f"Cannot import trainer {name!r}: {error}. Give 'module:Class' with the module on the Python path.") from error
+    if not (isinstance(cls, type) and issubclass(cls, ModelTrainer)):
+        raise ValueError(f"{name!r} is not a ModelTrainer subclass.")
+    return cls
+
+
+def fit_normalizer(buffer: ReplayBuffer, time_range: tuple[int, int], std_bounds: tuple[float, float] = (0.1, 10.0)) -> RunningNormalizer:
+    """Observation statistics of the chronological rows ``time_range`` only (every env column)."""
+    normalizer = RunningNormalizer(int(buffer.obs_shape[0]), *std_bounds)
+    normalizer.update(buffer.observations[chronological_rows(buffer, *time_range)].reshape(-1, buffer.obs_shape[0]))
+    return normalizer
+
+
+def window_sampler(
+    buffer: ReplayBuffer, normalizer: RunningNormalizer, length: int, time_range: tuple[int, int], rng: np.random.Generator
+) -> WindowSampler:
+    """``sample(batch_size)``: fresh normalized windows drawn only from ``time_range``, as trainers expect."""
+    device = normalizer.mean.device
+
+    def sample(batch_size: int) -> TransitionWindows:
+        windows = sample_windows(buffer, batch_size, length, device=device, time_range=time_range, rng=rng)
+        windows.observations = normalizer.normalize(windows.observations)
+        return windows
+
+    return sample
+
+
+def build_trainer(spec: str | type[ModelTrainer], buffer: ReplayBuffer, seed: int, config: FitConfig, **extra: Any) -> ModelTrainer:
+    """A freshly initialized trainer for the buffer's sizes, its weights drawn from ``seed``."""
+    th.manual_seed(seed)
+    trainer = make_trainer(spec, **config.trainer_kwargs(), **extra)
+    trainer.setup(int(buffer.obs_shape[0]), int(buffer.action_dim), config.device)
+    return trainer
+
+
+def run_updates(trainer: ModelTrainer, sample: WindowSampler, n_updates: int, bar: Any = None) -> None:
+    for _ in range(n_updates):
+        trainer.update(sample)
+        if bar is not None:
+            bar.update(1)
+
+
+def held_out_windows(buffer: ReplayBuffer, time_range: tuple[int, int], length: int, max_windows: int) -> tuple[np.ndarray, np.ndarray]:
+    """At most ``max_windows`` valid windows spread evenly over the held-out rows (a fixed test set)."""
+    starts, envs = all_window_starts(buffer, length, time_range)
+    if len(starts) == 0:
+        raise ReplayBufferError(
+            f"The held-out rows {time_range[0]}:{time_range[1]} hold no window of {length} transitions inside one "
+            "episode. Use a larger --test-size or smaller --horizons."
+        )
+    keep = evenly_spaced(len(starts), max_windows)
+    return starts[keep], envs[keep]
+
+
+def fit_and_score(
+    spec: str | type[ModelTrainer],
+    buffer: ReplayBuffer,
+    split: TimeSplit,
+    seed: int,
+    config: FitConfig,
+    length: int,
+    test_starts: tuple[np.ndarray, np.ndarray],
+    variables: Sequence[int] | None = None,
+    bar: Any = None,
+    score_every: int | None = None,
+    on_score: Callable[[int, PredictionError], None] | None = None,
+    **trainer_extra: Any,
+) -> PredictionError:
+    """
+    Fit a fresh trainer on ``split.train`` (normalizer fit there too, windows of ``length`` sampled only
+    there) for ``config.updates`` updates (see :class:`FitConfig`), then score its rollout model on the held-out windows.
+
+    :param score_every: Also score every this many updates, passing ``(updates_done, error)`` to ``on_score``.
+    :return: The error after the last update.
+    """
+    normalizer = fit_normalizer(buffer, split.train, config.obs_std_bounds).to(config.device)
+    trainer = build_trainer(spec, buffer, seed, config, **trainer_extra)
+    sample = window_sampler(buffer, normalizer, length, split.train, np.random.default_rng(seed))
+    calls_per_update = len(trainer.dynamics_models()) if config.updates_per_model else 1
+    if bar is not None and calls_per_update > 1:
+        bar.total += config.updates * (calls_per_update - 1)
+        bar.refresh()
+
+    def score() -> PredictionError:
+        return buffer_prediction_error(trainer.rollout_model, buffer, *test_starts, length, normalizer, variables=variables)
+
+    step = score_every or config.updates
+    done = 0
+    while done < config.updates:
+        chunk = min(step, config.updates - done)
+        run_updates(trainer, sample, chunk * calls_per_update, bar)
+        done += chunk
+        if on_score is not None and done < config.updates:
+            on_score(done, score())
+    error = score()
+    if on_score is not None:
+        on_score(done, error)
+    return error
+
+
+def evaluate_trainers(
+    buffer: ReplayBuffer,
+    trainers: Sequence[str],
+    sizes: Sequence[int],
+    seeds: Iterable[int] = (0, 1, 2),
+    horizons: Sequence[int] = (1, 3, 5),
+    test_size: int = 1000,
+    test_slice: str = "end",
+    config: FitConfig = FitConfig(),
+    max_test_windows: int = 2000,
+    progress: bool = True,
+) -> list[dict[str, Any]]:
+    """
+    For every trainer, seed and data size ``N``: fit on the first ``N`` transitions in time order with windows
+    of ``max(horizons)`` transitions and score the ``k``-step error for each ``k`` in ``horizons`` on the
+    held-out slice (see :func:`~sb3_invariant_mbrl.offline.replay.time_split`).
+
+    :return: One row per (trainer, seed, size, horizon) with the columns of :data:`EVALUATE_FIELDS`.
+    """
+    seeds, sizes = list(seeds), sorted(sizes)
+    specs = {name: resolve_trainer(name) for name in trainers}
+    length = max(horizons)
+    splits = {size: time_split(buffer, size, test_size, test_slice, largest_train_size=max(sizes)) for size in sizes}
+    for size, split in splits.items():
+        if split.train[1] < length:
+            raise ReplayBufferError(f"Size {size} gives {split.train[1]} steps per env, fewer than the window length {length}.")
+    test_sets = {size: held_out_windows(buffer, split.test, length, max_test_windows) for size, split in splits.items()}
+    rows: list[dict[str, Any]] = []
+    runs = [(name, seed, size) for name in trainers for seed in seeds for size in sizes]
+    with tqdm(total=len(runs) * config.updates, desc="evaluate", unit="update", disable=not progress, mininterval=2.0) as bar:
+        for name, seed, size in runs:
+            bar.set_postfix(trainer=name, seed=seed, size=str(size), refresh=False)
+            error = fit_and_score(specs[name], buffer, splits[size], seed, config, length, test_sets[size], bar=bar)
+            for horizon in horizons:
+                rows.append(
+                    {
+                        "trainer": name,
+                        "seed": seed,
+                        "size": size,
+                        "horizon": horizon,
+                        "error": float(error.normalized[horizon - 1]),
+                        "raw_error": float(error.raw[horizon - 1]),
+                    }
+                )
+    return rows

@@ -1,0 +1,135 @@
+"""CSV files, seed statistics and figures of the offline experiments."""
+
+import csv
+from collections import defaultdict
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+
+def write_csv(rows: Sequence[dict[str, Any]], path: str | Path, fields: Sequence[str]) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w", newline="") as file:
+        writer = csv.DictWriter(file, fieldnames=list(fields), extrasaction="ignore")
+        writer.writeheader()
+        writer.writerows(rows)
+    return path
+
+
+def read_csv(path: str | Path) -> list[dict[str, Any]]:
+    """Rows of a CSV written by :func:`write_csv`, with numeric columns converted back to numbers."""
+
+    def convert(value: str) -> Any:
+        for kind in (int, float):
+            try:
+                return kind(value)
+            except ValueError:
+                pass
+        return value
+
+    with Path(path).open(newline="") as file:
+        return [{key: convert(value) for key, value in row.items()} for row in csv.DictReader(file)]
+
+
+def _order(value: Any) -> tuple:
+    """Numbers before strings, each in its natural order (so 5000 sorts before 10000)."""
+    return (0, value, "") if isinstance(value, (int, float)) else (1, 0, str(value))
+
+
+def seed_statistics(rows: Sequence[dict[str, Any]], keys: Sequence[str], value: str) -> dict[tuple, tuple[float, float, float, int]]:
+    """
+    ``value`` grouped by ``keys`` over the remaining columns (the seeds).
+
+    :return: ``{group: (mean, standard deviation, standard error, number of seeds)}`` in sorted group order.
+    """
+    groups: dict[tuple, list[float]] = defaultdict(list)
+    for row in rows:
+        groups[tuple(row[key] for key in keys)].append(float(row[value]))
+    stats = {}
+    for group in sorted(groups, key=lambda key: tuple(_order(part) for part in key)):
+        values = np.asarray(groups[group])
+        std = float(values.std(ddof=1)) if len(values) > 1 else 0.0
+        stats[group] = (float(values.mean()), std, std / np.sqrt(len(values)), len(values))
+    return stats
+
+
+def _panels(n: int) -> tuple[Any, np.ndarray]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    figure, axes = plt.subplots(1, n, figsize=(4.2 * n, 3.4), squeeze=False)
+    return figure, axes[0]
+
+
+def _save(figure: Any, path: str | Path) -> Path:
+    import matplotlib.pyplot as plt
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    figure.tight_layout()
+    figure.savefig(path, dpi=120)
+    plt.close(figure)
+    return path
+
+
+def plot_error_curves(
+    rows: Sequence[dict[str, Any]],
+    path: str | Path,
+    x: str,
+    line: str,
+    value: str = "error",
+    spread: str = "sem",
+    xlabel: str = "",
+    title: str = "",
+    log_x: bool = False,
+) -> Path:
+    """
+    One panel per horizon: ``value`` against ``x`` with one line per ``line`` value, mean over seeds and a
+    shaded band of one standard error (``spread="sem"``) or one standard deviation (``"std"``).
+    """
+    horizons = sorted({row["horizon"] for row in rows})
+    stats = seed_statistics(rows, ("horizon", line, x), value)
+    figure, axes = _panels(len(horizons))
+    for axis, horizon in zip(axes, horizons):
+        for name in sorted({row[line] for row in rows}, key=_order):
+            points = [(key[2], *stat) for key, stat in stats.items() if key[0] == horizon and key[1] == name]
+            xs, means, stds, sems = (np.asarray(column, dtype=float) for column in list(zip(*points))[:4])
+            band = sems if spread == "sem" else stds
+            axis.plot(xs, means, marker="o", label=str(name))
+            axis.fill_between(xs, means - band, means + band, alpha=0.25)
+        axis.set_title(f"H={horizon}")
+        axis.set_xlabel(xlabel or x)
+        axis.set_ylabel("test error" + (" (raw units)" if value.startswith("raw") else " (normalized)"))
+        if log_x:
+            axis.set_xscale("log")
+            ticks = sorted({row[x] for row in rows})
+            axis.set_xticks(ticks, [f"{tick:g}" for tick in ticks])
+            axis.minorticks_off()
+        axis.grid(alpha=0.3)
+        axis.legend()
+    if title:
+        figure.suptitle(title)
+    return _save(figure, path)
+
+
+def markdown_table(rows: Sequence[dict[str, Any]], row_keys: Sequence[str], column: str, value: str = "error", digits: int = 4) -> str:
+    """
+    A Markdown table of ``mean ± standard error`` over seeds: one line per ``row_keys`` group, one column per
+    value of ``column``.
+    """
+    stats = seed_statistics(rows, (*row_keys, column), value)
+    columns = sorted({key[-1] for key in stats}, key=_order)
+    groups = sorted({key[:-1] for key in stats}, key=lambda key: tuple(_order(part) for part in key))
+    lines = [
+        "| " + " | ".join([*row_keys, *(f"{column}={c}" for c in columns)]) + " |",
+        "|" + "---|" * (len(row_keys) + len(columns)),
+    ]
+    for group in groups:
+        cells = [f"{stats[(*group, c)][0]:.{digits}g} ± {stats[(*group, c)][2]:.1g}" if (*group, c) in stats else "" for c in columns]
+        lines.append("| " + " | ".join([*(str(part) for part in group), *cells]) + " |")
+    return "\n".join(lines)
