@@ -26,6 +26,8 @@ setup(
         "torch>=2.3,<3",
         "tensorboard>=2.10,<3",
         "numpy>=1.24,<3",
+        "scipy>=1.10",
+        "pandas>=1.5",
         "matplotlib>=3.7,<4",
         "tqdm>=4.60",
         "rich>=12",
