@@ -1,6 +1,7 @@
 """SACSVG: SB3's SAC with a learned world model and value expansion for the actor (Amos et al., 2021)."""
 
 import copy
+import warnings
 from typing import Any, ClassVar, TypeVar
 
 import gymnasium as gym
@@ -317,6 +318,8 @@ class SACSVG(SAC):
                 replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
                 if self.use_sde:
                     self.actor.reset_noise()
+                # normalized x_0 for the world-model parts, computed once; none of it at horizon 0
+                states = self.obs_normalizer.normalize(replay_data.observations) if self.model_trainer is not None else None
                 # u_0 ~ pi(.|x_0) first, as SB3 does: the critic step does not change the actor.
                 actions_pi, log_prob = self.actor.action_log_prob(replay_data.observations)
                 log_prob = log_prob.reshape(-1, 1)
@@ -328,7 +331,7 @@ class SACSVG(SAC):
 
             with timer.measure("actor"):
                 if use_expansion:
-                    actor_loss = self._value_expansion_loss(replay_data.observations, actions_pi, log_prob, ent_coef)
+                    actor_loss = self._value_expansion_loss(states, actions_pi, log_prob, ent_coef)
                 else:
                     min_qf_pi, _ = th.min(th.cat(self.critic(replay_data.observations, actions_pi), dim=1), dim=1, keepdim=True)
                     actor_loss = sac_actor_loss(log_prob, min_qf_pi, ent_coef)
@@ -346,7 +349,7 @@ class SACSVG(SAC):
 
             if self.model_trainer is not None:
                 with timer.measure("reward_termination"):
-                    for key, value in self._update_reward_and_termination(replay_data).items():
+                    for key, value in self._update_reward_and_termination(states, replay_data).items():
                         metrics.setdefault(key, []).append(value)
 
             with timer.measure("target"):
@@ -379,7 +382,7 @@ class SACSVG(SAC):
         current_q_values = self.critic(replay_data.observations, replay_data.actions)
         return 0.5 * sum(F.mse_loss(current_q, target_q_values) for current_q in current_q_values)  # type: ignore[return-value]
 
-    def _value_expansion_loss(self, observations: th.Tensor, actions_pi: th.Tensor, log_prob: th.Tensor, ent_coef: th.Tensor) -> th.Tensor:
+    def _value_expansion_loss(self, x0: th.Tensor, actions_pi: th.Tensor, log_prob: th.Tensor, ent_coef: th.Tensor) -> th.Tensor:
         """The actor's value expansion through the trainer's rollout model (see ``value_expansion_loss``)."""
         normalizer = self.obs_normalizer
         assert self.model_trainer is not None
@@ -391,7 +394,7 @@ class SACSVG(SAC):
             return th.min(th.cat(self.critic(normalizer.denormalize(states), actions), dim=1), dim=1).values
 
         return value_expansion_loss(
-            x0=normalizer.normalize(observations),
+            x0=x0,
             first_action=actions_pi,
             first_log_prob=log_prob.reshape(-1),
             horizon=self.horizon,
@@ -404,9 +407,8 @@ class SACSVG(SAC):
             gamma=self.gamma,
         )
 
-    def _update_reward_and_termination(self, replay_data: Any) -> dict[str, float]:
-        """One step of the reward (MSE) and termination (weighted BCE) models on the SAC batch."""
-        states = self.obs_normalizer.normalize(replay_data.observations)
+    def _update_reward_and_termination(self, states: th.Tensor, replay_data: Any) -> dict[str, float]:
+        """One step of the reward (MSE) and termination (weighted BCE) models on the SAC batch (``states`` normalized)."""
         reward_loss = self.reward_model.loss(states, replay_data.actions, replay_data.rewards.reshape(-1))
         termination_loss = self.termination_model.loss(states, replay_data.actions, replay_data.dones.reshape(-1))
         loss = reward_loss + termination_loss
@@ -414,6 +416,8 @@ class SACSVG(SAC):
         if th.isfinite(loss):
             loss.backward()
             self.head_optimizer.step()
+        else:
+            warnings.warn(f"{type(self).__name__}: skipped a reward/termination update because of a non-finite loss; weights unchanged.", RuntimeWarning, stacklevel=2)
         return {"reward_loss": reward_loss.item(), "termination_loss": termination_loss.item()}
 
     # ------------------------------------------------------------------ SB3 plumbing
