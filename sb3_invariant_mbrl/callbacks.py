@@ -5,9 +5,11 @@ import warnings
 
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.logger import Image
 
-from sb3_invariant_mbrl.buffers import all_window_starts, chronological_size
+from sb3_invariant_mbrl.buffers import all_window_starts, chronological_size, gather_windows
 from sb3_invariant_mbrl.evaluation import buffer_prediction_error, evenly_spaced
+from sb3_invariant_mbrl.sensitivity import input_sensitivity, sensitivity_image
 from sb3_invariant_mbrl.world_model.dynamics import RecurrentDynamics
 from sb3_invariant_mbrl.world_model.normalizer import RunningNormalizer
 
@@ -50,10 +52,16 @@ class ModelTestErrorCallback(BaseCallback):
     :param horizon: Largest prediction horizon scored; by default the model's training window length
         (``model._window_length``, i.e. ``model_horizon`` or ``horizon``).
     :param max_windows: At most this many windows, spread evenly over the new rows, are scored.
+    :param log_sensitivity: Also log, as a TensorBoard image ``model_error/<name>/input_sensitivity``, each frozen
+        model's input sensitivity on the same held-out transitions: the heat map of the mean ``|d change_i / d input_j|``
+        that ``python -m sb3_invariant_mbrl.offline parents`` draws (one backward pass per state variable, so it costs
+        more on large states). The latest matrices stay in ``last_sensitivity``.
     :param verbose: Verbosity level: 0 no output, 1 a line per evaluation.
     """
 
-    def __init__(self, eval_freq: int = 1000, horizon: int | None = None, max_windows: int = 1000, verbose: int = 0) -> None:
+    def __init__(
+        self, eval_freq: int = 1000, horizon: int | None = None, max_windows: int = 1000, log_sensitivity: bool = False, verbose: int = 0
+    ) -> None:
         super().__init__(verbose=verbose)
         if eval_freq < 1:
             raise ValueError(f"eval_freq must be >= 1, got {eval_freq}.")
@@ -62,6 +70,8 @@ class ModelTestErrorCallback(BaseCallback):
         self.eval_freq = eval_freq
         self.horizon = horizon
         self.max_windows = max_windows
+        self.log_sensitivity = log_sensitivity
+        self.last_sensitivity: dict[str, np.ndarray] = {}
         self._frozen: dict[str, RecurrentDynamics] = {}
         self._frozen_normalizer: RunningNormalizer | None = None
         self._frozen_at_call = 0
@@ -126,8 +136,17 @@ class ModelTestErrorCallback(BaseCallback):
             for k in range(1, self.horizon + 1):
                 self.logger.record(f"model_error/{name}/h{k}", float(error.normalized[k - 1]))
                 self.logger.record(f"model_error_raw/{name}/h{k}", float(error.raw[k - 1]))
+            if self.log_sensitivity:
+                self._log_sensitivity(name, model, starts, envs)
             if self.verbose >= 1:
                 print(f"model test error of {name} at {self.num_timesteps} steps: h1={error.normalized[0]:.4g}, h{self.horizon}={error.normalized[-1]:.4g}")
         # SB3 dumps only every log_interval episodes and a later record overwrites this one: dump it now
         self.logger.record("time/total_timesteps", self.num_timesteps, exclude="tensorboard")
         self.logger.dump(self.num_timesteps)
+
+    def _log_sensitivity(self, name: str, model: RecurrentDynamics, starts: np.ndarray, envs: np.ndarray) -> None:
+        windows = gather_windows(self.model.replay_buffer, starts, envs, 1, device=self._frozen_normalizer.mean.device)
+        matrix = input_sensitivity(model, windows, self._frozen_normalizer, of="change")
+        self.last_sensitivity[name] = matrix
+        image = sensitivity_image(matrix, model.obs_dim, title=f"{name} at {self.num_timesteps} steps")
+        self.logger.record(f"model_error/{name}/input_sensitivity", Image(image, "HWC"), exclude=("stdout", "log", "json", "csv"))

@@ -12,7 +12,8 @@ from sb3_invariant_mbrl.buffers import TransitionWindows
 from sb3_invariant_mbrl.envs.spurious import TESTBED_ENVS
 from sb3_invariant_mbrl.offline.cli import main
 from sb3_invariant_mbrl.offline.report import read_csv
-from sb3_invariant_mbrl.offline.shift import collect_testbed_buffer, input_sensitivity, nonparent_reliance
+from sb3_invariant_mbrl.offline.shift import collect_testbed_buffer, nonparent_reliance
+from sb3_invariant_mbrl.sensitivity import input_sensitivity
 from sb3_invariant_mbrl.world_model.normalizer import RunningNormalizer
 
 

@@ -31,6 +31,7 @@ example:
   python -m sb3_invariant_mbrl.offline mask data/humanoid.pkl --env Humanoid-v4
   python -m sb3_invariant_mbrl.offline shift SpuriousCorrelation-v0 --sizes 1000 4000 --seeds 0 1 2 3 4
   python -m sb3_invariant_mbrl.offline shift data/hopper.pkl --sizes 10000 --test-size 5000
+  python -m sb3_invariant_mbrl.offline parents data/humanoid.pkl --env Humanoid-v4 --seeds 0 1 2 --output parents.npz
   python -m sb3_invariant_mbrl.offline collect --env Hopper-v4 --steps 50000 --format minari --output sb3/hopper/sac-v0
   python -m sb3_invariant_mbrl.offline evaluate sb3/hopper/sac-v0 --sizes 5000 10000 20000 --test-size 5000
 """
@@ -207,6 +208,26 @@ def build_parser() -> argparse.ArgumentParser:
     shift.add_argument("--output", default="shift.csv", help="CSV path (default: %(default)s)")
     shift.add_argument("--figure", help="figure path (default: the CSV path with .png)")
     shift.add_argument("--resume", action="store_true", help="keep the runs already in --output and run only the missing ones")
+
+    parents = commands.add_parser("parents", parents=[fit], help="heat maps of each trainer's input sensitivity (learned parents)", description=(
+        "Fit each trainer, from scratch, on the first --size transitions (default: all but the last --test-size) and measure "
+        "on the last --test-size its input sensitivity: the mean over transitions of |d y_i / d u_j| for each predicted "
+        "variable i and each input j of u = [normalized state, action], where y is the predicted change of the normalized "
+        "state (--of change, the default: what the network learned) or the predicted state (--of state: with the delta "
+        "model's identity on the diagonal). Writes every fit's matrix to --output (.npz, after every fit; --resume skips the "
+        "fits it holds), a figure of the mean over seeds per trainer side by side, and with --env a MuJoCo Humanoid, a figure "
+        "of the --target-joint position's sensitivity summed over each joint's inputs (<figure>_<joint>.png)."
+    ))  # fmt: skip
+    parents.add_argument("buffer", help=SOURCE_HELP)
+    parents.add_argument("--trainers", type=trainer_name, nargs="+", default=["mle", "invariant"], help="trainer names or 'module:Class' (default: mle invariant)")
+    parents.add_argument("--trainer-kwargs", type=json_dict, default={}, help='options per trainer as JSON, e.g. \'{"invariant": {"temperature": 0.1}}\'')
+    parents.add_argument("--size", type=positive_int, help="training transitions, the oldest ones (default: all but the last --test-size)")
+    parents.add_argument("--of", choices=["change", "state"], default="change", help="differentiate the predicted change or the predicted state (default: %(default)s)")
+    parents.add_argument("--env", type=env_id, help="the MuJoCo Humanoid env the buffer was collected on (e.g. Humanoid-v4), for the joint figure")
+    parents.add_argument("--target-joint", default="left_knee", help="joint whose position's row the joint figure shows (default: %(default)s)")
+    parents.add_argument("--output", default="parents.npz", help="matrices of every fit, .npz (default: %(default)s)")
+    parents.add_argument("--figure", help="heat-map figure path (default: the output path with .png)")
+    parents.add_argument("--resume", action="store_true", help="keep the fits already in --output and run only the missing ones")
     return parser
 
 
@@ -288,19 +309,25 @@ def run_mask(args: argparse.Namespace) -> None:
     print(f"wrote {csv_path} and {figure}")
 
 
-def run_shift(args: argparse.Namespace) -> None:
-    from sb3_invariant_mbrl.envs.spurious import TESTBED_ENVS
-    from sb3_invariant_mbrl.offline.evaluate import resolve_trainer
-    from sb3_invariant_mbrl.offline.minari_io import load_offline_data
+def _trainer_choices(args: argparse.Namespace) -> dict:
+    """``--trainers`` with their ``--trainer-kwargs``, as ``{label: (spec, options)}``."""
     from sb3_invariant_mbrl.offline.errors import OfflineInputError
-    from sb3_invariant_mbrl.offline.replay import summarize
-    from sb3_invariant_mbrl.offline.report import markdown_table, plot_bars, plot_error_curves, read_csv, write_csv
-    from sb3_invariant_mbrl.offline.shift import RELIANCE_FIELDS, SHIFT_FIELDS, buffer_data, policy_shift_experiment, testbed_data
+    from sb3_invariant_mbrl.offline.evaluate import resolve_trainer
 
     unknown = sorted(set(args.trainer_kwargs) - set(args.trainers))
     if unknown:
         raise OfflineInputError(f"--trainer-kwargs names {unknown}, which are not among --trainers {args.trainers}.")
-    trainers = {name: (resolve_trainer(name), args.trainer_kwargs.get(name, {})) for name in args.trainers}
+    return {name: (resolve_trainer(name), args.trainer_kwargs.get(name, {})) for name in args.trainers}
+
+
+def run_shift(args: argparse.Namespace) -> None:
+    from sb3_invariant_mbrl.envs.spurious import TESTBED_ENVS
+    from sb3_invariant_mbrl.offline.minari_io import load_offline_data
+    from sb3_invariant_mbrl.offline.replay import summarize
+    from sb3_invariant_mbrl.offline.report import markdown_table, plot_bars, plot_error_curves, read_csv, write_csv
+    from sb3_invariant_mbrl.offline.shift import RELIANCE_FIELDS, SHIFT_FIELDS, buffer_data, policy_shift_experiment, testbed_data
+
+    trainers = _trainer_choices(args)
     output, reliance_path = Path(args.output), Path(args.output).with_name(Path(args.output).stem + "_reliance.csv")
     check_writable(output, reliance_path, _figure_path(args))
     length = max(args.horizons)
@@ -338,7 +365,53 @@ def run_shift(args: argparse.Namespace) -> None:
     print("wrote " + ", ".join(map(str, written)))
 
 
-COMMANDS = {"collect": run_collect, "evaluate": run_evaluate, "mask": run_mask, "shift": run_shift}
+def run_parents(args: argparse.Namespace) -> None:
+    import numpy as np
+
+    from sb3_invariant_mbrl.offline import parents
+    from sb3_invariant_mbrl.offline.mask import HUMANOID_SCHEMES, make_env
+    from sb3_invariant_mbrl.offline.minari_io import load_offline_data
+    from sb3_invariant_mbrl.offline.replay import summarize
+    from sb3_invariant_mbrl.offline.report import plot_joint_bars, plot_sensitivity_maps
+
+    trainers = _trainer_choices(args)
+    figure = _figure_path(args)
+    joint_figure = figure.with_name(f"{figure.stem}_{args.target_joint}.png")
+    check_writable(args.output, figure, *([joint_figure] if args.env else []))
+    buffer = load_offline_data(args.buffer)
+    print(f"{args.buffer}: {summarize(buffer)}")
+    obs_dim, action_dim = int(buffer.obs_shape[0]), int(buffer.action_dim)
+    env = make_env(args.env) if args.env else None
+    if env is not None:  # check the joint figure's env before the first fit, on a matrix of the right shape
+        parents.joint_sensitivity(np.zeros((obs_dim, obs_dim + action_dim)), env, args.target_joint)
+    done = parents.load_runs(args.output) if args.resume else {}
+    parents.check_stored_runs(done, obs_dim, action_dim)
+    runs = dict(done)
+
+    def on_run(key: str, matrix: np.ndarray) -> None:
+        runs[key] = matrix
+        parents.save_runs(args.output, runs)
+
+    parents.learned_parents(
+        buffer, trainers, args.seeds, _fit_config(args), size=args.size, test_size=args.test_size, max_test_windows=args.max_test_windows,
+        of=args.of, done=done, on_run=on_run, progress=not args.no_progress,
+    )  # fmt: skip
+    means = parents.mean_by_trainer(runs, list(trainers))
+    seeds = {label: sum(key.rsplit("__seed", 1)[0] == label for key in runs) for label in means}
+    counts = sorted(set(seeds.values()))
+    title = f"input sensitivity of the predicted {args.of} (mean over {'-'.join(map(str, counts))} seed{'s' if counts != [1] else ''})"
+    written = [Path(args.output), plot_sensitivity_maps(means, figure, obs_dim, title=title)]
+    for label, matrix in means.items():
+        print(f"{label}: {seeds[label]} fits; mean sensitivity to state inputs {matrix[:, :obs_dim].mean():.4g}, to actions {matrix[:, obs_dim:].mean():.4g}")
+    if env is not None:
+        sums = {label: parents.joint_sensitivity(matrix, env, args.target_joint) for label, matrix in means.items()}
+        groups = {scheme: joints for scheme, joints in HUMANOID_SCHEMES.items() if joints}
+        written.append(plot_joint_bars(sums, joint_figure, groups, title=f"{args.target_joint} position: what the model uses"))
+        env.close()
+    print("wrote " + ", ".join(map(str, written)))
+
+
+COMMANDS = {"collect": run_collect, "evaluate": run_evaluate, "mask": run_mask, "shift": run_shift, "parents": run_parents}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -154,3 +154,43 @@ def markdown_table(rows: Sequence[dict[str, Any]], row_keys: Sequence[str], colu
         cells = [f"{stats[(*group, c)][0]:.{digits}g} ± {stats[(*group, c)][2]:.1g}" if (*group, c) in stats else "" for c in columns]
         lines.append("| " + " | ".join([*(str(part) for part in group), *cells]) + " |")
     return "\n".join(lines)
+
+
+def plot_sensitivity_maps(matrices: dict[str, np.ndarray], path: str | Path, obs_dim: int, title: str = "") -> Path:
+    """One heat map per trainer, side by side, on one shared log colour scale (see :func:`sb3_invariant_mbrl.sensitivity.draw_sensitivity`)."""
+    from sb3_invariant_mbrl.sensitivity import color_limits, draw_sensitivity
+
+    figure, axes = _panels(len(matrices))
+    limits = color_limits(*matrices.values())
+    image = None
+    for axis, (label, matrix) in zip(axes, matrices.items()):
+        image = draw_sensitivity(axis, matrix, obs_dim, title=label, limits=limits)
+    figure.colorbar(image, ax=axes[-1], label="mean |d y_i / d u_j|")
+    if title:
+        figure.suptitle(title)
+    return _save(figure, path)
+
+
+def plot_joint_bars(sums: dict[str, dict[str, float]], path: str | Path, groups: dict[str, Sequence[str]] | None = None, title: str = "") -> Path:
+    """
+    Horizontal bars of one predicted variable's summed sensitivity to each joint (rows) for each trainer (bars
+    side by side); joint names in ``groups`` (e.g. the paper's masking schemes) are marked after their name.
+    """
+    labels = list(sums)
+    names = list(next(iter(sums.values())))
+    marks = {name: f" [{group}]" for group, members in (groups or {}).items() for name in members}
+    figure, axes = _panels(1)
+    figure.set_size_inches(6.5, 0.28 * len(names) + 1.5)
+    height = 0.8 / max(len(labels), 1)
+    for offset, label in enumerate(labels):
+        positions = np.arange(len(names)) + (offset - (len(labels) - 1) / 2) * height
+        axes[0].barh(positions, [sums[label][name] for name in names], height, label=label)
+    axes[0].set_yticks(np.arange(len(names)), [name + marks.get(name, "") for name in names], fontsize="small")
+    axes[0].invert_yaxis()
+    axes[0].set_xscale("log")
+    axes[0].set_xlabel("summed mean |d prediction / d input| over the joint's inputs")
+    axes[0].grid(alpha=0.3, axis="x")
+    axes[0].legend()
+    if title:
+        axes[0].set_title(title)
+    return _save(figure, path)

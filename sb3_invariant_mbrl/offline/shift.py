@@ -16,17 +16,16 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-import torch as th
 from stable_baselines3.common.buffers import ReplayBuffer
 from tqdm import tqdm
 
-from sb3_invariant_mbrl.buffers import TransitionWindows, chronological_size, gather_windows
+from sb3_invariant_mbrl.buffers import chronological_size, gather_windows
 from sb3_invariant_mbrl.envs.spurious import TESTBED_ENVS, SpuriousCorrelationEnv
 from sb3_invariant_mbrl.evaluation import prediction_error
 from sb3_invariant_mbrl.offline.evaluate import FitConfig, fit_trainer, held_out_windows, resolve_trainer
 from sb3_invariant_mbrl.offline.replay import ReplayBufferError
+from sb3_invariant_mbrl.sensitivity import input_sensitivity
 from sb3_invariant_mbrl.trainers import ModelTrainer
-from sb3_invariant_mbrl.world_model.dynamics import RecurrentDynamics
 from sb3_invariant_mbrl.world_model.normalizer import RunningNormalizer
 
 #: Columns of the error CSV: ``test`` is ``"in_distribution"`` or ``"shifted"``.
@@ -56,22 +55,6 @@ def collect_testbed_buffer(env_id: str, policy_name: str, n_transitions: int, se
         observation = env.reset()[0] if done else next_observation
     env.close()
     return buffer
-
-
-def input_sensitivity(dynamics: RecurrentDynamics, windows: TransitionWindows, normalizer: RunningNormalizer) -> np.ndarray:
-    """
-    ``(obs_dim, obs_dim + action_dim)``: the mean over windows of ``|d x1_i / d u_j|``, the model's one-step
-    prediction of normalized state variable ``i`` against input ``j`` of ``u = [normalized x0, action]``.
-    """
-    device = normalizer.mean.device
-    x0 = normalizer.normalize(windows.observations[0].to(device)).requires_grad_(True)
-    action = windows.actions[0].to(device).requires_grad_(True)
-    predicted = dynamics.rollout(x0, 1, actions=action[None]).states[1]
-    rows = []
-    for i in range(predicted.shape[-1]):
-        grad_x, grad_a = th.autograd.grad(predicted[:, i].sum(), (x0, action), retain_graph=True)
-        rows.append(th.cat([grad_x, grad_a], dim=-1).abs().mean(dim=0))
-    return th.stack(rows).detach().cpu().numpy()
 
 
 def nonparent_reliance(sensitivity: np.ndarray, parents: np.ndarray) -> tuple[float, float, float]:
