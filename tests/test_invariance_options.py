@@ -234,6 +234,19 @@ def test_literal_trainer_fixes_the_pseudocode_options():
     assert set(CRITIC_UPDATES) == {"literal", "relic", "frozen", "ema"}
 
 
+def test_living_trainer_name_fixes_the_living_options_and_saves_under_its_name(tmp_path, tiny_kwargs):
+    from sb3_invariant_mbrl import SACSVG
+
+    trainer = TRAINERS["invariant_living"](variables=2)
+    for name, value in LIVING_OPTIONS.items():
+        assert getattr(trainer, name) == (2 if name == "variables" else value)
+    model = SACSVG("Pendulum-v1", **tiny_kwargs(model_trainer="invariant_living"))
+    model.save(tmp_path / "living")
+    loaded = SACSVG.load(tmp_path / "living")
+    assert type(loaded.model_trainer).__name__ == "LivingInvariantModelTrainer"
+    assert loaded.model_trainer.critic_update == "frozen" and loaded.model_trainer.target_grad_ratio == 1.0
+
+
 @pytest.mark.parametrize(
     "bad",
     [dict(critic_update="nope"), dict(variables="some"), dict(variables=0), dict(variables=True), dict(update_models="one"), dict(temperature=0.0),

@@ -68,7 +68,8 @@ TRAINER_PRESETS: dict[str, dict[str, dict[str, Any]]] = {
         "cpu": dict(critic_hidden=(64,), critic_output_dim=32),
     },
 }
-TRAINER_PRESETS["invariant_literal"] = TRAINER_PRESETS["invariant"]  # the pseudocode's trainer has the same critic
+# the pseudocode's trainer and the living one have the same critic
+TRAINER_PRESETS["invariant_literal"] = TRAINER_PRESETS["invariant_living"] = TRAINER_PRESETS["invariant"]
 
 #: Presets sized for a CPU: learn() does not warn about their projected cost.
 CPU_SIZED_PRESETS = frozenset({"cpu"})

@@ -3,7 +3,7 @@
 from typing import Any
 
 from sb3_invariant_mbrl.trainers.base import ModelTrainer, WindowSampler
-from sb3_invariant_mbrl.trainers.invariant import InvariantModelTrainer, LiteralInvariantModelTrainer
+from sb3_invariant_mbrl.trainers.invariant import InvariantModelTrainer, LiteralInvariantModelTrainer, LivingInvariantModelTrainer
 from sb3_invariant_mbrl.trainers.mle import MLEModelTrainer
 
 #: Trainer names accepted by ``model_trainer=``.
@@ -11,6 +11,7 @@ TRAINERS: dict[str, type[ModelTrainer]] = {
     "mle": MLEModelTrainer,
     "invariant": InvariantModelTrainer,
     "invariant_literal": LiteralInvariantModelTrainer,
+    "invariant_living": LivingInvariantModelTrainer,
 }
 
 
@@ -39,4 +40,4 @@ def make_trainer(spec: str | type[ModelTrainer] | ModelTrainer, **kwargs: Any) -
     raise TypeError(f"model_trainer must be a name in {sorted(TRAINERS)}, a ModelTrainer subclass or an instance, got {spec!r}.")
 
 
-__all__ = ["TRAINERS", "InvariantModelTrainer", "LiteralInvariantModelTrainer", "MLEModelTrainer", "ModelTrainer", "WindowSampler", "make_trainer", "register_trainer"]
+__all__ = ["TRAINERS", "InvariantModelTrainer", "LiteralInvariantModelTrainer", "LivingInvariantModelTrainer", "MLEModelTrainer", "ModelTrainer", "WindowSampler", "make_trainer", "register_trainer"]

@@ -322,3 +322,14 @@ class LiteralInvariantModelTrainer(InvariantModelTrainer):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**{**LITERAL_OPTIONS, **kwargs})
+
+
+class LivingInvariantModelTrainer(InvariantModelTrainer):
+    """
+    The invariant trainer with :data:`LIVING_OPTIONS` (``model_trainer="invariant_living"``): the best design of the
+    selection stage whose term stays alive (a frozen random critic, temperature 0.1, the weight matched to the MLE
+    gradient, 4 variables per step), so that experiments and yml files can name it. Other options may still be given.
+    """
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(**{**LIVING_OPTIONS, **kwargs})
