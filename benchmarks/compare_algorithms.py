@@ -87,15 +87,15 @@ def run_one(algorithm: str, env_id: str, seed: int, checkpoints: list[int], eval
     return record
 
 
-def run_path(algorithm: str, env_id: str, seed: int) -> Path:
-    return RESULTS / "runs" / f"{algorithm}__{env_id}__{seed}.json"
+def run_path(algorithm: str, env_id: str, seed: int, runs_dir: Path = RESULTS / "runs") -> Path:
+    return runs_dir / f"{algorithm}__{env_id}__{seed}.json"
 
 
 def run_and_save(job: tuple) -> str:
-    algorithm, env_id, seed, checkpoints, eval_episodes = job
+    algorithm, env_id, seed, checkpoints, eval_episodes, runs_dir = job
     os.environ["OMP_NUM_THREADS"] = "1"
     record = run_one(algorithm, env_id, seed, checkpoints, eval_episodes)
-    path = run_path(algorithm, env_id, seed)
+    path = run_path(algorithm, env_id, seed, runs_dir)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(record, indent=1))
     return f"{algorithm} {env_id} seed {seed}: returns {[round(r) for r in record['returns']]}, {record['seconds_per_step'] * 1000:.2f} ms/step"
@@ -114,15 +114,17 @@ def tables(records: list[dict[str, Any]], algorithms: list[str], envs: list[str]
         runs = {a: [r for r in records if r["algorithm"] == a and r["env"] == env_id] for a in algorithms}
         checkpoints = next((r["checkpoints"] for rs in runs.values() for r in rs), [])
         lines += [f"#### {env_id}: evaluation return (mean ± std. error over seeds)", ""]
-        lines.append("| algorithm | seeds | " + " | ".join(f"{c // 1000}k" for c in checkpoints) + " | ms / env step |")
-        lines.append("|---" * (len(checkpoints) + 3) + "|")
+        lines.append("| algorithm | seeds | " + " | ".join(f"{c // 1000}k" for c in checkpoints) + " | ms / env step | training minutes |")
+        lines.append("|---" * (len(checkpoints) + 4) + "|")
         for algorithm, rs in runs.items():
             if not rs:
                 continue
             cells = [mean_sem([r["returns"][i] for r in rs]) for i in range(len(checkpoints))]
             step_ms = mean_sem([1000 * r["seconds_per_step"] for r in rs])
-            lines.append(f"| {algorithm} | {len(rs)} | " + " | ".join(cells) + f" | {step_ms} |")
+            minutes = mean_sem([r["train_seconds"] / 60 for r in rs])
+            lines.append(f"| {algorithm} | {len(rs)} | " + " | ".join(cells) + f" | {step_ms} | {minutes} |")
         lines.append("")
+        lines += difference_lines(runs, "InvariantSACSVG-H3", "SACSVG-H3")
         phase_rows = [(a, rs) for a, rs in runs.items() if rs and "phase_seconds" in rs[0]]
         if phase_rows:
             phases = ["model", "critic", "actor", "temperature", "reward_termination", "target"]
@@ -140,6 +142,21 @@ def tables(records: list[dict[str, Any]], algorithms: list[str], envs: list[str]
             lines.append("")
         lines += ratio_lines(runs)
     return "\n".join(lines)
+
+
+def difference_lines(runs: dict[str, list[dict[str, Any]]], algorithm: str, baseline: str) -> list[str]:
+    """``algorithm`` minus ``baseline`` in final return, with a 95% Welch confidence interval (seeds are independent runs)."""
+    from scipy import stats
+
+    a = np.array([r["returns"][-1] for r in runs.get(algorithm, [])], dtype=float)
+    b = np.array([r["returns"][-1] for r in runs.get(baseline, [])], dtype=float)
+    if len(a) < 2 or len(b) < 2:
+        return []
+    va, vb = a.var(ddof=1) / len(a), b.var(ddof=1) / len(b)
+    dof = (va + vb) ** 2 / (va**2 / (len(a) - 1) + vb**2 / (len(b) - 1)) if va + vb > 0 else len(a) + len(b) - 2
+    half = stats.t.ppf(0.975, dof) * np.sqrt(va + vb)
+    diff = a.mean() - b.mean()
+    return [f"- {algorithm} - {baseline}, final return: {diff:+.1f} (95% CI {diff - half:+.1f} to {diff + half:+.1f}, Welch, {len(a)} vs {len(b)} seeds).", ""]
 
 
 def ratio_lines(runs: dict[str, list[dict[str, Any]]]) -> list[str]:
@@ -173,21 +190,22 @@ def main() -> None:
     parser.add_argument("--jobs", type=int, default=2, help="runs in parallel, one core each")
     parser.add_argument("--tables-only", action="store_true", help="only rebuild the tables from recorded runs")
     parser.add_argument("--output", type=Path, default=RESULTS / "compare_algorithms.md")
+    parser.add_argument("--runs-dir", type=Path, default=RESULTS / "runs", help="where the per-run JSON records go (git-ignored)")
     args = parser.parse_args()
 
     jobs = [
-        (algorithm, env_id, seed, args.checkpoints, args.eval_episodes)
+        (algorithm, env_id, seed, args.checkpoints, args.eval_episodes, args.runs_dir)
         for env_id in args.envs
         for seed in args.seeds
         for algorithm in args.algorithms
-        if not run_path(algorithm, env_id, seed).exists()
+        if not run_path(algorithm, env_id, seed, args.runs_dir).exists()
     ]
     if jobs and not args.tables_only:
         print(f"{len(jobs)} runs to do, {args.jobs} at a time")
         with ProcessPoolExecutor(max_workers=args.jobs) as pool:
             for line in pool.map(run_and_save, jobs):
                 print(line, flush=True)
-    records = [json.loads(p.read_text()) for p in sorted((RESULTS / "runs").glob("*.json"))]
+    records = [json.loads(p.read_text()) for p in sorted(args.runs_dir.glob("*.json"))]
     records = [r for r in records if r["algorithm"] in args.algorithms and r["env"] in args.envs and r["seed"] in args.seeds]
     text = tables(records, args.algorithms, args.envs)
     print(text)

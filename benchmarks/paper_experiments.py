@@ -1,0 +1,137 @@
+"""
+The paper's model-learning experiments at a scale that can tell, with the living invariant trainer (issue 11).
+
+Stages (each resumable: a stage skips what it has already recorded, so rerun the same command after a stop):
+
+- ``collect``: SB3 SAC buffers of 100k steps (10k random first) on HalfCheetah-v4, Hopper-v4 and Humanoid-v4
+  with the package's own ``offline collect`` -> ``benchmarks/data/<env>_sac_100k.pkl`` (git-ignored).
+- ``fig5``: Figure 5 on HalfCheetah-v4 and Hopper-v4 with ``offline shift`` on each buffer: MLE, the literal
+  pseudocode (``invariant_literal``), the default invariant trainer and ``invariant_living``, fit from scratch
+  on the first N transitions (N = 5k..80k), every model the same number of gradient steps, 5 seeds, scored on
+  H = 1, 3, 5 both ways: on the 10k transitions right after the training slice (``in_distribution``: the newest
+  data when the fit ends, as the callback scores it) and on the buffer's last 10k (``shifted``: a later policy).
+  One CSV per env, written after every fit.
+- ``fig4``: Figure 4 with ``offline mask`` on the Humanoid buffer, one CSV per seed.
+- ``parents``: ``offline parents`` heat maps (Humanoid with the knee figure, and HalfCheetah).
+- ``curves``: learning curves with ``compare_algorithms.py`` (SB3 SAC, SACSVG-H3, InvariantSACSVG-H3, CPU-sized,
+  50k steps, checkpoints every 5k, 3 seeds, one JSON record per run).
+- ``report``: the tables and the verdicts -> ``benchmarks/results/paper_experiments.md``.
+
+    OMP_NUM_THREADS=1 python benchmarks/paper_experiments.py collect fig4 parents fig5 curves report
+    OMP_NUM_THREADS=1 python benchmarks/paper_experiments.py fig5 --envs Hopper-v4   # one part
+
+Every command is printed as it would be typed; with ``--device cuda`` the fits run on a GPU.
+"""
+
+import argparse
+import json
+import os
+import shlex
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent
+DATA = ROOT / "data"
+RESULTS = ROOT / "results" / "paper"
+TIMINGS = RESULTS / "stage_seconds.json"
+
+FIG5_ENVS = ["HalfCheetah-v4", "Hopper-v4"]
+HUMANOID = "Humanoid-v4"
+BUFFER_STEPS = 100_000
+SIZES = ["5000", "10000", "20000", "40000", "80000"]
+SEEDS = ["0", "1", "2", "3", "4"]
+TRAINERS = ["mle", "invariant_literal", "invariant", "invariant_living"]
+#: One fit configuration for every trainer: 2000 gradient steps per model, width 128, windows of 5 transitions.
+FIT = ["--updates", "2000", "--batch-size", "128", "--hidden", "128", "--max-test-windows", "2000"]
+CURVE_CHECKPOINTS = [str(5000 * k) for k in range(1, 11)]
+
+
+def buffer_path(env_id: str) -> Path:
+    return DATA / f"{env_id.split('-')[0].lower()}_sac_{BUFFER_STEPS // 1000}k.pkl"
+
+
+def offline(*args: str) -> list[str]:
+    return [sys.executable, "-m", "sb3_invariant_mbrl.offline", *args]
+
+
+def shown(command: list[str]) -> str:
+    """The command as a reader types it, from the repository root."""
+    text = shlex.join(["python", *command[1:]] if command[0] == sys.executable else command)
+    return text.replace(str(ROOT.parent) + "/", "")
+
+
+def run(stage: str, command: list[str]) -> None:
+    print("$", shown(command), flush=True)
+    start = time.perf_counter()
+    subprocess.run(command, check=True, env={**os.environ, "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "1")})
+    timings = json.loads(TIMINGS.read_text()) if TIMINGS.exists() else {}
+    timings[stage] = timings.get(stage, 0.0) + time.perf_counter() - start
+    TIMINGS.write_text(json.dumps(timings, indent=1))
+
+
+def commands(stage: str, envs: list[str], device: str) -> list[list[str]]:
+    """The commands of one stage, those whose output already exists left out."""
+    threads = ["--threads", "1", "--device", device]
+    if stage == "collect":
+        return [
+            offline("collect", "--env", env_id, "--steps", str(BUFFER_STEPS), "--learning-starts", "10000", "--seed", "0", "--output", str(buffer_path(env_id)), "--threads", "1")
+            for env_id in [*envs, HUMANOID]
+            if not buffer_path(env_id).exists()
+        ]
+    if stage == "fig5":
+        return [
+            offline("shift", str(buffer_path(env_id)), "--trainers", *TRAINERS, "--sizes", *SIZES, "--test-size", "10000", "--horizons", "1", "3", "5",
+                    "--seeds", *SEEDS, *FIT, "--resume", "--output", str(RESULTS / f"fig5_{env_id}.csv"), "--figure", str(RESULTS / f"fig5_{env_id}_figure.png"), *threads)  # fmt: skip
+            for env_id in envs
+        ]
+    if stage == "fig4":
+        return [
+            offline("mask", str(buffer_path(HUMANOID)), "--env", HUMANOID, "--test-size", "10000", "--horizons", "3", "5", "--seeds", seed, *FIT,
+                    "--output", str(RESULTS / "fig4_runs" / f"seed{seed}.csv"), "--figure", str(RESULTS / "fig4_runs" / f"seed{seed}.png"), *threads)  # fmt: skip
+            for seed in SEEDS
+            if not (RESULTS / "fig4_runs" / f"seed{seed}.csv").exists()
+        ]
+    if stage == "parents":
+        humanoid = offline("parents", str(buffer_path(HUMANOID)), "--env", HUMANOID, "--trainers", "mle", "invariant", "invariant_living", "--seeds", "0", "1", "2",
+                           "--test-size", "10000", *FIT, "--resume", "--output", str(RESULTS / "parents_humanoid.npz"), "--figure", str(RESULTS / "parents_humanoid_figure.png"), *threads)  # fmt: skip
+        cheetah = offline("parents", str(buffer_path("HalfCheetah-v4")), "--trainers", "mle", "invariant", "invariant_living", "--seeds", "0", "1", "2",
+                          "--test-size", "10000", *FIT, "--resume", "--output", str(RESULTS / "parents_halfcheetah.npz"), "--figure", str(RESULTS / "parents_halfcheetah_figure.png"), *threads)  # fmt: skip
+        return [humanoid, cheetah]
+    if stage == "curves":
+        return [
+            [sys.executable, str(ROOT / "compare_algorithms.py"), "--envs", *envs, "--algorithms", "SAC", "SACSVG-H3", "InvariantSACSVG-H3", "--seeds", "0", "1", "2",
+             "--checkpoints", *CURVE_CHECKPOINTS, "--jobs", "1", "--runs-dir", str(RESULTS / "curves_runs"), "--output", str(RESULTS / "curves.md")]  # fmt: skip
+        ]
+    raise ValueError(stage)
+
+
+STAGES = ["collect", "fig5", "fig4", "parents", "curves", "report"]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("stages", nargs="+", choices=STAGES)
+    parser.add_argument("--envs", nargs="+", default=FIG5_ENVS, choices=FIG5_ENVS, help="envs of fig5 and curves (collect adds Humanoid)")
+    parser.add_argument("--device", default="cpu", help="torch device of the offline fits (cpu, cuda)")
+    parser.add_argument("--dry-run", action="store_true", help="print the commands that would run")
+    args = parser.parse_args()
+    DATA.mkdir(parents=True, exist_ok=True)
+    (RESULTS / "fig4_runs").mkdir(parents=True, exist_ok=True)
+    for stage in args.stages:
+        if stage == "report":
+            sys.path.insert(0, str(ROOT))
+            from paper_report import write_report
+
+            print(write_report(RESULTS, ROOT.parent / "benchmarks" / "results" / "paper_experiments.md").read_text())
+            continue
+        for command in commands(stage, args.envs, args.device):
+            if args.dry_run:
+                print("$", shown(command))
+            else:
+                run(stage, command)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,181 @@
+"""
+Tables and verdicts of ``paper_experiments.py``, from whatever it has recorded (so a partial run reports what it has).
+
+The verdict rules were fixed before the runs:
+
+- **Figure 5** (the paper: invariant over MLE H-step error well below 1 at small data, converging at large data).
+  Per env, test slice and trainer, the ratio to MLE is taken per seed (same seed, size and data) and summarized
+  by its mean and a 95% t-interval over seeds. *Small-data gain* holds when at N = 5k and 10k, at every H, the
+  mean ratio is at most 0.9 and the interval's upper end is below 1. *Convergence* holds when at the largest N
+  the mean ratio is within [0.9, 1.1] at every H. The claim is reproduced when both hold.
+- **Figure 4** (the paper: masking the spurious shoulder/elbow inputs, ``Mask``, lowers the knee's error; masking
+  its parents, ``Mask_2``, raises it). Per seed, each scheme's final error minus No_Mask's; reproduced when at
+  every H ``Mask``'s difference has its interval's upper end below 0 and ``Mask_2``'s its lower end above 0.
+"""
+
+import json
+import math
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy import stats
+
+from sb3_invariant_mbrl.offline.report import plot_error_curves, read_csv
+
+SMALL_SIZES = (5000, 10000)
+GAIN_RATIO, CONVERGED = 0.9, (0.9, 1.1)
+
+
+def interval(values: list[float]) -> tuple[float, float, float, float]:
+    """``(mean, std. error, lower, upper)``: a 95% t-interval over seeds (nan bounds for one seed)."""
+    array = np.asarray(values, dtype=float)
+    mean = float(array.mean())
+    if len(array) < 2:
+        return mean, math.nan, math.nan, math.nan
+    sem = float(array.std(ddof=1) / math.sqrt(len(array)))
+    half = float(stats.t.ppf(0.975, len(array) - 1)) * sem
+    return mean, sem, mean - half, mean + half
+
+
+def paired_ratios(rows: list[dict[str, Any]], trainer: str, test: str) -> dict[tuple[int, int], list[float]]:
+    """Per (size, horizon): the trainer's error over MLE's, one value per seed both have."""
+    errors = {(r["trainer"], r["seed"], r["size"], r["horizon"]): r["error"] for r in rows if r["test"] == test}
+    ratios: dict[tuple[int, int], list[float]] = defaultdict(list)
+    for (name, seed, size, horizon), error in sorted(errors.items()):
+        mle = errors.get(("mle", seed, size, horizon))
+        if name == trainer and mle:
+            ratios[(size, horizon)].append(error / mle)
+    return ratios
+
+
+def fig5_verdict(ratios: dict[tuple[int, int], list[float]], sizes: list[int], horizons: list[int]) -> str:
+    if not all((size, h) in ratios for size in (*SMALL_SIZES, max(sizes)) for h in horizons) or max(sizes) <= max(SMALL_SIZES):
+        return "not decided: sizes missing"
+    gain = all(
+        interval(ratios[(size, h)])[0] <= GAIN_RATIO and interval(ratios[(size, h)])[3] < 1.0 for size in SMALL_SIZES for h in horizons
+    )
+    converge = all(CONVERGED[0] <= interval(ratios[(max(sizes), h)])[0] <= CONVERGED[1] for h in horizons)
+    if gain and converge:
+        return "reproduced (small-data gain and convergence)"
+    return f"not reproduced (small-data gain: {'yes' if gain else 'no'}; convergence at N={max(sizes)}: {'yes' if converge else 'no'})"
+
+
+def fig5_lines(rows: list[dict[str, Any]], env_id: str) -> list[str]:
+    sizes = sorted({r["size"] for r in rows})
+    horizons = sorted({r["horizon"] for r in rows})
+    seeds = sorted({r["seed"] for r in rows})
+    trainers = [t for t in ("invariant_literal", "invariant", "invariant_living") if any(r["trainer"] == t for r in rows)]
+    lines = [f"### Figure 5, {env_id}: error over MLE's (mean ± s.e. over seeds, paired by seed; {len(seeds)} seeds so far)", ""]
+    for test in ("in_distribution", "shifted"):
+        lines += [f"**{test}** (" + ("the 10k transitions right after the training slice" if test == "in_distribution" else "the buffer's last 10k transitions") + ")", ""]
+        lines.append("| trainer | H | " + " | ".join(f"N={s}" for s in sizes) + " | verdict |")
+        lines.append("|---" * (len(sizes) + 3) + "|")
+        for trainer in trainers:
+            ratios = paired_ratios(rows, trainer, test)
+            verdict = fig5_verdict(ratios, sizes, horizons)
+            for h in horizons:
+                cells = []
+                for size in sizes:
+                    values = ratios.get((size, h), [])
+                    cells.append(f"{interval(values)[0]:.3f} ± {interval(values)[1]:.3f} ({len(values)})" if values else "")
+                lines.append(f"| {trainer} | {h} | " + " | ".join(cells) + f" | {verdict if h == horizons[0] else ''} |")
+        lines.append("")
+        mle = [r for r in rows if r["trainer"] == "mle" and r["test"] == test]
+        if mle:
+            lines.append("MLE's own normalized error, for scale: " + "; ".join(
+                f"H={h}: " + ", ".join(f"{interval([r['error'] for r in mle if r['size'] == s and r['horizon'] == h])[0]:.3g}" for s in sizes if any(r["size"] == s and r["horizon"] == h for r in mle))
+                for h in horizons
+            ) + " (N ascending).")  # fmt: skip
+            lines.append("")
+    return lines
+
+
+def fig4_lines(rows: list[dict[str, Any]]) -> list[str]:
+    final_updates = max(r["updates"] for r in rows)
+    final = [r for r in rows if r["updates"] == final_updates]
+    errors = {(r["scheme"], r["seed"], r["horizon"]): r["error"] for r in final}
+    horizons = sorted({r["horizon"] for r in final})
+    seeds = sorted({r["seed"] for r in final})
+    lines = [f"### Figure 4, Humanoid-v4: left knee position error after {final_updates} updates ({len(seeds)} seeds)", ""]
+    lines.append("| scheme | " + " | ".join(f"H={h} error" for h in horizons) + " | " + " | ".join(f"H={h} minus No_Mask (95% CI)" for h in horizons) + " |")
+    lines.append("|---" * (1 + 2 * len(horizons)) + "|")
+    differences = {}
+    for scheme in ("No_Mask", "Mask", "Mask_2"):
+        cells, diffs = [], []
+        for h in horizons:
+            values = [errors[(scheme, s, h)] for s in seeds if (scheme, s, h) in errors]
+            mean, sem, _, _ = interval(values) if values else (math.nan,) * 4
+            cells.append(f"{mean:.4g} ± {sem:.2g}")
+            paired = [errors[(scheme, s, h)] - errors[("No_Mask", s, h)] for s in seeds if (scheme, s, h) in errors and ("No_Mask", s, h) in errors]
+            differences[(scheme, h)] = interval(paired) if paired else (math.nan,) * 4
+            d = differences[(scheme, h)]
+            diffs.append("-" if scheme == "No_Mask" else f"{d[0]:+.3g} ({d[2]:+.3g} to {d[3]:+.3g})")
+        lines.append(f"| {scheme} | " + " | ".join(cells) + " | " + " | ".join(diffs) + " |")
+    mask_lower = all(differences[("Mask", h)][3] < 0 for h in horizons)
+    parents_higher = all(differences[("Mask_2", h)][2] > 0 for h in horizons)
+    verdict = "reproduced" if mask_lower and parents_higher else "not reproduced"
+    lines += ["", f"Verdict: **{verdict}** (Mask below No_Mask at every H: {'yes' if mask_lower else 'no'}; Mask_2 above: {'yes' if parents_higher else 'no'}).", ""]
+    return lines
+
+
+def parents_lines(path: Path) -> list[str]:
+    """The Humanoid knee's summed sensitivity to the paper's spurious joints (Mask) against its parents (Mask_2)."""
+    import gymnasium as gym
+
+    from sb3_invariant_mbrl.offline.mask import HUMANOID_SCHEMES
+    from sb3_invariant_mbrl.offline.parents import joint_sensitivity, load_runs
+
+    runs = load_runs(path)
+    env = gym.make("Humanoid-v4")
+    per_trainer: dict[str, list[float]] = defaultdict(list)
+    for key, matrix in runs.items():
+        sums = joint_sensitivity(matrix, env, "left_knee")
+        spurious = sum(sums[j] for j in HUMANOID_SCHEMES["Mask"])
+        parents = sum(sums[j] for j in HUMANOID_SCHEMES["Mask_2"])
+        per_trainer[key.rsplit("__seed", 1)[0]].append(spurious / parents)
+    env.close()
+    lines = ["### Learned parents, Humanoid-v4 left knee: sensitivity to Mask joints over Mask_2 joints (lower = less spurious)", ""]
+    lines += ["| trainer | seeds | ratio (mean ± s.e.) |", "|---|---|---|"]
+    for trainer, values in per_trainer.items():
+        mean, sem, _, _ = interval(values)
+        lines.append(f"| {trainer} | {len(values)} | {mean:.3f} ± {sem:.3f} |")
+    return lines + [""]
+
+
+def plot_curves(runs_dir: Path, path: Path) -> Path | None:
+    """Evaluation return against environment steps, one panel per env (mean, one std. error shaded)."""
+    records = [json.loads(p.read_text()) for p in sorted(runs_dir.glob("*.json"))]
+    if not records:
+        return None
+    rows = [
+        {"horizon": r["env"], "algorithm": r["algorithm"], "seed": r["seed"], "steps": c, "error": value}
+        for r in records
+        for c, value in zip(r["checkpoints"], r["returns"])
+    ]  # plot_error_curves draws one panel per "horizon": here, per env
+    return plot_error_curves(rows, path, x="steps", line="algorithm", xlabel="environment steps", title="evaluation return (mean, std. err. over seeds)")
+
+
+def write_report(results: Path, output: Path) -> Path:
+    lines = ["# The paper's model-learning experiments (issue 11): what `benchmarks/paper_experiments.py` has recorded", ""]
+    lines += [__doc__.strip().split("\n\n", 1)[1], ""]
+    timings = json.loads((results / "stage_seconds.json").read_text()) if (results / "stage_seconds.json").exists() else {}
+    if timings:
+        lines += ["Stage wall times on a 2-core CPU machine, one thread per process: " + ", ".join(f"{k} {v / 60:.0f} min" for k, v in timings.items()), ""]
+    for csv_path in sorted(results.glob("fig5_*.csv")):
+        lines += fig5_lines(read_csv(csv_path), csv_path.stem.removeprefix("fig5_"))
+    fig4_rows = [row for path in sorted((results / "fig4_runs").glob("seed*.csv")) for row in read_csv(path)]
+    if fig4_rows:
+        lines += fig4_lines(fig4_rows)
+        final = max(r["updates"] for r in fig4_rows)
+        plot_error_curves(fig4_rows, results / "fig4_figure.png", x="updates", line="scheme", spread="sem", xlabel="model updates",
+                          title=f"Humanoid-v4 left knee position error (mean, std. err. over seeds; final at {final})")  # fmt: skip
+    if (results / "parents_humanoid.npz").exists():
+        lines += parents_lines(results / "parents_humanoid.npz")
+    if (results / "curves.md").exists():
+        figure = plot_curves(results / "curves_runs", results / "curves_figure.png")
+        lines += ["### Learning curves (CPU-sized configuration)", "", (results / "curves.md").read_text(), ""]
+        lines += [f"Figure: `{figure.relative_to(output.parent.parent.parent)}`", ""] if figure else []
+    output.write_text("\n".join(lines))
+    return output

@@ -1,0 +1,60 @@
+"""The verdict rules of benchmarks/paper_report.py, on made-up errors whose answer is known."""
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+spec = importlib.util.spec_from_file_location("paper_report_under_test", REPO / "benchmarks" / "paper_report.py")
+report = importlib.util.module_from_spec(spec)
+sys.modules[spec.name] = report
+spec.loader.exec_module(report)
+
+SIZES, HORIZONS = [5000, 10000, 80000], [1, 3]
+
+
+def fig5_rows(ratio_at: dict[int, float], noise: float = 0.01, seeds: int = 5) -> list[dict]:
+    rng = np.random.default_rng(0)
+    rows = []
+    for seed in range(seeds):
+        for size in SIZES:
+            for h in HORIZONS:
+                mle = 1.0 + rng.random()
+                for trainer, ratio in (("mle", 1.0), ("invariant", ratio_at[size] * (1 + noise * rng.standard_normal()))):
+                    rows.append(dict(trainer=trainer, seed=seed, size=size, test="shifted", horizon=h, error=mle * ratio))
+    return rows
+
+
+def verdict(rows: list[dict]) -> str:
+    return report.fig5_verdict(report.paired_ratios(rows, "invariant", "shifted"), SIZES, HORIZONS)
+
+
+def test_fig5_gain_at_small_data_that_closes_at_large_data_is_reproduced():
+    assert verdict(fig5_rows({5000: 0.7, 10000: 0.8, 80000: 1.0})).startswith("reproduced")
+
+
+def test_fig5_no_gain_or_no_convergence_or_a_noisy_gain_is_not_reproduced():
+    assert "small-data gain: no" in verdict(fig5_rows({5000: 1.0, 10000: 0.98, 80000: 1.0}))
+    assert "convergence at N=80000: no" in verdict(fig5_rows({5000: 0.7, 10000: 0.7, 80000: 0.7}))
+    # a mean ratio of 0.85 whose seeds scatter so much that the interval reaches 1
+    assert "small-data gain: no" in verdict(fig5_rows({5000: 0.85, 10000: 0.85, 80000: 1.0}, noise=0.4))
+
+
+def test_fig5_with_a_size_missing_decides_nothing():
+    rows = [row for row in fig5_rows({5000: 0.7, 10000: 0.8, 80000: 1.0}) if row["size"] != 80000]
+    assert report.fig5_verdict(report.paired_ratios(rows, "invariant", "shifted"), [5000, 10000], HORIZONS).startswith("not decided")
+
+
+def test_fig4_verdict_needs_mask_below_and_mask_2_above_no_mask_at_every_horizon():
+    def rows(mask: float, mask_2: float) -> list[dict]:
+        rng = np.random.default_rng(1)
+        return [
+            dict(scheme=scheme, seed=seed, updates=100, horizon=h, error=base + 0.01 * rng.random())
+            for seed in range(5) for h in (3, 5) for scheme, base in (("No_Mask", 1.0), ("Mask", mask), ("Mask_2", mask_2))
+        ]  # fmt: skip
+
+    assert "**reproduced**" in "\n".join(report.fig4_lines(rows(0.9, 1.1)))
+    assert "**not reproduced**" in "\n".join(report.fig4_lines(rows(1.0, 1.1)))
+    assert "**not reproduced**" in "\n".join(report.fig4_lines(rows(1.05, 1.2)))
