@@ -124,7 +124,7 @@ def test_parents_command_draws_the_humanoid_knee_figure(tmp_path, capsys):
     [
         (["--env", "Pendulum-v1"], "not a MuJoCo env"),
         (["--env", "Humanoid-v4"], "needs (376, 393)"),
-        (["--trainer-kwargs", '{"nosuch": {}}'], "not among --trainers"),
+        (["--trainer-kwargs", '{"nosuch": {}}'], "not among the --trainers labels"),
         (["--of", "gradient"], "invalid choice"),
     ],
 )
@@ -171,3 +171,27 @@ def test_callback_logs_the_frozen_models_sensitivity_image_at_each_evaluation(tm
     np.testing.assert_allclose(callback.last_sensitivity["model"], expected, rtol=1e-5)
     live = input_sensitivity(model.model_trainer.rollout_model, gather_windows(model.replay_buffer, starts, envs, 1), model.obs_normalizer, of="change")
     assert not np.allclose(live, expected, rtol=1e-3)
+
+
+def test_one_trainer_under_two_labels_gets_each_labels_options(tmp_path, capsys, monkeypatch):
+    source, output = tmp_path / "known.pkl", tmp_path / "p.npz"
+    save_to_pkl(source, known_dynamics_buffer(200))
+    built = {}
+    fit = parents.fit_trainer
+
+    def recording_fit(spec, *args, **options):
+        trainer, normalizer = fit(spec, *args, **options)
+        built[trainer.invariance] = type(trainer).__name__
+        return trainer, normalizer
+
+    monkeypatch.setattr(parents, "fit_trainer", recording_fit)
+    args = ["parents", str(source), "--trainers", "per_dim=invariant_living", "per_state=invariant_living", "--trainer-kwargs",
+            '{"per_state": {"invariance": "per_state"}}', "--output", str(output), "--seeds", "0", *FIT[:1], "3", *FIT[2:]]  # fmt: skip
+    code, _, err = run_cli(args, capsys)
+    assert code == 0, err
+    assert built == {"per_variable": "LivingInvariantModelTrainer", "per_state": "LivingInvariantModelTrainer"}
+    assert sorted(parents.load_runs(output)) == ["per_dim__seed0", "per_state__seed0"]
+    code, _, err = run_cli(["parents", str(source), "--trainers", "mle", "mle", "--output", str(output), *FIT], capsys)
+    assert code == 2 and "repeats a name" in err
+    code, _, err = run_cli(["parents", str(source), "--trainers", "bad label=mle", "--output", str(output), *FIT], capsys)
+    assert code == 2 and "Malformed trainer label" in err and err.count("\n") == 1

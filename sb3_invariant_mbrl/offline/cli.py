@@ -201,8 +201,8 @@ def build_parser() -> argparse.ArgumentParser:
         "every run (--resume skips the runs it holds), the reliance CSV (<output>_reliance.csv) and figures."
     ))  # fmt: skip
     shift.add_argument("source", help=f"a testbed env id, or {SOURCE_HELP}")
-    shift.add_argument("--trainers", type=trainer_name, nargs="+", default=["mle", "invariant", "invariant_literal"], help="trainer names or 'module:Class' (default: %(default)s)")
-    shift.add_argument("--trainer-kwargs", type=json_dict, default={}, help='options per trainer as JSON, e.g. \'{"invariant": {"temperature": 0.2}}\'')
+    shift.add_argument("--trainers", type=trainer_name, nargs="+", default=["mle", "invariant", "invariant_literal"], help="trainer names or 'module:Class', each optionally LABEL=TRAINER (default: %(default)s)")
+    shift.add_argument("--trainer-kwargs", type=json_dict, default={}, help='options per trainer label as JSON, e.g. \'{"invariant": {"temperature": 0.2}}\'')
     shift.add_argument("--sizes", type=positive_int, nargs="+", required=True, help="training sizes N (transitions)")
     shift.add_argument("--horizons", type=positive_int, nargs="+", default=[1, 3, 5], help="prediction horizons scored (default: 1 3 5)")
     shift.add_argument("--output", default="shift.csv", help="CSV path (default: %(default)s)")
@@ -219,8 +219,8 @@ def build_parser() -> argparse.ArgumentParser:
         "of the --target-joint position's sensitivity summed over each joint's inputs (<figure>_<joint>.png)."
     ))  # fmt: skip
     parents.add_argument("buffer", help=SOURCE_HELP)
-    parents.add_argument("--trainers", type=trainer_name, nargs="+", default=["mle", "invariant"], help="trainer names or 'module:Class' (default: mle invariant)")
-    parents.add_argument("--trainer-kwargs", type=json_dict, default={}, help='options per trainer as JSON, e.g. \'{"invariant": {"temperature": 0.1}}\'')
+    parents.add_argument("--trainers", type=trainer_name, nargs="+", default=["mle", "invariant"], help="trainer names or 'module:Class', each optionally LABEL=TRAINER (default: mle invariant)")
+    parents.add_argument("--trainer-kwargs", type=json_dict, default={}, help='options per trainer label as JSON, e.g. \'{"per_state": {"invariance": "per_state"}}\'')
     parents.add_argument("--size", type=positive_int, help="training transitions, the oldest ones (default: all but the last --test-size)")
     parents.add_argument("--of", choices=["change", "state"], default="change", help="differentiate the predicted change or the predicted state (default: %(default)s)")
     parents.add_argument("--env", type=env_id, help="the MuJoCo Humanoid env the buffer was collected on (e.g. Humanoid-v4), for the joint figure")
@@ -312,12 +312,15 @@ def run_mask(args: argparse.Namespace) -> None:
 def _trainer_choices(args: argparse.Namespace) -> dict:
     """``--trainers`` with their ``--trainer-kwargs``, as ``{label: (spec, options)}``."""
     from sb3_invariant_mbrl.offline.errors import OfflineInputError
-    from sb3_invariant_mbrl.offline.evaluate import resolve_trainer
+    from sb3_invariant_mbrl.offline.evaluate import resolve_trainer, trainer_label
 
-    unknown = sorted(set(args.trainer_kwargs) - set(args.trainers))
+    labels = [trainer_label(name) for name in args.trainers]
+    if len(set(labels)) < len(labels):
+        raise OfflineInputError(f"--trainers {args.trainers} repeats a name; give each run its own label, e.g. per_state=invariant_living.")
+    unknown = sorted(set(args.trainer_kwargs) - set(labels))
     if unknown:
-        raise OfflineInputError(f"--trainer-kwargs names {unknown}, which are not among --trainers {args.trainers}.")
-    return {name: (resolve_trainer(name), args.trainer_kwargs.get(name, {})) for name in args.trainers}
+        raise OfflineInputError(f"--trainer-kwargs names {unknown}, which are not among the --trainers labels {labels}.")
+    return {label: (resolve_trainer(name), args.trainer_kwargs.get(label, {})) for label, name in zip(labels, args.trainers)}
 
 
 def run_shift(args: argparse.Namespace) -> None:

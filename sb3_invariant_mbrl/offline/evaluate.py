@@ -56,13 +56,23 @@ class FitConfig:
         return {"dynamics_kwargs": dynamics, "learning_rate": self.learning_rate, "batch_size": self.batch_size}
 
 
+def trainer_label(text: str) -> str:
+    """The name a ``--trainers`` entry is reported under: ``LABEL`` of ``LABEL=TRAINER``, else the entry itself."""
+    return text.partition("=")[0] if "=" in text else text
+
+
 def resolve_trainer(name: str) -> str | type[ModelTrainer]:
     """
-    A trainer name of :data:`TRAINERS`, or ``"module:Class"`` naming a :class:`ModelTrainer` subclass.
+    A trainer name of :data:`TRAINERS`, or ``"module:Class"`` naming a :class:`ModelTrainer` subclass; either may
+    be given a label of its own as ``"LABEL=TRAINER"`` (so one trainer can be compared with itself under other options).
 
     :raise OfflineInputError: For an unknown name, a malformed or unimportable ``module:Class``, or a class
         that is not a ``ModelTrainer``.
     """
+    if "=" in name:
+        label, _, name = name.partition("=")
+        if not label.isidentifier():
+            raise OfflineInputError(f"Malformed trainer label {label!r}: write LABEL=TRAINER with LABEL a plain name, e.g. per_state=invariant_living.")
     if ":" not in name:
         if name not in TRAINERS:
             raise OfflineInputError(f"Unknown trainer {name!r}: use one of {sorted(TRAINERS)} or 'module:Class' for your own ModelTrainer.")
@@ -275,7 +285,7 @@ def evaluate_trainers(
     :return: One row per (trainer, seed, size, horizon) with the columns of :data:`EVALUATE_FIELDS`.
     """
     seeds, sizes = list(seeds), sorted(sizes)
-    specs = {name: resolve_trainer(name) for name in trainers}
+    specs = {trainer_label(name): resolve_trainer(name) for name in trainers}
     length = max(horizons)
     splits = {size: time_split(buffer, size, test_size, test_slice, largest_train_size=max(sizes)) for size in sizes}
     for size, split in splits.items():
@@ -287,7 +297,7 @@ def evaluate_trainers(
     for name, spec in specs.items():
         check_trainer(name, spec, buffer, config)
     rows: list[dict[str, Any]] = []
-    runs = [(name, seed, size) for name in trainers for seed in seeds for size in sizes]
+    runs = [(name, seed, size) for name in specs for seed in seeds for size in sizes]
     with tqdm(total=len(runs) * config.updates, desc="evaluate", unit="update", disable=not progress, mininterval=2.0) as bar:
         for name, seed, size in runs:
             bar.set_postfix(trainer=name, seed=seed, size=str(size), refresh=False)
