@@ -13,6 +13,8 @@ Stages (each resumable: a stage skips what it has already recorded, so rerun the
   One CSV per env, written after every fit.
 - ``fig4``: Figure 4 with ``offline mask`` on the Humanoid buffer, one CSV per seed.
 - ``parents``: ``offline parents`` heat maps (Humanoid with the knee figure, and HalfCheetah).
+- ``ablation``: the appendix's per-state against per-variable invariance on the Humanoid buffer (``invariant_living``
+  both ways, ``invariance="per_state"`` for the second), N = 20k, 5 seeds, with MLE for scale.
 - ``curves``: learning curves with ``compare_algorithms.py`` (SB3 SAC, SACSVG-H3, InvariantSACSVG-H3, CPU-sized,
   50k steps, checkpoints every 5k, 3 seeds, one JSON record per run).
 - ``report``: the tables and the verdicts -> ``benchmarks/results/paper_experiments.md``.
@@ -99,6 +101,12 @@ def commands(stage: str, envs: list[str], device: str) -> list[list[str]]:
         cheetah = offline("parents", str(buffer_path("HalfCheetah-v4")), "--trainers", "mle", "invariant", "invariant_living", "--seeds", "0", "1", "2",
                           "--test-size", "10000", *FIT, "--resume", "--output", str(RESULTS / "parents_halfcheetah.npz"), "--figure", str(RESULTS / "parents_halfcheetah_figure.png"), *threads)  # fmt: skip
         return [humanoid, cheetah]
+    if stage == "ablation":
+        return [
+            offline("shift", str(buffer_path(HUMANOID)), "--trainers", "mle", "per_dim=invariant_living", "per_state=invariant_living", "--trainer-kwargs",
+                    json.dumps({"per_state": {"invariance": "per_state"}}), "--sizes", "20000", "--test-size", "10000", "--horizons", "1", "3", "5",
+                    "--seeds", *SEEDS, *FIT, "--resume", "--output", str(RESULTS / "ablation_Humanoid-v4.csv"), "--figure", str(RESULTS / "ablation_Humanoid-v4.png"), *threads)  # fmt: skip
+        ]
     if stage == "curves":
         return [
             [sys.executable, str(ROOT / "compare_algorithms.py"), "--envs", *envs, "--algorithms", "SAC", "SACSVG-H3", "InvariantSACSVG-H3", "--seeds", "0", "1", "2",
@@ -107,7 +115,7 @@ def commands(stage: str, envs: list[str], device: str) -> list[list[str]]:
     raise ValueError(stage)
 
 
-STAGES = ["collect", "fig5", "fig4", "parents", "curves", "report"]
+STAGES = ["collect", "fig5", "fig4", "parents", "ablation", "curves", "report"]
 
 
 def main() -> None:

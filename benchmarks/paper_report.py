@@ -62,12 +62,12 @@ def fig5_verdict(ratios: dict[tuple[int, int], list[float]], sizes: list[int], h
     return f"not reproduced (small-data gain: {'yes' if gain else 'no'}; convergence at N={max(sizes)}: {'yes' if converge else 'no'})"
 
 
-def fig5_lines(rows: list[dict[str, Any]], env_id: str) -> list[str]:
+def fig5_lines(rows: list[dict[str, Any]], env_id: str, title: str = "Figure 5") -> list[str]:
     sizes = sorted({r["size"] for r in rows})
     horizons = sorted({r["horizon"] for r in rows})
     seeds = sorted({r["seed"] for r in rows})
-    trainers = [t for t in ("invariant_literal", "invariant", "invariant_living") if any(r["trainer"] == t for r in rows)]
-    lines = [f"### Figure 5, {env_id}: error over MLE's (mean ± s.e. over seeds, paired by seed; {len(seeds)} seeds so far)", ""]
+    trainers = [t for t in dict.fromkeys(r["trainer"] for r in rows) if t != "mle"]
+    lines = [f"### {title}, {env_id}: error over MLE's (mean ± s.e. over seeds, paired by seed; {len(seeds)} seeds so far)", ""]
     for test in ("in_distribution", "shifted"):
         lines += [f"**{test}** (" + ("the 10k transitions right after the training slice" if test == "in_distribution" else "the buffer's last 10k transitions") + ")", ""]
         lines.append("| trainer | H | " + " | ".join(f"N={s}" for s in sizes) + " | verdict |")
@@ -90,6 +90,22 @@ def fig5_lines(rows: list[dict[str, Any]], env_id: str) -> list[str]:
             ) + " (N ascending).")  # fmt: skip
             lines.append("")
     return lines
+
+
+def ablation_lines(rows: list[dict[str, Any]]) -> list[str]:
+    """per_dim over per_state, paired by seed; the paper enforces per-variable invariance as the better one."""
+    lines = []
+    for test in ("in_distribution", "shifted"):
+        errors = {(r["trainer"], r["seed"], r["horizon"]): r["error"] for r in rows if r["test"] == test}
+        horizons = sorted({r["horizon"] for r in rows})
+        cells, better = [], True
+        for h in horizons:
+            ratios = [errors[("per_dim", s, h)] / errors[("per_state", s, h)] for (t, s, hh) in errors if t == "per_dim" and hh == h and ("per_state", s, h) in errors]
+            mean, _, low, high = interval(ratios) if ratios else (math.nan,) * 4
+            better = better and high < 1.0
+            cells.append(f"H={h}: {mean:.3f} (95% CI {low:.3f} to {high:.3f}, {len(ratios)} seeds)")
+        lines.append(f"- {test}: per_dim over per_state error " + "; ".join(cells) + f". Per-variable better at every H: **{'yes' if better else 'no'}**.")
+    return lines + [""]
 
 
 def fig4_lines(rows: list[dict[str, Any]]) -> list[str]:
@@ -165,6 +181,11 @@ def write_report(results: Path, output: Path) -> Path:
         lines += ["Stage wall times on a 2-core CPU machine, one thread per process: " + ", ".join(f"{k} {v / 60:.0f} min" for k, v in timings.items()), ""]
     for csv_path in sorted(results.glob("fig5_*.csv")):
         lines += fig5_lines(read_csv(csv_path), csv_path.stem.removeprefix("fig5_"))
+    ablation = results / "ablation_Humanoid-v4.csv"
+    if ablation.exists():
+        rows = read_csv(ablation)
+        lines += fig5_lines(rows, "Humanoid-v4", title="Per-state vs per-variable invariance (appendix ablation)")
+        lines += ablation_lines(rows)
     fig4_rows = [row for path in sorted((results / "fig4_runs").glob("seed*.csv")) for row in read_csv(path)]
     if fig4_rows:
         lines += fig4_lines(fig4_rows)
