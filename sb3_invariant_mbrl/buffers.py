@@ -107,6 +107,13 @@ def window_start_is_valid(buffer: ReplayBuffer, starts: np.ndarray, env_indices:
     return inside & ~ends_early
 
 
+def _clipped_range(buffer: ReplayBuffer, time_range: tuple[int, int] | None) -> tuple[int, int]:
+    """``time_range`` (the whole buffer by default) clipped to the chronological rows the buffer holds."""
+    n_rows = chronological_size(buffer)
+    lo, hi = time_range if time_range is not None else (0, n_rows)
+    return max(lo, 0), min(hi, n_rows)
+
+
 def _integers(rng: np.random.Generator | None, low: int, high: int, size: int) -> np.ndarray:
     return rng.integers(low, high, size=size) if rng is not None else np.random.randint(low, high, size=size)
 
@@ -117,10 +124,14 @@ def sample_window_starts(
     length: int,
     time_range: tuple[int, int] | None = None,
     rng: np.random.Generator | None = None,
-    max_tries: int = 100,
 ) -> tuple[np.ndarray, np.ndarray]:
     """
-    Uniformly sample valid windows by rejection.
+    Uniformly sample valid windows, independently, with no loop: ``2 * batch_size`` candidate (start, env) pairs
+    are drawn uniformly and the first ``batch_size`` valid ones kept (rejection, one vectorised check); in the
+    rare case that fewer are valid, the rest are drawn, with one more call, from the enumerated valid windows
+    (:func:`all_window_starts`). Both parts are uniform over the valid windows, so every sampled window is.
+    When the candidates suffice (episodes much longer than the window), the draws are exactly those of the
+    earlier rejection loop's first round, so seeded runs reproduce.
 
     :param batch_size: Number of windows.
     :param length: Number of transitions ``T`` per window.
@@ -129,30 +140,27 @@ def sample_window_starts(
     :return: Chronological start indices and env columns, each of shape ``(batch_size,)``.
     """
     check_window_buffer(buffer)
-    n_rows = chronological_size(buffer)
-    lo, hi = time_range if time_range is not None else (0, n_rows)
-    lo, hi = max(lo, 0), min(hi, n_rows)
+    lo, hi = _clipped_range(buffer, time_range)
     if hi - lo < length:
         raise ValueError(
             f"Cannot sample windows of {length} transitions: the buffer (range {lo}:{hi}) holds only "
             f"{max(hi - lo, 0)} time steps per env. Collect more data or use a shorter horizon."
         )
-    starts_found: list[np.ndarray] = []
-    envs_found: list[np.ndarray] = []
-    missing = batch_size
-    for _ in range(max_tries):
-        starts = _integers(rng, lo, hi - length + 1, 2 * missing)
-        envs = _integers(rng, 0, buffer.n_envs, 2 * missing)
-        keep = window_start_is_valid(buffer, starts, envs, length)
-        starts_found.append(starts[keep][:missing])
-        envs_found.append(envs[keep][:missing])
-        missing -= len(starts_found[-1])
-        if missing == 0:
-            return np.concatenate(starts_found), np.concatenate(envs_found)
-    raise ValueError(
-        f"Could not find {batch_size} windows of {length} transitions without an episode end inside: "
-        "episodes in this buffer are too short for this horizon."
-    )
+    starts = _integers(rng, lo, hi - length + 1, 2 * batch_size)
+    envs = _integers(rng, 0, buffer.n_envs, 2 * batch_size)
+    keep = np.flatnonzero(window_start_is_valid(buffer, starts, envs, length))[:batch_size]
+    starts, envs = starts[keep], envs[keep]
+    missing = batch_size - len(keep)
+    if missing == 0:
+        return starts, envs
+    valid_starts, valid_envs = all_window_starts(buffer, length, time_range=(lo, hi))
+    if len(valid_starts) == 0:
+        raise ValueError(
+            f"Could not find {batch_size} windows of {length} transitions without an episode end inside: "
+            "episodes in this buffer are too short for this horizon."
+        )
+    chosen = _integers(rng, 0, len(valid_starts), missing)
+    return np.concatenate([starts, valid_starts[chosen]]), np.concatenate([envs, valid_envs[chosen]])
 
 
 def gather_windows(
@@ -205,9 +213,7 @@ def all_window_starts(buffer: ReplayBuffer, length: int, time_range: tuple[int, 
     :return: Chronological start indices and env columns, each of shape ``(n,)`` (``n`` may be 0).
     """
     check_window_buffer(buffer)
-    n_rows = chronological_size(buffer)
-    lo, hi = time_range if time_range is not None else (0, n_rows)
-    lo, hi = max(lo, 0), min(hi, n_rows)
+    lo, hi = _clipped_range(buffer, time_range)
     starts = np.repeat(np.arange(lo, max(hi - length + 1, lo)), buffer.n_envs)
     envs = np.tile(np.arange(buffer.n_envs), len(starts) // buffer.n_envs)
     keep = window_start_is_valid(buffer, starts, envs, length)

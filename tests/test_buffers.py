@@ -5,7 +5,7 @@ import pytest
 from gymnasium import spaces
 from stable_baselines3.common.buffers import ReplayBuffer
 
-from sb3_invariant_mbrl.buffers import chronological_size, gather_windows, sample_windows, window_start_is_valid
+from sb3_invariant_mbrl.buffers import chronological_size, gather_windows, sample_window_starts, sample_windows, window_start_is_valid
 
 OBS_SPACE = spaces.Box(-np.inf, np.inf, shape=(2,), dtype=np.float32)
 ACTION_SPACE = spaces.Box(-1, 1, shape=(1,), dtype=np.float32)
@@ -92,3 +92,38 @@ def test_time_range_restricts_windows_to_chronological_rows():
     windows = sample_windows(buffer, batch_size=200, length=2, time_range=(5, 10), rng=np.random.default_rng(0))
     steps = windows.observations[..., 0].numpy()
     assert steps.min() >= 15 + 5 and steps[:-1].max() <= 15 + 9
+
+
+def test_sampling_is_uniform_over_valid_windows_when_candidates_run_short():
+    # episodes of 3 and 4 steps, windows of 3: 5 starts in 12 are valid, so 2 * batch candidates rarely suffice
+    # and every batch is completed from the enumerated valid windows; each valid window must be equally likely
+    buffer = filled_buffer(60, 2, 30, episode_len={0: 3, 1: 4})
+    rng = np.random.default_rng(0)
+    counts: dict[tuple[int, int], int] = {}
+    for _ in range(400):
+        windows = sample_windows(buffer, batch_size=16, length=3, rng=rng)
+        for step, env in zip(windows.observations[0, :, 0].numpy(), windows.observations[0, :, 1].numpy()):
+            counts[int(step), int(env)] = counts.get((int(step), int(env)), 0) + 1
+    valid = {(s, e) for s in range(28) for e in range(2) if brute_force_valid(buffer, s, e, 3)}
+    assert set(counts) == valid  # no invalid window, every valid one drawn
+    observed = np.array([counts[key] for key in sorted(valid)])
+    expected = observed.sum() / len(valid)
+    chi2 = ((observed - expected) ** 2 / expected).sum()
+    # 24 valid of 56 candidates (43%): 32 candidates give about 14 valid windows for a batch of 16, so nearly
+    # every batch is completed from the enumeration. 99.9% quantile of chi-square with 23 degrees of freedom:
+    # 49.7 (a wrong weighting, e.g. a start drawn first and then its first valid env, lands far above it)
+    assert len(valid) == 24 and chi2 < 49.7, (chi2, observed)
+
+
+def test_sampling_draws_the_rejection_loops_first_round_when_it_suffices():
+    # the same draws the sampler made before it lost its retry loop: the first 2 * batch candidates, first valid kept
+    buffer = filled_buffer(400, 2, 150, episode_len={0: 40, 1: 55})
+    rng_old, rng_new = np.random.default_rng(7), np.random.default_rng(7)
+    for _ in range(20):
+        candidates = rng_old.integers(0, 150 - 4 + 1, size=64), rng_old.integers(0, 2, size=64)
+        keep = window_start_is_valid(buffer, *candidates, 4)
+        expected = candidates[0][keep][:32], candidates[1][keep][:32]
+        assert len(expected[0]) == 32
+        starts, envs = sample_window_starts(buffer, 32, 4, rng=rng_new)
+        np.testing.assert_array_equal(starts, expected[0])
+        np.testing.assert_array_equal(envs, expected[1])

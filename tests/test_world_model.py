@@ -97,3 +97,39 @@ def test_make_trainer_rejects_a_set_up_instance_and_unknown_types():
         make_trainer(trainer)
     with pytest.raises(TypeError, match="must be a name"):
         make_trainer(42)
+
+
+def reference_statistics(batches: list[np.ndarray], min_std: float = 0.1, max_std: float = 10.0) -> tuple[th.Tensor, ...]:
+    """The running statistics as the normalizer computed them before it moved its sums to the host: float64
+    torch sums updated batch by batch, mean and std recomputed after each."""
+    count, total, total_sq = th.zeros((), dtype=th.float64), th.zeros(batches[0].shape[1], dtype=th.float64), th.zeros(batches[0].shape[1], dtype=th.float64)
+    for batch in batches:
+        values = th.as_tensor(batch).to(th.float64)
+        count, total, total_sq = count + values.shape[0], total + values.sum(dim=0), total_sq + (values**2).sum(dim=0)
+    mean = total / count
+    std = (total_sq / count - mean**2).clamp(min=0.0).sqrt().clamp(min_std, max_std)
+    return count, total, total_sq, mean.float(), std.float()
+
+
+def test_normalizer_statistics_are_exactly_the_eager_ones_and_load_old_files():
+    rng = np.random.default_rng(1)
+    batches = [rng.normal(3.0, 2.0, size=(n, 4)).astype(np.float32) for n in (1, 1, 2, 1, 7, 1)]
+    normalizer = RunningNormalizer(4)
+    for batch in batches[:3]:
+        normalizer.update(batch)
+    x = th.randn(5, 4)
+    first = normalizer.normalize(x)  # a read in between brings the statistics up to date
+    for batch in batches[3:]:
+        normalizer.update(batch)
+    expected = reference_statistics(batches)
+    for name, value in zip(("count", "sum", "sum_sq", "mean", "std"), expected):
+        assert th.equal(getattr(normalizer, name), value), name  # bit-identical, not merely close
+    assert not th.equal(first, normalizer.normalize(x))
+    # a state dict in the format saved before (the five buffers) loads, and updates continue from it exactly
+    old_format = dict(zip(("count", "sum", "sum_sq", "mean", "std"), reference_statistics(batches[:4])))
+    assert set(old_format) == set(RunningNormalizer(4).state_dict())
+    loaded = RunningNormalizer(4)
+    loaded.load_state_dict(old_format)
+    for batch in batches[4:]:
+        loaded.update(batch)
+    assert all(th.equal(a, b) for a, b in zip(loaded.state_dict().values(), normalizer.state_dict().values()))

@@ -1,8 +1,14 @@
 """Running observation statistics, kept as registered buffers so SB3's ``weights_only`` load restores them."""
 
+from typing import Any
+
 import numpy as np
 import torch as th
 from torch import nn
+
+
+#: The buffers whose reads bring the statistics up to date first.
+_STATISTICS = frozenset({"count", "sum", "sum_sq", "mean", "std"})
 
 
 class RunningNormalizer(nn.Module):
@@ -32,28 +38,59 @@ class RunningNormalizer(nn.Module):
         self.register_buffer("sum_sq", th.zeros(dim, dtype=th.float64))
         self.register_buffer("mean", th.zeros(dim))
         self.register_buffer("std", th.ones(dim))
+        # the running sums are accumulated on the host (with the same float64 torch operations as on a CPU device)
+        # and pushed to the buffers, hence the device, only when the statistics are read: a per-step update
+        # costs no device transfer or synchronization
+        self._host_sums = tuple(buffer.detach().clone() for buffer in (self.count, self.sum, self.sum_sq))
+        self._pending = False
+
+    def __getattr__(self, name: str) -> Any:
+        if name in _STATISTICS and self.__dict__.get("_pending"):
+            self.flush()  # a read of a statistic sees every update so far
+        return super().__getattr__(name)
 
     @th.no_grad()
     def update(self, batch: np.ndarray | th.Tensor) -> None:
-        """Add a batch of observations, shape ``(n, dim)``, to the statistics."""
-        values = th.as_tensor(batch, device=self.sum.device).reshape(-1, self.sum.shape[0]).to(th.float64)
-        self.count += values.shape[0]
-        self.sum += values.sum(dim=0)
-        self.sum_sq += (values**2).sum(dim=0)
+        """Add a batch of observations, shape ``(n, dim)``, to the statistics (on the host; see :meth:`flush`)."""
+        count, total, total_sq = self._host_sums
+        values = th.as_tensor(batch, device="cpu").reshape(-1, total.shape[0]).to(th.float64)
+        self._host_sums = (count + values.shape[0], total + values.sum(dim=0), total_sq + (values**2).sum(dim=0))
+        self._pending = True
+
+    @th.no_grad()
+    def flush(self) -> None:
+        """Bring the buffers (sums, ``mean`` and ``std``) up to date with every :meth:`update` so far."""
+        if not self._pending:
+            return
+        self._pending = False
+        for buffer, value in zip((self.count, self.sum, self.sum_sq), self._host_sums):
+            buffer.copy_(value)
         mean = self.sum / self.count
         var = (self.sum_sq / self.count - mean**2).clamp(min=0.0)
         self.mean.copy_(mean.to(self.mean.dtype))
         self.std.copy_(var.sqrt().clamp(self.min_std, self.max_std).to(self.std.dtype))
 
+    def _save_to_state_dict(self, destination: dict, prefix: str, keep_vars: bool) -> None:
+        self.flush()
+        super()._save_to_state_dict(destination, prefix, keep_vars)
+
+    def _load_from_state_dict(self, state_dict: dict, prefix: str, *args: Any, **kwargs: Any) -> None:
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+        self._host_sums = tuple(buffer.detach().cpu().clone() for buffer in (self.count, self.sum, self.sum_sq))
+        self._pending = False
+
     def normalize(self, observations: th.Tensor) -> th.Tensor:
         """``(x - mean) / std`` in the statistics' dtype (float32), whatever the observations' dtype (MuJoCo's is float64)."""
+        self.flush()
         return (observations.to(self.mean.dtype) - self.mean) / self.std
 
     def denormalize(self, normalized: th.Tensor) -> th.Tensor:
+        self.flush()
         return normalized * self.std + self.mean
 
     def copy_statistics_to(self, other: "ObservationStatistics") -> None:
-        """Write the current mean and std into another holder of statistics (an input layer)."""
+        """Write the current mean and std into another holder of statistics (an input layer); device to device, no sync."""
+        self.flush()
         other.mean.copy_(self.mean)
         other.std.copy_(self.std)
 
