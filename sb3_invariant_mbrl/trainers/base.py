@@ -102,6 +102,13 @@ class ModelTrainer(ABC):
         if not th.isfinite(loss):
             return self._skip(optimizer, f"non-finite model loss ({loss.item()})")
         loss.backward()
+        return self.clipped_step(optimizer, parameters, *more_groups)
+
+    def clipped_step(self, optimizer: th.optim.Optimizer, parameters: list[nn.Parameter], *more_groups: list[nn.Parameter]) -> bool:
+        """
+        Step ``optimizer`` on the gradients already in ``.grad``, each group clipped to ``max_grad_norm`` on its
+        own, unless a gradient is not finite (then the step is skipped with a warning). Returns whether it stepped.
+        """
         grad_norms = [nn.utils.clip_grad_norm_(group, self.max_grad_norm) for group in (parameters, *more_groups) if group]
         if not all(th.isfinite(norm) for norm in grad_norms):
             return self._skip(optimizer, "non-finite model gradient")

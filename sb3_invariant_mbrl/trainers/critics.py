@@ -17,12 +17,16 @@ hundred updates (``docs/invariant_trainer.md``). The other rules keep ``g`` info
 
 import copy
 from abc import ABC
+from collections.abc import Callable
 from typing import ClassVar
 
 import torch as th
 from torch import nn
 
 from sb3_invariant_mbrl.trainers.losses import contrastive_loss, invariance_loss
+
+#: A critic network, or a stand-in that applies per-model copies of it (``StackedMLP``): inputs to vectors.
+CriticNetwork = Callable[[th.Tensor], th.Tensor]
 
 
 class InvarianceCritic(ABC):
@@ -42,21 +46,30 @@ class InvarianceCritic(ABC):
         self.network = network
         self.temperature = temperature
 
-    def measure(self, inputs: th.Tensor) -> th.Tensor:
-        """The vectors the invariance KL compares; gradients flow through them to the model's predictions."""
-        return self.network(inputs)
+    def measure(self, inputs: th.Tensor, network: CriticNetwork | None = None) -> th.Tensor:
+        """
+        The vectors the invariance KL compares; gradients flow through them to the model's predictions.
+
+        :param network: What applies ``g`` (default: :attr:`network`); the batched pass of both models gives
+            per-model copies of it here, so each model step gets its own gradient on ``g``.
+        """
+        return (self.network if network is None else network)(inputs)
 
     def parameters(self) -> list[nn.Parameter]:
         """The parameters the trainer steps (none for a frozen critic)."""
         return list(self.network.parameters()) if self.trains_network else []
 
-    def critic_loss(self, chosen_inputs: th.Tensor, other_inputs: th.Tensor, other_measured: th.Tensor) -> th.Tensor | None:
+    def critic_loss(
+        self, chosen_inputs: th.Tensor, other_inputs: th.Tensor, other_measured: th.Tensor, network: CriticNetwork | None = None, per_first_axis: bool = False
+    ) -> th.Tensor | None:
         """
         A loss that trains ``g`` only, on detached critic inputs of the two models, besides the gradient the
         invariance term itself gives ``g`` through :meth:`measure`; None when the rule has none.
 
         :param other_measured: :meth:`measure` of ``other_inputs``, computed with gradients on ``g``'s
             parameters (the other model's predictions are constants), so rules can reuse it.
+        :param network: As for :meth:`measure`.
+        :param per_first_axis: One loss per entry of the first axis (one per model of the batched pass).
         """
         return None
 
@@ -77,8 +90,11 @@ class ReLICCritic(InvarianceCritic):
 
     uses_other_graph = True
 
-    def critic_loss(self, chosen_inputs: th.Tensor, other_inputs: th.Tensor, other_measured: th.Tensor) -> th.Tensor:
-        return contrastive_loss(self.network(chosen_inputs.detach()), other_measured, self.temperature)
+    def critic_loss(
+        self, chosen_inputs: th.Tensor, other_inputs: th.Tensor, other_measured: th.Tensor, network: CriticNetwork | None = None, per_first_axis: bool = False
+    ) -> th.Tensor:
+        network = self.network if network is None else network
+        return contrastive_loss(network(chosen_inputs.detach()), other_measured, self.temperature, per_first_axis=per_first_axis)
 
 
 class FrozenCritic(InvarianceCritic):
@@ -104,11 +120,14 @@ class EMACritic(InvarianceCritic):
         self.momentum = momentum
         self.target = copy.deepcopy(network).requires_grad_(False)
 
-    def measure(self, inputs: th.Tensor) -> th.Tensor:
-        return self.target(inputs)
+    def measure(self, inputs: th.Tensor, network: CriticNetwork | None = None) -> th.Tensor:
+        return self.target(inputs)  # the average is never stepped: no per-model copies needed
 
-    def critic_loss(self, chosen_inputs: th.Tensor, other_inputs: th.Tensor, other_measured: th.Tensor) -> th.Tensor:
-        return invariance_loss(self.network(chosen_inputs.detach()), self.network(other_inputs.detach()), self.temperature)
+    def critic_loss(
+        self, chosen_inputs: th.Tensor, other_inputs: th.Tensor, other_measured: th.Tensor, network: CriticNetwork | None = None, per_first_axis: bool = False
+    ) -> th.Tensor:
+        network = self.network if network is None else network
+        return invariance_loss(network(chosen_inputs.detach()), network(other_inputs.detach()), self.temperature, per_first_axis=per_first_axis)
 
     @th.no_grad()
     def after_step(self) -> None:

@@ -14,6 +14,7 @@ from sb3_invariant_mbrl.trainers.critics import CRITIC_UPDATES, EMACritic, Invar
 from sb3_invariant_mbrl.trainers.losses import all_variables_critic_input, cosine_similarities, invariance_loss, multistep_mse, variable_critic_input
 from sb3_invariant_mbrl.world_model.dynamics import RecurrentDynamics
 from sb3_invariant_mbrl.world_model.mlp import build_mlp
+from sb3_invariant_mbrl.world_model.stacked import StackedDynamics, StackedMLP
 
 INVARIANCE_MODES = ("per_variable", "per_state")
 INVARIANCE_STEPS = ("all", "last", "first")
@@ -83,6 +84,11 @@ class InvariantModelTrainer(ModelTrainer):
     :param update_models: ``"random"`` (the pseudocode: one model, drawn at random, is stepped per update, so
         the actor's model gets half the steps of an MLE trainer) or ``"both"`` (each model takes one step per
         update, each on its own minibatch, against the other's predictions on that minibatch).
+    :param fused: With ``update_models="both"``, run both model steps as one batched pass (default): the two
+        models' rollouts, and the critic's copies, stacked into batched matmuls, both steps taken from the same
+        weights. False takes them one after the other, so ``h``'s step sees ``f`` and ``g`` after ``f``'s step
+        (the code before the batched pass, kept to reproduce older runs). Each model keeps its own minibatch,
+        loss, gradient clip and Adam moments either way, and ``g`` takes one step per model step.
     :param critic_momentum: Momentum of the ``"ema"`` critic's average.
     :param diagnostics_every: Measure ``invariance_grad_ratio`` and ``critic_similarity_spread`` every this many
         updates (each measurement costs two extra backward passes). ``target_grad_ratio`` re-chooses the weight there.
@@ -112,6 +118,7 @@ class InvariantModelTrainer(ModelTrainer):
         warmup_updates: int = 0,
         variables: str | int = "random",
         update_models: str = "both",
+        fused: bool = True,
         critic_momentum: float = 0.99,
         diagnostics_every: int = 10,
         inert_threshold: float = 1e-3,
@@ -153,6 +160,7 @@ class InvariantModelTrainer(ModelTrainer):
         self.warmup_updates = warmup_updates
         self.variables = variables
         self.update_models = update_models
+        self.fused = fused
         self.critic_momentum = critic_momentum
         self.diagnostics_every = diagnostics_every
         self.inert_threshold = inert_threshold
@@ -230,7 +238,9 @@ class InvariantModelTrainer(ModelTrainer):
 
     def update(self, sample: WindowSampler) -> dict[str, float]:
         measure = self.n_updates % self.diagnostics_every == 0
-        if self.update_models == "both":
+        if self.update_models == "both" and self.fused:
+            steps = self._fused_steps([sample(self.batch_size), sample(self.batch_size)], measure)
+        elif self.update_models == "both":
             steps = [self._model_step(self.model_f, self.model_h, sample(self.batch_size), measure, "f"),
                      self._model_step(self.model_h, self.model_f, sample(self.batch_size), False, "h")]  # fmt: skip
         else:
@@ -277,6 +287,78 @@ class InvariantModelTrainer(ModelTrainer):
         if critic_loss is not None:
             metrics["invariance_critic_loss"] = critic_loss.item()
         return metrics
+
+    def _fused_steps(self, windows: list[TransitionWindows], measure: bool) -> list[dict[str, float]]:
+        """
+        One gradient step of each model (and of ``g`` per model step) on its own windows, computed as one batched
+        pass: the same losses as two :meth:`_model_step` calls taken from the same weights.
+        """
+        models = [self.model_f, self.model_h]
+        x0 = th.stack([window.observations[0] for window in windows])  # (2, batch, obs_dim): f's windows, h's windows
+        actions = th.stack([window.actions for window in windows])
+        targets = th.stack([window.observations[1:] for window in windows])
+        indices = [self.draw_variables() for _ in models]
+        predicted = StackedDynamics(models).rollout(x0, actions, detach_feedback=self.detach_feedback)
+        with th.no_grad():
+            other_predicted = StackedDynamics(models[::-1]).rollout(x0, actions)  # h on f's windows, f on h's
+            other_inputs = self._stacked_critic_inputs(other_predicted, indices)
+        # per-model copies of a trained g, so that each model step gets its own gradient on g
+        critic = StackedMLP.split_copies(self.critic, len(models)) if self.critic_rule.trains_network else None
+        with th.set_grad_enabled(self.critic_rule.uses_other_graph):
+            critic_other = self.critic_rule.measure(other_inputs, critic)
+        chosen_inputs = self._stacked_critic_inputs(predicted, indices)
+        critic_chosen = self.critic_rule.measure(chosen_inputs, critic)
+        mle = ((predicted - targets) ** 2).reshape(len(models), -1).mean(dim=1)
+        invariance = invariance_loss(critic_chosen, critic_other, self.temperature, per_first_axis=True)
+        if measure:
+            self._measure(mle[0], invariance[0], list(self.model_f.parameters()), critic_chosen[0], critic_other[0])
+        weight = 0.0 if self.n_updates < self.warmup_updates else self.weight
+        losses = mle + weight * invariance
+        critic_loss = self.critic_rule.critic_loss(chosen_inputs, other_inputs, critic_other, network=critic, per_first_axis=True)
+        if critic_loss is not None:
+            losses = losses + critic_loss
+        self._step_each(losses, models, critic)
+        with th.no_grad():
+            other_mle = ((other_predicted - targets) ** 2).reshape(len(models), -1).mean(dim=1)
+            disagreement = ((predicted - other_predicted) ** 2).reshape(len(models), -1).mean(dim=1)
+            columns = [mle, other_mle, invariance, disagreement, *([] if critic_loss is None else [critic_loss])]
+            values = th.stack([column.detach() for column in columns], dim=1).tolist()
+        steps = []
+        for name, other_name, row in zip("fh", "hf", values):
+            steps.append({"model_loss": row[0], f"model_loss_{name}": row[0], f"model_loss_{other_name}": row[1], "invariance_loss": row[2], "model_disagreement": row[3]})
+            if critic_loss is not None:
+                steps[-1]["invariance_critic_loss"] = row[4]
+        return steps
+
+    def _step_each(self, losses: th.Tensor, models: list[RecurrentDynamics], critic: StackedMLP | None) -> None:
+        """
+        One backward pass for every model's loss, then one optimizer step per model on its own gradient (and
+        ``g``'s gradient from that model's loss), each clipped on its own; a model whose loss or gradient is not
+        finite skips its step, as in :meth:`ModelTrainer.optimizer_step`.
+        """
+        self.optimizer.zero_grad(set_to_none=True)
+        finite = th.isfinite(losses).tolist()
+        if any(finite):
+            sum(loss for loss, ok in zip(losses, finite) if ok).backward()
+        gradients = [[parameter.grad for parameter in model.parameters()] for model in models]
+        critic_parameters = self.critic_rule.parameters()
+        for index, model in enumerate(models):
+            for other, model_gradients in zip(models, gradients):
+                for parameter, gradient in zip(other.parameters(), model_gradients):
+                    parameter.grad = gradient if other is model else None
+            if critic is not None:
+                for parameter, gradient in zip(self.critic.parameters(), critic.gradients(index)):
+                    parameter.grad = gradient
+            if not finite[index]:
+                self._skip(self.optimizer, f"non-finite model loss ({float(losses[index])})")
+                continue
+            if self.clipped_step(self.optimizer, list(model.parameters()), critic_parameters):
+                self.critic_rule.after_step()
+        self.optimizer.zero_grad(set_to_none=True)
+
+    def _stacked_critic_inputs(self, predictions: th.Tensor, indices: list[th.Tensor | int]) -> th.Tensor:
+        """The critic's inputs of every model's predictions ``(K, T, batch, obs_dim)``, each with its own variables."""
+        return th.stack([self.critic_inputs(prediction, index) for prediction, index in zip(predictions, indices)])
 
     def _measure(self, mle: th.Tensor, invariance: th.Tensor, parameters: list[nn.Parameter], critic_chosen: th.Tensor, critic_other: th.Tensor) -> None:
         """

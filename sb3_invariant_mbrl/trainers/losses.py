@@ -31,7 +31,12 @@ def _check_critic_outputs(pred_1: th.Tensor, pred_2: th.Tensor) -> None:
         raise ValueError(f"Critic outputs must share a shape (..., n, k), got {tuple(pred_1.shape)} and {tuple(pred_2.shape)}.")
 
 
-def invariance_loss(pred_1: th.Tensor, pred_2: th.Tensor, temperature: float = 1.0, eps: float = 1e-8) -> th.Tensor:
+def _mean(values: th.Tensor, per_first_axis: bool) -> th.Tensor:
+    """The mean of ``values``, or its mean over every axis but the first (one loss per entry of the first axis)."""
+    return values.reshape(values.shape[0], -1).mean(dim=1) if per_first_axis else values.mean()
+
+
+def invariance_loss(pred_1: th.Tensor, pred_2: th.Tensor, temperature: float = 1.0, eps: float = 1e-8, per_first_axis: bool = False) -> th.Tensor:
     """
     The invariance loss of the paper's appendix pseudocode: ``KL(p1 || p2)`` with ``p2`` detached.
 
@@ -48,17 +53,19 @@ def invariance_loss(pred_1: th.Tensor, pred_2: th.Tensor, temperature: float = 1
     :param temperature: Divides the similarities before the softmax. The pseudocode has none (1); ReLIC,
         whose similarity the paper borrows, uses one.
     :param eps: Floor on the row norms, so a zero row gives zero similarities instead of NaN.
+    :param per_first_axis: Return one loss per entry of the first axis (e.g. one per model of a batched pass),
+        each the mean over the other leading dimensions, instead of their mean.
     """
     _check_critic_outputs(pred_1, pred_2)
     pred_2 = pred_2.detach()
     phi_1 = cosine_similarities(pred_1, pred_2, eps) / temperature
-    phi_2 = cosine_similarities(pred_2, pred_1.detach(), eps) / temperature
+    phi_2 = phi_1.detach().transpose(-1, -2)  # cos(P2, P1) is cos(P1, P2) transposed: one product, not two
     log_p1 = th.log_softmax(phi_1, dim=-1)
     log_p2 = th.log_softmax(phi_2, dim=-1)
-    return (log_p1.exp() * (log_p1 - log_p2)).sum(dim=-1).mean()
+    return _mean((log_p1.exp() * (log_p1 - log_p2)).sum(dim=-1), per_first_axis)
 
 
-def contrastive_loss(pred_1: th.Tensor, pred_2: th.Tensor, temperature: float = 1.0, eps: float = 1e-8) -> th.Tensor:
+def contrastive_loss(pred_1: th.Tensor, pred_2: th.Tensor, temperature: float = 1.0, eps: float = 1e-8, per_first_axis: bool = False) -> th.Tensor:
     """
     Instance discrimination across the two models (ReLIC's and SimCLR's InfoNCE): the critic output of
     sample ``a`` by one model must be more similar to the other model's output for the same sample ``a``
@@ -67,13 +74,14 @@ def contrastive_loss(pred_1: th.Tensor, pred_2: th.Tensor, temperature: float = 
 
     :param pred_1: Critic outputs of one model, ``(..., n, k)``.
     :param pred_2: Critic outputs of the other model on the same samples, same shape.
+    :param per_first_axis: As for :func:`invariance_loss`.
     """
     _check_critic_outputs(pred_1, pred_2)
     logits = cosine_similarities(pred_1, pred_2, eps) / temperature
     diagonal = th.diagonal(logits, dim1=-2, dim2=-1)
     rows = th.logsumexp(logits, dim=-1) - diagonal
     columns = th.logsumexp(logits, dim=-2) - diagonal
-    return 0.5 * (rows.mean() + columns.mean())
+    return 0.5 * (_mean(rows, per_first_axis) + _mean(columns, per_first_axis))
 
 
 def variable_critic_input(predictions: th.Tensor, index: int) -> th.Tensor:
