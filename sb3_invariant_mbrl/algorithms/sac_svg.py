@@ -32,6 +32,7 @@ from sb3_invariant_mbrl.algorithms.policies import NormalizedFlattenExtractor
 from sb3_invariant_mbrl.algorithms.presets import SAC_SVG_PRESETS, TRAINER_PRESETS, uses_presets
 from sb3_invariant_mbrl.algorithms.value_expansion import sac_actor_loss, value_expansion_loss
 from sb3_invariant_mbrl.buffers import TransitionWindows, chronological_size, mark_episode_break, sample_windows
+from sb3_invariant_mbrl.compilation import COMPILED_METHODS, compile_algorithm
 from sb3_invariant_mbrl.timing import PhaseTimer
 from sb3_invariant_mbrl.trainers import ModelTrainer, make_trainer
 from sb3_invariant_mbrl.world_model.heads import RewardModel, TerminationModel
@@ -96,6 +97,9 @@ class SACSVG(SAC):
         ``sb3_invariant_mbrl.algorithms.presets``.
     :param cost_warning_hours: On a CPU, with a preset sized for a GPU, ``learn()`` times its first training
         steps and warns once (``RunCostWarning``) when the projected time exceeds this many hours; None silences it.
+    :param compile_model: Compile the model update, the value expansion and SAC's critic loss with ``torch.compile``
+        (CUDA graphs on a GPU); falls back to eager with a one-line warning where compilation is unavailable.
+        Off by default: with it off, results are those of the eager code (see ``sb3_invariant_mbrl.compilation``).
 
     The remaining parameters are SB3's SAC's, see ``stable_baselines3.SAC``; defaults differ where the
     reference does: ``learning_rate=1e-4``, ``batch_size=1024``, ``learning_starts=1000``,
@@ -142,6 +146,7 @@ class SACSVG(SAC):
         obs_std_bounds: tuple[float, float] = (0.1, 10.0),
         preset: str = "paper",
         cost_warning_hours: float | None = DEFAULT_WARNING_HOURS,
+        compile_model: bool = False,
         use_sde: bool = False,
         sde_sample_freq: int = -1,
         use_sde_at_warmup: bool = False,
@@ -216,6 +221,7 @@ class SACSVG(SAC):
         self.obs_std_bounds = tuple(obs_std_bounds)
         self.preset = preset
         self.cost_warning_hours = cost_warning_hours
+        self.compile_model = compile_model
         if _init_setup_model:  # not on load(), which may ask for a tiny buffer only to predict (rl-zoo3's enjoy)
             if self.horizon > 0:
                 check_buffer_holds_a_window(max(self.buffer_size // self.n_envs, 1), self.n_envs, self._window_length)
@@ -268,6 +274,8 @@ class SACSVG(SAC):
         self.phase_timer = PhaseTimer()
         self.model_trainer: ModelTrainer | None = None
         self._check_env(self._vec_normalize_env)
+        if self.compile_model:
+            compile_algorithm(self)
         if self.horizon == 0:
             return  # plain SAC: no world model at all
         spec = copy.deepcopy(self.model_trainer_spec) if isinstance(self.model_trainer_spec, ModelTrainer) else self.model_trainer_spec
@@ -284,6 +292,8 @@ class SACSVG(SAC):
         )
         self.model_trainer = make_trainer(spec, **trainer_kwargs)
         self.model_trainer.setup(obs_dim, action_dim, self.device)
+        if self.compile_model:
+            self.model_trainer.enable_compilation()
         self.reward_model = RewardModel(obs_dim, action_dim, self.reward_net_arch).to(self.device)
         self.termination_model = TerminationModel(obs_dim, action_dim, self.termination_net_arch).to(self.device)
         self.head_optimizer = th.optim.Adam(
@@ -545,6 +555,7 @@ class SACSVG(SAC):
             "obs_normalizer",
             "_input_statistics",
             "phase_timer",
+            *COMPILED_METHODS,
         ]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:

@@ -9,6 +9,7 @@ import torch as th
 from torch import nn
 
 from sb3_invariant_mbrl.buffers import TransitionWindows
+from sb3_invariant_mbrl.compilation import CompiledFunction
 from sb3_invariant_mbrl.world_model.dynamics import RecurrentDynamics
 
 #: ``sample(batch_size) -> windows``: normalized windows of real transitions, drawn afresh on every call.
@@ -28,6 +29,8 @@ class ModelTrainer(ABC):
     :param learning_rate: Adam learning rate of the dynamics model(s) (reference: 1e-3).
     :param batch_size: Windows per model update (reference: 512).
     :param max_grad_norm: Gradient-norm clip of each model update (reference: 1.0).
+    :param compile_model: Compile the model loss with ``torch.compile`` (see :mod:`sb3_invariant_mbrl.compilation`;
+        falls back to eager with a warning where compilation is unavailable). Off by default.
     """
 
     def __init__(
@@ -36,11 +39,14 @@ class ModelTrainer(ABC):
         learning_rate: float = 1e-3,
         batch_size: int = 512,
         max_grad_norm: float = 1.0,
+        compile_model: bool = False,
     ) -> None:
         self.dynamics_kwargs = dict(dynamics_kwargs or {})
         self.learning_rate = learning_rate
         self.batch_size = batch_size
         self.max_grad_norm = max_grad_norm
+        self.compile_model = compile_model
+        self._compiled: dict[str, Callable[..., Any]] = {}
         self.obs_dim = 0
         self.action_dim = 0
         self.device = th.device("cpu")
@@ -75,6 +81,18 @@ class ModelTrainer(ABC):
     def dynamics_models(self) -> dict[str, RecurrentDynamics]:
         """Every dynamics model the trainer fits, by name (model-error measurements score each)."""
         return {name: part for name, part in self.components().items() if isinstance(part, RecurrentDynamics)}
+
+    def enable_compilation(self) -> None:
+        """Turn ``compile_model`` on (SACSVG's ``compile_model=True`` does it for its trainer)."""
+        self.compile_model = True
+
+    def compiled(self, function: Callable[..., Any], name: str) -> Callable[..., Any]:
+        """``function`` itself, or its compiled version (made once per ``name``) when ``compile_model`` is on."""
+        if not self.compile_model:
+            return function
+        if name not in self._compiled:
+            self._compiled[name] = CompiledFunction(function, self.device, name)
+        return self._compiled[name]
 
     def make_dynamics(self) -> RecurrentDynamics:
         """A freshly, independently initialized dynamics model of the configured size."""

@@ -298,23 +298,16 @@ class InvariantModelTrainer(ModelTrainer):
         actions = th.stack([window.actions for window in windows])
         targets = th.stack([window.observations[1:] for window in windows])
         indices = [self.draw_variables() for _ in models]
-        predicted = StackedDynamics(models).rollout(x0, actions, detach_feedback=self.detach_feedback)
-        with th.no_grad():
-            other_predicted = StackedDynamics(models[::-1]).rollout(x0, actions)  # h on f's windows, f on h's
-            other_inputs = self._stacked_critic_inputs(other_predicted, indices)
+        if self.compile_model:  # tensors, not ints, so that the compiled pass does not specialize on the variable
+            indices = [th.as_tensor([index], device=self.device) if isinstance(index, int) else index for index in indices]
         # per-model copies of a trained g, so that each model step gets its own gradient on g
         critic = StackedMLP.split_copies(self.critic, len(models)) if self.critic_rule.trains_network else None
-        with th.set_grad_enabled(self.critic_rule.uses_other_graph):
-            critic_other = self.critic_rule.measure(other_inputs, critic)
-        chosen_inputs = self._stacked_critic_inputs(predicted, indices)
-        critic_chosen = self.critic_rule.measure(chosen_inputs, critic)
-        mle = ((predicted - targets) ** 2).reshape(len(models), -1).mean(dim=1)
-        invariance = invariance_loss(critic_chosen, critic_other, self.temperature, per_first_axis=True)
+        passes = self.compiled(self._fused_pass, "invariant model losses")(x0, actions, targets, indices, critic)
+        predicted, other_predicted, mle, invariance, critic_loss, critic_chosen, critic_other = passes
         if measure:
             self._measure(mle[0], invariance[0], list(self.model_f.parameters()), critic_chosen[0], critic_other[0])
         weight = 0.0 if self.n_updates < self.warmup_updates else self.weight
         losses = mle + weight * invariance
-        critic_loss = self.critic_rule.critic_loss(chosen_inputs, other_inputs, critic_other, network=critic, per_first_axis=True)
         if critic_loss is not None:
             losses = losses + critic_loss
         self._step_each(losses, models, critic)
@@ -329,6 +322,25 @@ class InvariantModelTrainer(ModelTrainer):
             if critic_loss is not None:
                 steps[-1]["invariance_critic_loss"] = row[4]
         return steps
+
+    def _fused_pass(self, x0: th.Tensor, actions: th.Tensor, targets: th.Tensor, indices: list[th.Tensor | int], critic: StackedMLP | None) -> tuple[Any, ...]:
+        """
+        The batched forward pass of :meth:`_fused_steps`: both models' rollouts on their own windows, the other
+        model's on the same windows (no graph), the critic on both, and the per-model loss terms.
+        """
+        models = [self.model_f, self.model_h]
+        predicted = StackedDynamics(models).rollout(x0, actions, detach_feedback=self.detach_feedback)
+        with th.no_grad():
+            other_predicted = StackedDynamics(models[::-1]).rollout(x0, actions)  # h on f's windows, f on h's
+            other_inputs = self._stacked_critic_inputs(other_predicted, indices)
+        with th.set_grad_enabled(self.critic_rule.uses_other_graph):
+            critic_other = self.critic_rule.measure(other_inputs, critic)
+        chosen_inputs = self._stacked_critic_inputs(predicted, indices)
+        critic_chosen = self.critic_rule.measure(chosen_inputs, critic)
+        mle = ((predicted - targets) ** 2).reshape(len(models), -1).mean(dim=1)
+        invariance = invariance_loss(critic_chosen, critic_other, self.temperature, per_first_axis=True)
+        critic_loss = self.critic_rule.critic_loss(chosen_inputs, other_inputs, critic_other, network=critic, per_first_axis=True)
+        return predicted, other_predicted, mle, invariance, critic_loss, critic_chosen, critic_other
 
     def _step_each(self, losses: th.Tensor, models: list[RecurrentDynamics], critic: StackedMLP | None) -> None:
         """

@@ -36,9 +36,13 @@ class MLEModelTrainer(ModelTrainer):
     def components(self) -> dict[str, nn.Module | th.optim.Optimizer]:
         return {"model": self.model, "optimizer": self.optimizer}
 
+    def model_loss(self, observations: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        """The multi-step MSE of the open-loop rollout from ``observations[0]`` under ``actions`` (one window batch)."""
+        rollout = self.model.rollout(observations[0], actions.shape[0], actions=actions, detach_feedback=self.detach_feedback)
+        return multistep_mse(rollout.states[1:], observations[1:])
+
     def update(self, sample: WindowSampler) -> dict[str, float]:
         windows = sample(self.batch_size)
-        rollout = self.model.rollout(windows.observations[0], windows.length, actions=windows.actions, detach_feedback=self.detach_feedback)
-        loss = multistep_mse(rollout.states[1:], windows.observations[1:])
+        loss = self.compiled(self.model_loss, "model loss")(windows.observations, windows.actions)
         self.optimizer_step(loss, self.optimizer, list(self.model.parameters()))
         return {"model_loss": loss.item()}
