@@ -44,18 +44,19 @@ ALGORITHMS: dict[str, dict[str, Any]] = {
 }
 
 
-def make_model(algorithm: str, env_id: str, seed: int):
+def make_model(algorithm: str, env_id: str, seed: int, device: str = "cpu", **extra: Any):
+    """The benchmark's model of ``algorithm``; ``extra`` arguments (e.g. ``compile_model=True``) go to the model-based ones."""
     from stable_baselines3 import SAC
 
     from sb3_invariant_mbrl import InvariantSACSVG, SACSVG
 
     kwargs = dict(COMMON, **ALGORITHMS[algorithm])
     if algorithm == "SAC":
-        return SAC("MlpPolicy", env_id, seed=seed, device="cpu", **kwargs)
+        return SAC("MlpPolicy", env_id, seed=seed, device=device, **kwargs)
     if algorithm.startswith("SACSVG-H0"):
-        return SACSVG(env_id, ent_coef="auto", seed=seed, device="cpu", **kwargs)
+        return SACSVG(env_id, ent_coef="auto", seed=seed, device=device, **kwargs)
     cls = InvariantSACSVG if algorithm.startswith("Invariant") else SACSVG
-    return cls(env_id, ent_coef="auto", seed=seed, device="cpu", **kwargs)
+    return cls(env_id, ent_coef="auto", seed=seed, device=device, **kwargs, **extra)
 
 
 def run_one(algorithm: str, env_id: str, seed: int, checkpoints: list[int], eval_episodes: int, make=None) -> dict[str, Any]:
