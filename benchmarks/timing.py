@@ -15,7 +15,8 @@ It also measures, in the same run, the float32 matmul peak (the best ``512x1024 
 one ``update()`` of the MLE and the invariant trainer alone (best of ``--updates`` per repeat, like the peak), at the CPU-sized and at the reference model size;
 the FLOPs of an update (forward and backward) are counted with ``torch.utils.flop_counter.FlopCounterMode``,
 which gives the achieved fraction of the peak. ``--device cuda`` synchronises the device around every timed
-phase. ``--compile-model`` adds the SACSVG-H3 and InvariantSACSVG-H3 rows with ``compile_model=True``.
+phase. ``--compile-model`` adds rows with ``compile_model=True`` (SACSVG-H3, InvariantSACSVG-H3 and both trainers alone;
+the first calls, which compile, are not timed).
 Writes ``benchmarks/results/timing.md`` and ``timing.csv`` (or ``--output`` and its ``.csv`` sibling).
 """
 
@@ -46,12 +47,20 @@ TRAINERS: dict[str, tuple[str, dict[str, Any]]] = {
     "mle": ("mle", {}),
     "invariant": ("invariant", {}),
     "invariant, critic 64 -> 32": ("invariant", dict(critic_hidden=(64,), critic_output_dim=32)),
+    "invariant, batched pass": ("invariant", dict(fused=True)),
+}
+#: With ``--compile-model``, the trainers timed alone also compiled.
+COMPILED_TRAINERS: dict[str, tuple[str, dict[str, Any]]] = {
+    "mle, compiled": ("mle", dict(compile_model=True)),
+    "invariant, compiled (batched pass)": ("invariant", dict(compile_model=True)),
 }
 SIZE_LABELS = {"CPU-sized": "CPU-sized (width 64, 1 GRU layer, batch 256)", "reference": "reference (width 512, 2 GRU layers, batch 512)"}
 #: The matmul whose best time defines the peak.
 PEAK_SHAPE = (512, 1024, 512)
 
 RESULTS = Path(__file__).parent / "results"
+#: Training steps taken untimed after the random warm-up, so that first calls (lazy allocation, compilation) are not timed.
+WARMUP_TRAINING_STEPS = 20
 
 
 def synchronize(device: str) -> None:
@@ -79,6 +88,7 @@ def seconds_per_step(algorithm: str, env_id: str, steps: int, seed: int, device:
     model.learn(model.learning_starts)  # random warm-up, not timed
     if hasattr(model, "value_expansion_starts"):
         model.value_expansion_starts = model.num_timesteps  # every timed step uses value expansion
+    model.learn(WARMUP_TRAINING_STEPS, reset_num_timesteps=False)  # first training calls (and compilation) untimed
     timer = getattr(model, "phase_timer", None)
     if timer is not None:
         timer.reset()
@@ -111,11 +121,13 @@ def fixed_windows_trainer(trainer_name: str, obs_dim: int, action_dim: int, size
 def update_cost(trainer: str, obs_dim: int, action_dim: int, sizes: dict, updates: int, device: str) -> tuple[float, float]:
     """Seconds per ``update()`` of a trainer of :data:`TRAINERS` (best of ``updates``), and the FLOPs of one update (forward and backward, counted)."""
     name, kwargs = TRAINERS[trainer]
-    trainer, sample = fixed_windows_trainer(name, obs_dim, action_dim, sizes, device=device, **kwargs)
-    for _ in range(3):
-        trainer.update(sample)
+    counted, count_sample = fixed_windows_trainer(name, obs_dim, action_dim, sizes, device=device, **{**kwargs, "compile_model": False})
+    counted.update(count_sample)
     counter = FlopCounterMode(display=False)
-    with counter:
+    with counter:  # counted on the eager twin: compiled code does the same arithmetic but hides its operators
+        counted.update(count_sample)
+    trainer, sample = fixed_windows_trainer(name, obs_dim, action_dim, sizes, device=device, **kwargs)
+    for _ in range(2):
         trainer.update(sample)
     best = float("inf")
     for _ in range(updates):
@@ -152,6 +164,8 @@ def main() -> None:
 
     per_step: dict[str, list[float]] = {name: [] for name in runs}
     per_update: dict[str, list[float]] = {name: [] for name in runs}
+    if args.compile_model:
+        TRAINERS.update(COMPILED_TRAINERS)
     lone: dict[tuple[str, str], list[float]] = {(size, trainer): [] for size in UPDATE_SIZES for trainer in TRAINERS}
     flops: dict[tuple[str, str], float] = {}
     peaks: list[float] = []
@@ -175,7 +189,7 @@ def main() -> None:
     lines = [
         f"#### Time per environment step on {args.env}, value expansion on in every timed step",
         "",
-        f"({args.steps} timed training steps after the random warm-up, median of {args.repeats} interleaved repeats, "
+        f"({args.steps} timed training steps after the random warm-up and {WARMUP_TRAINING_STEPS} untimed ones, median of {args.repeats} interleaved repeats, "
         f"one process, one thread, device {args.device})",
         "",
         "| algorithm | ms / env step | x SAC | ms / model update |",
@@ -203,7 +217,7 @@ def main() -> None:
         for trainer in TRAINERS:
             seconds = median(lone[size, trainer])
             rate = flops[size, trainer] / seconds
-            steps = 1 if trainer == "mle" else 2
+            steps = 1 if trainer.startswith("mle") else 2
             lines.append(
                 f"| {SIZE_LABELS[size]} | {trainer} | {1000 * seconds:.2f} | {flops[size, trainer] / 1e9:.3f} | {rate / 1e9:.1f} | {rate / peak:.0%} "
                 f"| {seconds / mle:.2f}x | {seconds / steps / mle:.2f}x | {flops[size, trainer] / flops[size, 'mle']:.2f}x |"

@@ -67,7 +67,7 @@ def test_fused_update_matches_two_one_model_steps_from_the_same_weights(critic_u
     th.manual_seed(0)
     trainer = InvariantModelTrainer(
         dynamics_kwargs=SIZES, critic_hidden=(16,), critic_output_dim=8, batch_size=BATCH, critic_update=critic_update,
-        variables=variables, temperature=0.5, diagnostics_every=1,
+        variables=variables, temperature=0.5, diagnostics_every=1, fused=True,
     )  # fmt: skip
     trainer.setup(OBS_DIM, ACTION_DIM)
     generator = th.Generator().manual_seed(1)
@@ -112,7 +112,7 @@ def test_files_saved_before_the_batched_pass_load_and_train_on():
     state = {name: module.state_dict() for name, module in modules.items()}
     state["optimizer"] = old.optimizer.state_dict()
     state["schedule"] = {"n_updates": th.tensor(old.n_updates), "weight": th.tensor(old.weight, dtype=th.float64)}
-    new = InvariantModelTrainer(dynamics_kwargs=SIZES, critic_hidden=(16,), critic_output_dim=8, batch_size=BATCH)
+    new = InvariantModelTrainer(dynamics_kwargs=SIZES, critic_hidden=(16,), critic_output_dim=8, batch_size=BATCH, fused=True)
     new.setup(OBS_DIM, ACTION_DIM)
     new.load_state_dict(copy.deepcopy(state))
     assert set(new.state_dict()) == set(state) and new.n_updates == 3
@@ -126,3 +126,16 @@ def test_files_saved_before_the_batched_pass_load_and_train_on():
     th.manual_seed(4)
     old._model_step(old.model_f, old.model_h, windows[0], False, "f")
     assert max_difference(new.model_f, old.model_f) < 1e-6
+
+
+def test_fused_auto_batches_on_a_gpu_or_when_compiled_and_bad_values_are_refused():
+    trainer = InvariantModelTrainer(dynamics_kwargs=SIZES, critic_hidden=(16,), critic_output_dim=8)
+    trainer.setup(OBS_DIM, ACTION_DIM)
+    assert trainer.fused == "auto" and not trainer.uses_fused_pass  # on the CPU, the measured faster sequential steps
+    trainer.device = th.device("cuda")  # only the resolution is checked: nothing runs there
+    assert trainer.uses_fused_pass
+    trainer.device = th.device("cpu")
+    trainer.enable_compilation()  # the compiled model update is the batched one
+    assert trainer.uses_fused_pass
+    with pytest.raises(ValueError, match="fused must be True, False or 'auto'"):
+        InvariantModelTrainer(fused="yes")

@@ -84,11 +84,14 @@ class InvariantModelTrainer(ModelTrainer):
     :param update_models: ``"random"`` (the pseudocode: one model, drawn at random, is stepped per update, so
         the actor's model gets half the steps of an MLE trainer) or ``"both"`` (each model takes one step per
         update, each on its own minibatch, against the other's predictions on that minibatch).
-    :param fused: With ``update_models="both"``, run both model steps as one batched pass (default): the two
+    :param fused: With ``update_models="both"``, True runs both model steps as one batched pass: the two
         models' rollouts, and the critic's copies, stacked into batched matmuls, both steps taken from the same
         weights. False takes them one after the other, so ``h``'s step sees ``f`` and ``g`` after ``f``'s step
-        (the code before the batched pass, kept to reproduce older runs). Each model keeps its own minibatch,
-        loss, gradient clip and Adam moments either way, and ``g`` takes one step per model step.
+        (the code before the batched pass). Each model keeps its own minibatch, loss, gradient clip and Adam
+        moments either way, and ``g`` takes one step per model step. ``"auto"`` (default) chooses as measured:
+        batched on a GPU (half the kernel launches) and with ``compile_model`` (the compiled pass is the batched
+        one), else one after the other: on a CPU the batched pass does the same arithmetic and measured slower
+        (``docs/speed.md``).
     :param critic_momentum: Momentum of the ``"ema"`` critic's average.
     :param diagnostics_every: Measure ``invariance_grad_ratio`` and ``critic_similarity_spread`` every this many
         updates (each measurement costs two extra backward passes). ``target_grad_ratio`` re-chooses the weight there.
@@ -118,7 +121,7 @@ class InvariantModelTrainer(ModelTrainer):
         warmup_updates: int = 0,
         variables: str | int = "random",
         update_models: str = "both",
-        fused: bool = True,
+        fused: bool | str = "auto",
         critic_momentum: float = 0.99,
         diagnostics_every: int = 10,
         inert_threshold: float = 1e-3,
@@ -144,6 +147,8 @@ class InvariantModelTrainer(ModelTrainer):
             raise ValueError(f"target_grad_ratio must be > 0 or None, got {target_grad_ratio}.")
         if invariance_weight < 0 or warmup_updates < 0 or diagnostics_every < 1 or inert_patience < 1:
             raise ValueError("invariance_weight and warmup_updates must be >= 0, diagnostics_every and inert_patience >= 1.")
+        if fused not in (True, False, "auto"):
+            raise ValueError(f"fused must be True, False or 'auto', got {fused!r}.")
         if not 0.0 <= critic_momentum < 1.0:
             raise ValueError(f"critic_momentum must be in [0, 1), got {critic_momentum}.")
         self.invariance_weight = invariance_weight
@@ -173,6 +178,11 @@ class InvariantModelTrainer(ModelTrainer):
     @property
     def critic_input_dim(self) -> int:
         return self.obs_dim if self.invariance == "per_state" else 1 + self.obs_dim
+
+    @property
+    def uses_fused_pass(self) -> bool:
+        """Whether both model steps run as one batched pass (``fused``; ``"auto"``: on a GPU or when compiled)."""
+        return self.device.type == "cuda" or self.compile_model if self.fused == "auto" else bool(self.fused)
 
     @property
     def model_steps_per_update(self) -> float:
@@ -238,7 +248,7 @@ class InvariantModelTrainer(ModelTrainer):
 
     def update(self, sample: WindowSampler) -> dict[str, float]:
         measure = self.n_updates % self.diagnostics_every == 0
-        if self.update_models == "both" and self.fused:
+        if self.update_models == "both" and self.uses_fused_pass:
             steps = self._fused_steps([sample(self.batch_size), sample(self.batch_size)], measure)
         elif self.update_models == "both":
             steps = [self._model_step(self.model_f, self.model_h, sample(self.batch_size), measure, "f"),

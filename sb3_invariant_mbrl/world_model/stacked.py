@@ -111,10 +111,10 @@ class StackedDynamics:
         weight_ih, weight_hh, bias_ih, bias_hh = self.gru[layer]
         input_gates = stacked_linear(x, (weight_ih, bias_ih)).chunk(3, dim=-1)
         hidden_gates = stacked_linear(hidden, (weight_hh, bias_hh)).chunk(3, dim=-1)
-        reset = th.sigmoid(input_gates[0] + hidden_gates[0])
-        update = th.sigmoid(input_gates[1] + hidden_gates[1])
-        new = th.tanh(input_gates[2] + reset * hidden_gates[2])
-        return (hidden - new) * update + new
+        reset = (input_gates[0] + hidden_gates[0]).sigmoid_()  # in place where autograd allows, as nn.GRU's cell
+        update = (input_gates[1] + hidden_gates[1]).sigmoid_()
+        new = (input_gates[2] + reset * hidden_gates[2]).tanh_()
+        return (hidden - new).mul_(update).add_(new)
 
     def rollout(self, x0: th.Tensor, actions: th.Tensor, detach_feedback: bool = False) -> th.Tensor:
         """
