@@ -5,7 +5,8 @@ reference-size model update of each trainer.
 
     OMP_NUM_THREADS=1 python benchmarks/profile_train.py --steps 200 --output benchmarks/results/profile.md
 
-Prints, per case, the top operators by self CPU time (the ``before``/``after`` tables of ``docs/speed.md``).
+Prints, per case, the top operators by self CPU time as markdown tables (the ``before``/``after`` tables of
+``docs/speed.md``), and writes them to ``--output``.
 """
 
 import argparse
@@ -20,6 +21,15 @@ from timing import UPDATE_SIZES, fixed_windows_trainer
 RESULTS = Path(__file__).parent / "results"
 
 
+def top_operators(prof: profile, rows: int) -> str:
+    """The ``rows`` operators with the most self CPU time, as a markdown table."""
+    events = sorted(prof.key_averages(), key=lambda event: -event.self_cpu_time_total)
+    total = sum(event.self_cpu_time_total for event in events)
+    lines = ["| operator | self CPU % | self CPU | calls |", "|---|---|---|---|"]
+    lines += [f"| `{e.key}` | {100 * e.self_cpu_time_total / total:.2f}% | {e.self_cpu_time_total / 1000:.1f} ms | {e.count} |" for e in events[:rows]]
+    return "\n".join([*lines, "", f"(self CPU time total: {total / 1e6:.3f} s)"])
+
+
 def profile_training(algorithm: str, env_id: str, steps: int, rows: int) -> str:
     """The top ``rows`` operators of ``steps`` training env steps, value expansion on in each."""
     model = make_model(algorithm, env_id, seed=0)
@@ -28,7 +38,7 @@ def profile_training(algorithm: str, env_id: str, steps: int, rows: int) -> str:
     model.learn(20, reset_num_timesteps=False)  # first calls (allocations, lazy init) out of the profile
     with profile(activities=[ProfilerActivity.CPU]) as prof:
         model.learn(steps, reset_num_timesteps=False)
-    return prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=rows)
+    return top_operators(prof, rows)
 
 
 def profile_update(trainer_name: str, env_id: str, updates: int, rows: int) -> str:
@@ -42,7 +52,7 @@ def profile_update(trainer_name: str, env_id: str, updates: int, rows: int) -> s
     with profile(activities=[ProfilerActivity.CPU]) as prof:
         for _ in range(updates):
             trainer.update(sample)
-    return prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=rows)
+    return top_operators(prof, rows)
 
 
 def main() -> None:
@@ -50,7 +60,7 @@ def main() -> None:
     parser.add_argument("--env", default="HalfCheetah-v4")
     parser.add_argument("--steps", type=int, default=200, help="training env steps profiled per algorithm")
     parser.add_argument("--updates", type=int, default=3, help="reference-size model updates profiled per trainer")
-    parser.add_argument("--rows", type=int, default=15)
+    parser.add_argument("--rows", type=int, default=12)
     parser.add_argument("--output", type=Path, default=RESULTS / "profile.md")
     args = parser.parse_args()
     if not args.output.parent.is_dir():
@@ -63,7 +73,7 @@ def main() -> None:
     for trainer in ("mle", "invariant"):
         sections.append((f"{trainer} trainer, reference size, {args.updates} updates", profile_update(trainer, args.env, args.updates, args.rows)))
         print(sections[-1][0], sections[-1][1], sep="\n", flush=True)
-    text = "\n\n".join(f"#### {title}\n\n```\n{table}\n```" for title, table in sections)
+    text = "\n\n".join(f"##### {title}\n\n{table}" for title, table in sections)
     args.output.write_text(text + "\n")
 
 

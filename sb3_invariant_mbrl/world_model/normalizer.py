@@ -63,12 +63,16 @@ class RunningNormalizer(nn.Module):
         if not self._pending:
             return
         self._pending = False
-        for buffer, value in zip((self.count, self.sum, self.sum_sq), self._host_sums):
-            buffer.copy_(value)
-        mean = self.sum / self.count
-        var = (self.sum_sq / self.count - mean**2).clamp(min=0.0)
-        self.mean.copy_(mean.to(self.mean.dtype))
-        self.std.copy_(var.sqrt().clamp(self.min_std, self.max_std).to(self.std.dtype))
+        count, total, total_sq = self._host_sums
+        mean = total / count  # on the host: float64 IEEE operations, the same numbers on any device
+        var = (total_sq / count - mean**2).clamp(min=0.0)
+        values = (count, total, total_sq, mean, var.sqrt().clamp(self.min_std, self.max_std))
+        for name, value in zip(("count", "sum", "sum_sq", "mean", "std"), values):
+            buffer = self._buffers[name]
+            if buffer.device.type == "cuda":  # from pinned memory, without blocking the host on the device's queue
+                buffer.copy_(value.to(buffer.dtype).pin_memory(), non_blocking=True)
+            else:
+                buffer.copy_(value.to(buffer.dtype))
 
     def _save_to_state_dict(self, destination: dict, prefix: str, keep_vars: bool) -> None:
         self.flush()

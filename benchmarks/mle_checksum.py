@@ -1,0 +1,59 @@
+"""
+A checksum of the MLE path: SHA-256 of every parameter and statistic after a short seeded SACSVG run (value
+expansion on), and of the windows the sampler draws on a fixed buffer. Run it on two versions of the package
+to check that a change left learning bit-identical.
+
+    OMP_NUM_THREADS=1 python benchmarks/mle_checksum.py
+"""
+
+import hashlib
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.buffers import ReplayBuffer
+
+from sb3_invariant_mbrl import SACSVG
+from sb3_invariant_mbrl.buffers import sample_window_starts
+
+
+def sampler_digest(episode: int = 50) -> str:
+    """Digest of 80 seeded window batches from a 2-env buffer whose episodes last ``episode`` steps."""
+    rng = np.random.default_rng(0)
+    buffer = ReplayBuffer(300, spaces.Box(-1, 1, (3,)), spaces.Box(-1, 1, (2,)), n_envs=2)
+    for t in range(190):
+        obs = rng.normal(size=(2, 3)).astype(np.float32)
+        done = np.array([(t + k) % episode == episode - 1 for k in range(2)])
+        buffer.add(obs, obs + 1, rng.uniform(-1, 1, (2, 2)), rng.normal(size=2), done, [{}, {}])
+    digest = hashlib.sha256()
+    np.random.seed(3)
+    for length in (1, 3, 5):
+        for _ in range(20):
+            for array in sample_window_starts(buffer, 64, length):
+                digest.update(array.astype(np.int64).tobytes())
+    generator = np.random.default_rng(5)
+    for _ in range(20):
+        for array in sample_window_starts(buffer, 64, 3, time_range=(10, 120), rng=generator):
+            digest.update(array.astype(np.int64).tobytes())
+    return digest.hexdigest()
+
+
+def training_digest() -> str:
+    """Digest of the policy, world model, heads and normalizer after 300 seeded steps on Pendulum-v1."""
+    model = SACSVG(
+        "Pendulum-v1", policy_kwargs=dict(net_arch=[32, 32]), dynamics_kwargs=dict(encoder_hidden=(32,), latent_dim=32, gru_hidden=32, gru_layers=1),
+        reward_net_arch=[32], termination_net_arch=[32], batch_size=32, model_batch_size=16, model_gradient_steps=2, learning_starts=100,
+        value_expansion_starts=150, buffer_size=2000, seed=0, device="cpu",
+    )  # fmt: skip
+    model.learn(300)
+    digest = hashlib.sha256()
+    for part in (model.policy, model.model_trainer.model, model.reward_model, model.termination_model, model.obs_normalizer):
+        for tensor in part.state_dict().values():
+            digest.update(tensor.detach().cpu().numpy().tobytes())
+    return digest.hexdigest()
+
+
+if __name__ == "__main__":
+    th.set_num_threads(1)
+    print("sampler, long episodes:", sampler_digest())
+    print("training:", training_digest())
