@@ -116,8 +116,9 @@ def test_training_rows_without_a_valid_window(tmp_path, capsys):
 def test_training_rows_with_few_valid_windows_are_sampled_from_the_valid_ones():
     # 3000 steps in 1-step episodes except one 10-step episode (rows 100..109): 8 of 2998 windows of 3 are valid.
     buffer = episode_buffer(set(range(3000)) - set(range(100, 109)), 3000)
-    with pytest.raises(ValueError, match="Could not find"):  # what training's rejection sampling does here
-        sample_windows(buffer, 64, 3, time_range=(0, 3000), rng=np.random.default_rng(0))
+    # training's sampler completes a short rejection round from the enumerated valid windows (no retry loop)
+    drawn = sample_windows(buffer, 64, 3, time_range=(0, 3000), rng=np.random.default_rng(0)).observations[0, :, 0].numpy()
+    assert np.isin(drawn, buffer.observations[100:108, 0, 0]).all() and len(set(drawn)) > 1
     normalizer = fit_normalizer(buffer, (0, 3000))
     windows = window_sampler(buffer, normalizer, 3, (0, 3000), np.random.default_rng(0))(64)
     first = normalizer.denormalize(windows.observations[0]).numpy()
