@@ -139,3 +139,19 @@ def test_fused_auto_batches_on_a_gpu_or_when_compiled_and_bad_values_are_refused
     assert trainer.uses_fused_pass
     with pytest.raises(ValueError, match="fused must be True, False or 'auto'"):
         InvariantModelTrainer(fused="yes")
+
+
+def test_fused_update_skips_only_the_model_whose_loss_is_not_finite():
+    th.manual_seed(0)
+    trainer = InvariantModelTrainer(dynamics_kwargs=SIZES, critic_hidden=(16,), critic_output_dim=8, batch_size=BATCH, fused=True)
+    trainer.setup(OBS_DIM, ACTION_DIM)
+    generator = th.Generator().manual_seed(1)
+    windows = [random_windows(generator), random_windows(generator)]
+    windows[1].observations[-1, 0, 0] = float("nan")  # a NaN target in h's minibatch only
+    f_before, h_before, critic_before = (copy.deepcopy(module) for module in (trainer.model_f, trainer.model_h, trainer.critic))
+    feed = iter(windows)
+    with pytest.warns(RuntimeWarning, match="non-finite model loss"):
+        trainer.update(lambda n: next(feed))
+    assert trainer.skipped_updates == 1
+    assert max_difference(trainer.model_f, f_before) > 1e-4 and max_difference(trainer.critic, critic_before) > 0  # f's step taken
+    assert max_difference(trainer.model_h, h_before) == 0.0  # h's skipped, weights untouched
