@@ -372,7 +372,7 @@ class InvariantModelTrainer(ModelTrainer):
                 for parameter, gradient in zip(self.critic.parameters(), critic.gradients(index)):
                     parameter.grad = gradient
             if not finite[index]:
-                self._skip(self.optimizer, f"non-finite model loss ({float(losses[index])})")
+                self._skip(self.optimizer, f"non-finite model loss ({float(losses[index].detach())})")
                 continue
             if self.clipped_step(self.optimizer, list(model.parameters()), critic_parameters):
                 self.critic_rule.after_step()
