@@ -6,8 +6,9 @@ Stages (each resumable: a stage skips what it has already recorded, so rerun the
 - ``collect``: SB3 SAC buffers of 100k steps (10k random first) on HalfCheetah-v4, Hopper-v4 and Humanoid-v4
   with the package's own ``offline collect`` -> ``benchmarks/data/<env>_sac_100k.pkl`` (git-ignored).
 - ``fig5``: Figure 5 on HalfCheetah-v4 and Hopper-v4 with ``offline shift`` on each buffer: MLE, the literal
-  pseudocode (``invariant_literal``), the default invariant trainer and ``invariant_living``, fit from scratch
-  on the first N transitions (N = 5k..80k), every model the same number of gradient steps, 5 seeds, scored on
+  pseudocode (``invariant_literal``), the default invariant trainer and ``invariant_living`` (critic at the CPU
+  preset's size), fit from scratch on the first N transitions (N = 5k..80k), every model the same number of
+  gradient steps (1000), 5 seeds, scored on
   H = 1, 3, 5 both ways: on the 10k transitions right after the training slice (``in_distribution``: the newest
   data when the fit ends, as the callback scores it) and on the buffer's last 10k (``shifted``: a later policy).
   One CSV per env, written after every fit.
@@ -45,8 +46,12 @@ BUFFER_STEPS = 100_000
 SIZES = ["5000", "10000", "20000", "40000", "80000"]
 SEEDS = ["0", "1", "2", "3", "4"]
 TRAINERS = ["mle", "invariant_literal", "invariant", "invariant_living"]
-#: One fit configuration for every trainer: 2000 gradient steps per model, width 128, windows of 5 transitions.
-FIT = ["--updates", "2000", "--batch-size", "128", "--hidden", "128", "--max-test-windows", "2000"]
+#: One fit configuration for every trainer: 1000 gradient steps per model, width 128, windows of 5 transitions.
+FIT = ["--updates", "1000", "--batch-size", "128", "--hidden", "128", "--max-test-windows", "2000"]
+#: The invariant trainers' critic g at the CPU preset's size (64 hidden units, 32 outputs): the paper's 512 x 128
+#: critic costs about 11x an MLE update's arithmetic at these sizes, which this CPU cannot afford 200 times over.
+CRITIC = {"critic_hidden": [64], "critic_output_dim": 32}
+INVARIANT_KWARGS = json.dumps({label: CRITIC for label in ("invariant_literal", "invariant", "invariant_living")})
 CURVE_CHECKPOINTS = [str(5000 * k) for k in range(1, 11)]
 
 
@@ -84,27 +89,27 @@ def commands(stage: str, envs: list[str], device: str) -> list[list[str]]:
         ]
     if stage == "fig5":
         return [
-            offline("shift", str(buffer_path(env_id)), "--trainers", *TRAINERS, "--sizes", *SIZES, "--test-size", "10000", "--horizons", "1", "3", "5",
+            offline("shift", str(buffer_path(env_id)), "--trainers", *TRAINERS, "--trainer-kwargs", INVARIANT_KWARGS, "--sizes", *SIZES, "--test-size", "10000", "--horizons", "1", "3", "5",
                     "--seeds", *SEEDS, *FIT, "--resume", "--output", str(RESULTS / f"fig5_{env_id}.csv"), "--figure", str(RESULTS / f"fig5_{env_id}_figure.png"), *threads)  # fmt: skip
             for env_id in envs
         ]
     if stage == "fig4":
         return [
-            offline("mask", str(buffer_path(HUMANOID)), "--env", HUMANOID, "--test-size", "10000", "--horizons", "3", "5", "--seeds", seed, *FIT,
+            offline("mask", str(buffer_path(HUMANOID)), "--env", HUMANOID, "--test-size", "10000", "--horizons", "3", "5", "--seeds", seed, *FIT, "--updates", "2000",
                     "--output", str(RESULTS / "fig4_runs" / f"seed{seed}.csv"), "--figure", str(RESULTS / "fig4_runs" / f"seed{seed}.png"), *threads)  # fmt: skip
             for seed in SEEDS
             if not (RESULTS / "fig4_runs" / f"seed{seed}.csv").exists()
         ]
     if stage == "parents":
         humanoid = offline("parents", str(buffer_path(HUMANOID)), "--env", HUMANOID, "--trainers", "mle", "invariant", "invariant_living", "--seeds", "0", "1", "2",
-                           "--test-size", "10000", *FIT, "--resume", "--output", str(RESULTS / "parents_humanoid.npz"), "--figure", str(RESULTS / "parents_humanoid_figure.png"), *threads)  # fmt: skip
+                           "--trainer-kwargs", json.dumps({label: CRITIC for label in ("invariant", "invariant_living")}), "--test-size", "10000", *FIT, "--resume", "--output", str(RESULTS / "parents_humanoid.npz"), "--figure", str(RESULTS / "parents_humanoid_figure.png"), *threads)  # fmt: skip
         cheetah = offline("parents", str(buffer_path("HalfCheetah-v4")), "--trainers", "mle", "invariant", "invariant_living", "--seeds", "0", "1", "2",
-                          "--test-size", "10000", *FIT, "--resume", "--output", str(RESULTS / "parents_halfcheetah.npz"), "--figure", str(RESULTS / "parents_halfcheetah_figure.png"), *threads)  # fmt: skip
+                          "--trainer-kwargs", json.dumps({label: CRITIC for label in ("invariant", "invariant_living")}), "--test-size", "10000", *FIT, "--resume", "--output", str(RESULTS / "parents_halfcheetah.npz"), "--figure", str(RESULTS / "parents_halfcheetah_figure.png"), *threads)  # fmt: skip
         return [humanoid, cheetah]
     if stage == "ablation":
         return [
             offline("shift", str(buffer_path(HUMANOID)), "--trainers", "mle", "per_dim=invariant_living", "per_state=invariant_living", "--trainer-kwargs",
-                    json.dumps({"per_state": {"invariance": "per_state"}}), "--sizes", "20000", "--test-size", "10000", "--horizons", "1", "3", "5",
+                    json.dumps({"per_dim": CRITIC, "per_state": {"invariance": "per_state", **CRITIC}}), "--sizes", "20000", "--test-size", "10000", "--horizons", "1", "3", "5",
                     "--seeds", *SEEDS, *FIT, "--resume", "--output", str(RESULTS / "ablation_Humanoid-v4.csv"), "--figure", str(RESULTS / "ablation_Humanoid-v4.png"), *threads)  # fmt: skip
         ]
     if stage == "curves":
