@@ -15,6 +15,7 @@ if TYPE_CHECKING:  # what type checkers and IDEs see
     from sb3_invariant_mbrl.algorithms.entropy import TargetEntropySchedule
     from sb3_invariant_mbrl.algorithms.invariant_sac_svg import InvariantSACSVG
     from sb3_invariant_mbrl.algorithms.sac_svg import SACSVG
+    from sb3_invariant_mbrl.algorithms.tqc_svg import InvariantTQCSVG, TQCSVG
     from sb3_invariant_mbrl.callbacks import ModelTestErrorCallback
     from sb3_invariant_mbrl.trainers import InvariantModelTrainer, MLEModelTrainer, ModelTrainer, register_trainer
 
@@ -24,6 +25,8 @@ __version__ = "0.1.0"
 _PUBLIC = {
     "SACSVG": "sb3_invariant_mbrl.algorithms.sac_svg",
     "InvariantSACSVG": "sb3_invariant_mbrl.algorithms.invariant_sac_svg",
+    "TQCSVG": "sb3_invariant_mbrl.algorithms.tqc_svg",
+    "InvariantTQCSVG": "sb3_invariant_mbrl.algorithms.tqc_svg",
     "TargetEntropySchedule": "sb3_invariant_mbrl.algorithms.entropy",
     "ModelTrainer": "sb3_invariant_mbrl.trainers",
     "MLEModelTrainer": "sb3_invariant_mbrl.trainers",

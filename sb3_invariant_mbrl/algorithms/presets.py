@@ -60,6 +60,16 @@ CPU: dict[str, Any] = dict(
 #: The presets of SACSVG and InvariantSACSVG, by name.
 SAC_SVG_PRESETS: dict[str, dict[str, Any]] = {"paper": PAPER, "cpu": CPU}
 
+#: TQC's quantile critics in both presets of TQCSVG: 2 critics of 25 quantiles (sb3-contrib's defaults and
+#: rl-zoo3's on every MuJoCo env; the TQC paper used 5 critics, which would more than double the critic's cost).
+#: ``top_quantiles_to_drop_per_net`` is a plain argument of TQCSVG (default 2, sb3-contrib's and rl-zoo3's).
+TQC_QUANTILES: dict[str, Any] = dict(n_quantiles=25, n_critics=2)
+
+#: The presets of TQCSVG and InvariantTQCSVG: SACSVG's, with TQC's quantile critics in ``policy_kwargs``.
+TQC_SVG_PRESETS: dict[str, dict[str, Any]] = {
+    name: {**settings, "policy_kwargs": {**settings["policy_kwargs"], **TQC_QUANTILES}} for name, settings in SAC_SVG_PRESETS.items()
+}
+
 #: Per trainer name, per preset: extra ``model_trainer_kwargs`` (the invariant trainer's critic ``g``:
 #: Table 3's one hidden layer of 512 for the paper, one of 64 with 32 outputs on a CPU).
 TRAINER_PRESETS: dict[str, dict[str, dict[str, Any]]] = {

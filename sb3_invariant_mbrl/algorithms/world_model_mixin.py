@@ -1,0 +1,517 @@
+"""
+The world-model half of SAC-SVG, shared by :class:`SACSVG` (on SB3's SAC) and :class:`TQCSVG` (on sb3-contrib's TQC).
+
+:class:`WorldModelMixin` goes before the SB3 algorithm in the bases (``class SACSVG(WorldModelMixin, SAC)``). It
+owns the constructor's checks and world-model arguments, the running observation normaliser, the trainer
+(dynamics model), the reward and termination models, the training windows, the ``train()`` loop with its
+model phase and value-expansion actor loss, the learn-boundary marks, the VecNormalize refusal, the
+cost estimate, ``set_env`` / ``load`` and the saved state. The algorithm supplies three things:
+
+- ``_critic_loss(replay_data, ent_coef)``: its critic loss on a real batch, exactly as its SB3 class computes it;
+- ``_actor_q_value(observations, actions)``: the value its actor maximizes, ``(batch, 1)`` (SAC: the min of
+  the two Q-values; TQC: the mean of all quantiles of all critics). It is the actor's objective before value
+  expansion starts and the terminal value of the expansion;
+- ``base_name``, the SB3 algorithm that ``horizon=0`` reproduces (for messages), and its ``presets`` tables.
+"""
+
+import copy
+import io
+import pathlib
+import warnings
+from typing import Any, ClassVar, TypeVar
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.base_class import maybe_make_env
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.noise import ActionNoise
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.utils import polyak_update
+from stable_baselines3.common.vec_env import VecEnv, unwrap_vec_normalize
+
+from sb3_invariant_mbrl.algorithms.arguments import (
+    check_buffer_holds_a_window,
+    check_no_observation_normalization,
+    check_world_model_arguments,
+)
+from sb3_invariant_mbrl.algorithms.cost_estimate import DEFAULT_WARNING_HOURS, with_cost_estimate
+from sb3_invariant_mbrl.algorithms.entropy import TargetEntropySchedule
+from sb3_invariant_mbrl.algorithms.policies import NormalizedFlattenExtractor
+from sb3_invariant_mbrl.algorithms.presets import uses_presets
+from sb3_invariant_mbrl.algorithms.value_expansion import sac_actor_loss, value_expansion_loss
+from sb3_invariant_mbrl.buffers import TransitionWindows, chronological_size, mark_episode_break, sample_windows
+from sb3_invariant_mbrl.timing import PhaseTimer
+from sb3_invariant_mbrl.trainers import ModelTrainer, make_trainer
+from sb3_invariant_mbrl.world_model.heads import RewardModel, TerminationModel
+from sb3_invariant_mbrl.world_model.normalizer import ObservationStatistics, RunningNormalizer
+
+SelfWorldModel = TypeVar("SelfWorldModel", bound="WorldModelMixin")
+
+#: Steps ``learn()`` runs when called without ``total_timesteps``: the paper reports its tables at 200k steps.
+DEFAULT_TOTAL_TIMESTEPS = 200_000
+
+
+class WorldModelMixin:
+    """
+    Everything of SAC-SVG(H) that is not the critic: see the module docstring. The constructor's arguments are
+    documented on :class:`SACSVG`; ``kwargs`` are the base algorithm's own arguments (e.g. TQC's
+    ``top_quantiles_to_drop_per_net``), passed to it unchanged.
+    """
+
+    #: The SB3 algorithm that ``horizon=0`` is, for messages.
+    base_name: ClassVar[str] = "SAC"
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]]
+    presets: ClassVar[dict[str, dict[str, Any]]]
+    trainer_presets: ClassVar[dict[str, dict[str, dict[str, Any]]]]
+
+    @uses_presets
+    def __init__(
+        self,
+        policy: str | type[BasePolicy] = "MlpPolicy",
+        env: GymEnv | str | None = None,
+        learning_rate: float | Schedule = 1e-4,
+        buffer_size: int = 1_000_000,
+        learning_starts: int = 1000,
+        batch_size: int = 1024,
+        tau: float = 0.005,
+        gamma: float = 0.99,
+        train_freq: int | tuple[int, str] = 1,
+        gradient_steps: int = 1,
+        action_noise: ActionNoise | None = None,
+        replay_buffer_class: type[ReplayBuffer] | None = None,
+        replay_buffer_kwargs: dict[str, Any] | None = None,
+        optimize_memory_usage: bool = False,
+        ent_coef: str | float = "auto_0.1",
+        target_update_interval: int = 1,
+        target_entropy: str | float | TargetEntropySchedule | tuple | dict = "auto",
+        horizon: int = 3,
+        model_trainer: str | type[ModelTrainer] | ModelTrainer = "mle",
+        model_trainer_kwargs: dict[str, Any] | None = None,
+        dynamics_kwargs: dict[str, Any] | None = None,
+        reward_net_arch: list[int] | tuple[int, ...] = (512, 512),
+        termination_net_arch: list[int] | tuple[int, ...] = (512, 512),
+        model_learning_rate: float | None = None,
+        model_batch_size: int | None = None,
+        model_gradient_steps: int = 4,
+        model_horizon: int | None = None,
+        model_max_grad_norm: float | None = None,
+        value_expansion_starts: int = 10_000,
+        obs_std_bounds: tuple[float, float] = (0.1, 10.0),
+        preset: str = "paper",
+        cost_warning_hours: float | None = DEFAULT_WARNING_HOURS,
+        use_sde: bool = False,
+        sde_sample_freq: int = -1,
+        use_sde_at_warmup: bool = False,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+        **kwargs: Any,
+    ):
+        policy, env = self._resolve_policy_and_env(policy, env, verbose)
+        if env is None and _init_setup_model:
+            raise ValueError(f"{type(self).__name__} needs an environment: pass env=... (an id such as 'Pendulum-v1' or an env).")
+        if not isinstance(horizon, (int, np.integer)) or horizon < 0:
+            raise ValueError(f"horizon must be an integer >= 0 (0 is plain {self.base_name}), got {horizon!r}.")
+        if optimize_memory_usage and horizon > 0:
+            raise ValueError(
+                "optimize_memory_usage=True drops next_observations, which the world model's training "
+                f"windows need; use optimize_memory_usage=False (or horizon=0 for plain {self.base_name})."
+            )
+        if kwargs.get("n_steps", 1) != 1 and horizon > 0:
+            raise ValueError(
+                f"n_steps={kwargs['n_steps']} gives n-step returns as rewards, which the reward model would learn as one-step "
+                f"rewards; use n_steps=1 (or horizon=0 for plain {self.base_name})."
+            )
+        trainer_settings = check_world_model_arguments(
+            horizon, model_trainer, model_trainer_kwargs, model_gradient_steps, model_horizon,
+            dynamics_kwargs=dynamics_kwargs, model_learning_rate=model_learning_rate,
+            model_batch_size=model_batch_size, model_max_grad_norm=model_max_grad_norm,
+        )  # fmt: skip
+        self._target_entropy_spec = target_entropy
+        policy_kwargs = {"net_arch": [512] * 4, "features_extractor_class": NormalizedFlattenExtractor, **(policy_kwargs or {})}
+        super().__init__(
+            policy,
+            env,  # type: ignore[arg-type]
+            learning_rate=learning_rate,
+            buffer_size=buffer_size,
+            learning_starts=learning_starts,
+            batch_size=batch_size,
+            tau=tau,
+            gamma=gamma,
+            train_freq=train_freq,
+            gradient_steps=gradient_steps,
+            action_noise=action_noise,
+            replay_buffer_class=replay_buffer_class,
+            replay_buffer_kwargs=replay_buffer_kwargs,
+            optimize_memory_usage=optimize_memory_usage,
+            ent_coef=ent_coef,
+            target_update_interval=target_update_interval,
+            target_entropy="auto",
+            use_sde=use_sde,
+            sde_sample_freq=sde_sample_freq,
+            use_sde_at_warmup=use_sde_at_warmup,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            policy_kwargs=policy_kwargs,
+            verbose=verbose,
+            seed=seed,
+            device=device,
+            _init_setup_model=False,
+            **kwargs,
+        )
+        self.horizon = int(horizon)
+        self.model_trainer_spec = copy.deepcopy(model_trainer) if isinstance(model_trainer, ModelTrainer) else model_trainer
+        self.model_trainer_kwargs = dict(model_trainer_kwargs or {})
+        self.dynamics_kwargs = trainer_settings.dynamics_kwargs
+        self.reward_net_arch = list(reward_net_arch)
+        self.termination_net_arch = list(termination_net_arch)
+        self.model_learning_rate = trainer_settings.learning_rate
+        self.model_batch_size = trainer_settings.batch_size
+        self.model_gradient_steps = model_gradient_steps
+        self.model_horizon = model_horizon
+        self.model_max_grad_norm = trainer_settings.max_grad_norm
+        #: Critic, actor, temperature and reward/termination steps skipped because of a non-finite loss.
+        self.skipped_updates = dict.fromkeys(("critic", "actor", "temperature", "reward_termination"), 0)
+        self.value_expansion_starts = value_expansion_starts
+        self.obs_std_bounds = tuple(obs_std_bounds)
+        self.preset = preset
+        self.cost_warning_hours = cost_warning_hours
+        if _init_setup_model:  # not on load(), which may ask for a tiny buffer only to predict (rl-zoo3's enjoy)
+            if self.horizon > 0:
+                check_buffer_holds_a_window(max(self.buffer_size // self.n_envs, 1), self.n_envs, self._window_length)
+            self._setup_model()
+
+    # ------------------------------------------------------------------ construction
+
+    @classmethod
+    def _resolve_policy_and_env(cls, policy: Any, env: Any, verbose: int) -> tuple[Any, Any]:
+        """Accept ``Algo("Env-v0")`` or ``Algo(env)`` besides SB3's ``Algo(policy, env)``; check the spaces early."""
+        lone_env = isinstance(policy, (gym.Env, VecEnv)) or (isinstance(policy, str) and policy not in cls.policy_aliases)
+        if env is None and lone_env:
+            policy, env = "MlpPolicy", policy
+        if env is None:
+            return policy, env  # SB3's load() builds the object without an env
+        env = maybe_make_env(env, verbose)
+        cls._check_spaces(env.observation_space, env.action_space)
+        return policy, env
+
+    @classmethod
+    def _check_spaces(cls, observation_space: spaces.Space, action_space: spaces.Space) -> None:
+        name = cls.__name__
+        if not isinstance(action_space, spaces.Box):
+            raise ValueError(
+                f"{name} supports continuous (gymnasium.spaces.Box) actions only; this env has "
+                f"{type(action_space).__name__} actions. Use DQN/PPO from SB3 for discrete actions."
+            )
+        if isinstance(observation_space, (spaces.Dict, spaces.Tuple)):
+            raise ValueError(
+                f"{name} needs flat vector observations; got a {type(observation_space).__name__} space. "
+                "Wrap the env with gymnasium.wrappers.FlattenObservation."
+            )
+        if not isinstance(observation_space, spaces.Box) or len(observation_space.shape) != 1:
+            shape = getattr(observation_space, "shape", None)
+            raise ValueError(
+                f"{name} needs 1-D Box observations (a state vector), got {observation_space} with shape {shape}; "
+                "image observations are not supported by its world model."
+            )
+
+    def _setup_model(self) -> None:
+        super()._setup_model()
+        self._check_spaces(self.observation_space, self.action_space)
+        self._setup_target_entropy()
+        obs_dim = int(self.observation_space.shape[0])
+        action_dim = int(self.action_space.shape[0])
+        self.obs_normalizer = RunningNormalizer(obs_dim, *self.obs_std_bounds).to(self.device)
+        self._input_statistics = [m for m in self.policy.modules() if isinstance(m, ObservationStatistics)]
+        if not self._input_statistics and self.verbose >= 1:
+            print(f"{type(self).__name__}: the policy has no NormalizedFlattenExtractor; actor and critic see raw observations.")
+        self.phase_timer = PhaseTimer()
+        self.model_trainer: ModelTrainer | None = None
+        self._check_env(self._vec_normalize_env)
+        if self.horizon == 0:
+            return  # plain SAC (or TQC): no world model at all
+        spec = copy.deepcopy(self.model_trainer_spec) if isinstance(self.model_trainer_spec, ModelTrainer) else self.model_trainer_spec
+        trainer_kwargs = (
+            {}
+            if isinstance(spec, ModelTrainer)
+            else {
+                "dynamics_kwargs": self.dynamics_kwargs,
+                "learning_rate": self.model_learning_rate,
+                "batch_size": self.model_batch_size,
+                "max_grad_norm": self.model_max_grad_norm,
+                **self.model_trainer_kwargs,
+            }
+        )
+        self.model_trainer = make_trainer(spec, **trainer_kwargs)
+        self.model_trainer.setup(obs_dim, action_dim, self.device)
+        self.reward_model = RewardModel(obs_dim, action_dim, self.reward_net_arch).to(self.device)
+        self.termination_model = TerminationModel(obs_dim, action_dim, self.termination_net_arch).to(self.device)
+        self.head_optimizer = th.optim.Adam(
+            [*self.reward_model.parameters(), *self.termination_model.parameters()], lr=self.model_learning_rate
+        )
+
+    def _check_env(self, normalize_vec: Any) -> None:
+        check_no_observation_normalization(normalize_vec, needs_own_normalization=self.horizon > 0 or bool(self._input_statistics))
+
+    def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
+        self._check_env(unwrap_vec_normalize(env))  # before the model takes the env
+        super().set_env(env, force_reset=force_reset)
+
+    def _setup_target_entropy(self) -> None:
+        spec = self._target_entropy_spec
+        self.target_entropy_schedule: TargetEntropySchedule | None = None
+        if isinstance(spec, str):
+            if spec != "auto":
+                raise ValueError(f"target_entropy must be 'auto', a float or a schedule, got {spec!r}.")
+            self.target_entropy = float(-np.prod(self.action_space.shape))
+        elif isinstance(spec, (int, float)):
+            self.target_entropy = float(spec)
+        else:
+            self.target_entropy_schedule = TargetEntropySchedule.parse(spec)
+            # the value train() would use now: the schedule's start when new, where training stopped after a load
+            self.target_entropy = self.target_entropy_schedule.at(self.num_timesteps, self._current_progress_remaining)
+
+    # ------------------------------------------------------------------ data
+
+    def _store_transition(self, replay_buffer: ReplayBuffer, *args: Any, **kwargs: Any) -> None:
+        super()._store_transition(replay_buffer, *args, **kwargs)
+        newest_row = (replay_buffer.pos - 1) % replay_buffer.buffer_size
+        self.obs_normalizer.update(replay_buffer.observations[newest_row])
+
+    def _sync_input_statistics(self) -> None:
+        """Give the actor's and critics' input layers the current running statistics."""
+        for statistics in self._input_statistics:
+            self.obs_normalizer.copy_statistics_to(statistics)
+
+    @property
+    def _window_length(self) -> int:
+        return self.model_horizon or self.horizon
+
+    def _sample_model_windows(self, batch_size: int) -> TransitionWindows:
+        """Normalized windows of ``model_horizon`` real transitions for the trainer."""
+        windows = sample_windows(self.replay_buffer, batch_size, self._window_length, device=self.device)  # type: ignore[arg-type]
+        windows.observations = self.obs_normalizer.normalize(windows.observations)
+        return windows
+
+    # ------------------------------------------------------------------ training
+
+    def train(self, gradient_steps: int, batch_size: int = 64) -> None:
+        self.policy.set_training_mode(True)
+        self._sync_input_statistics()
+        optimizers = [self.actor.optimizer, self.critic.optimizer]
+        if self.ent_coef_optimizer is not None:
+            optimizers += [self.ent_coef_optimizer]
+        self._update_learning_rate(optimizers)
+        if self.target_entropy_schedule is not None:
+            self.target_entropy = self.target_entropy_schedule.at(self.num_timesteps, self._current_progress_remaining)
+        use_expansion = self.horizon > 1 and self.num_timesteps >= self.value_expansion_starts
+        metrics: dict[str, list[float]] = {}
+        timer = self.phase_timer
+
+        for gradient_step in range(gradient_steps):
+            if self.model_trainer is not None and chronological_size(self.replay_buffer) >= self._window_length:  # type: ignore[arg-type]
+                with timer.measure("model"):
+                    for _ in range(self.model_gradient_steps):
+                        for key, value in self.model_trainer.update(self._sample_model_windows).items():
+                            metrics.setdefault(key, []).append(value)
+
+            with timer.measure("critic"):
+                replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
+                if self.use_sde:
+                    self.actor.reset_noise()
+                # normalized x_0 for the world-model parts, computed once; none of it at horizon 0
+                states = self.obs_normalizer.normalize(replay_data.observations) if self.model_trainer is not None else None
+                # u_0 ~ pi(.|x_0) first, as SB3 does: the critic step does not change the actor.
+                actions_pi, log_prob = self.actor.action_log_prob(replay_data.observations)
+                log_prob = log_prob.reshape(-1, 1)
+                ent_coef = th.exp(self.log_ent_coef.detach()) if self.log_ent_coef is not None else self.ent_coef_tensor
+                critic_loss = self._critic_loss(replay_data, ent_coef)
+                self._finite_step("critic", critic_loss, self.critic.optimizer)
+
+            with timer.measure("actor"):
+                if use_expansion:
+                    actor_loss = self._value_expansion_loss(states, actions_pi, log_prob, ent_coef)
+                else:
+                    actor_loss = sac_actor_loss(log_prob, self._actor_q_value(replay_data.observations, actions_pi), ent_coef)
+                self._finite_step("actor", actor_loss, self.actor.optimizer, inputs=list(self.actor.parameters()))
+
+            with timer.measure("temperature"):
+                if self.ent_coef_optimizer is not None and self.log_ent_coef is not None:
+                    ent_coef_loss = -(self.log_ent_coef * (log_prob + self.target_entropy).detach()).mean()
+                    self._finite_step("temperature", ent_coef_loss, self.ent_coef_optimizer)
+                    metrics.setdefault("ent_coef_loss", []).append(ent_coef_loss.item())
+
+            if self.model_trainer is not None:
+                with timer.measure("reward_termination"):
+                    for key, value in self._update_reward_and_termination(states, replay_data).items():
+                        metrics.setdefault(key, []).append(value)
+
+            with timer.measure("target"):
+                if gradient_step % self.target_update_interval == 0:
+                    polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
+                    polyak_update(self.batch_norm_stats, self.batch_norm_stats_target, 1.0)
+
+            metrics.setdefault("ent_coef", []).append(ent_coef.item())
+            metrics.setdefault("actor_loss", []).append(actor_loss.item())
+            metrics.setdefault("critic_loss", []).append(critic_loss.item())
+
+        self._n_updates += gradient_steps
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        self.logger.record("train/target_entropy", self.target_entropy)
+        self.logger.record("train/value_expansion", float(use_expansion))
+        for key, values in metrics.items():
+            self.logger.record(f"train/{key}", float(np.mean(values)))
+        for part, count in self.skipped_updates.items():
+            self.logger.record(f"train/{part}_skipped_updates", count)
+        if self.model_trainer is not None:
+            self.logger.record("train/model_skipped_updates", self.model_trainer.skipped_updates)
+
+    def _finite_step(self, part: str, loss: th.Tensor, optimizer: th.optim.Optimizer, inputs: list[th.Tensor] | None = None) -> bool:
+        """
+        ``zero_grad``, ``backward`` and ``step``, unless ``loss`` is not finite (e.g. a NaN reward in the batch):
+        then the step is skipped with a warning and counted in ``skipped_updates[part]``, weights unchanged.
+        """
+        optimizer.zero_grad()
+        if not th.isfinite(loss):
+            self.skipped_updates[part] += 1
+            warnings.warn(
+                f"{type(self).__name__}: skipped a {part} update because of a non-finite loss ({loss.item()}); weights unchanged. "
+                "Check the env's rewards and observations for NaN or inf.",
+                RuntimeWarning,
+                stacklevel=3,
+            )
+            return False
+        loss.backward(inputs=inputs)
+        optimizer.step()
+        return True
+
+    def _critic_loss(self, replay_data: Any, ent_coef: th.Tensor) -> th.Tensor:
+        """The base algorithm's critic loss on a real batch, exactly as its SB3 class computes it."""
+        raise NotImplementedError
+
+    def _actor_q_value(self, observations: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        """``(batch, 1)``: what the actor maximizes at ``(observations, actions)``, exactly as the base algorithm's actor loss."""
+        raise NotImplementedError
+
+    def _value_expansion_loss(self, x0: th.Tensor, actions_pi: th.Tensor, log_prob: th.Tensor, ent_coef: th.Tensor) -> th.Tensor:
+        """The actor's value expansion through the trainer's rollout model (see ``value_expansion_loss``)."""
+        normalizer = self.obs_normalizer
+        assert self.model_trainer is not None
+
+        def policy(states: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+            return self.actor.action_log_prob(normalizer.denormalize(states))
+
+        def terminal_value(states: th.Tensor, actions: th.Tensor) -> th.Tensor:
+            return self._actor_q_value(normalizer.denormalize(states), actions).reshape(-1)
+
+        return value_expansion_loss(
+            x0=x0,
+            first_action=actions_pi,
+            first_log_prob=log_prob.reshape(-1),
+            horizon=self.horizon,
+            policy=policy,
+            dynamics=self.model_trainer.rollout_model,
+            reward_fn=self.reward_model,
+            continuation_fn=self.termination_model.continuation_probability,
+            terminal_value_fn=terminal_value,
+            alpha=ent_coef,
+            gamma=self.gamma,
+        )
+
+    def _update_reward_and_termination(self, states: th.Tensor, replay_data: Any) -> dict[str, float]:
+        """One step of the reward (MSE) and termination (weighted BCE) models on the SAC batch (``states`` normalized)."""
+        reward_loss = self.reward_model.loss(states, replay_data.actions, replay_data.rewards.reshape(-1))
+        termination_loss = self.termination_model.loss(states, replay_data.actions, replay_data.dones.reshape(-1))
+        self._finite_step("reward_termination", reward_loss + termination_loss, self.head_optimizer)
+        return {"reward_loss": reward_loss.item(), "termination_loss": termination_loss.item()}
+
+    # ------------------------------------------------------------------ SB3 plumbing
+
+    def learn(
+        self: SelfWorldModel,
+        total_timesteps: int = DEFAULT_TOTAL_TIMESTEPS,
+        callback: MaybeCallback = None,
+        log_interval: int = 4,
+        tb_log_name: str | None = None,
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfWorldModel:
+        """
+        See SB3's ``learn``; ``total_timesteps`` defaults to ``DEFAULT_TOTAL_TIMESTEPS`` (200k). On a CPU, with a
+        preset sized for a GPU, it warns once when its first training steps project a long run (``cost_warning_hours``).
+        """
+        return super().learn(
+            total_timesteps=total_timesteps,
+            callback=with_cost_estimate(self, callback),
+            log_interval=log_interval,
+            tb_log_name=tb_log_name or type(self).__name__,
+            reset_num_timesteps=reset_num_timesteps,
+            progress_bar=progress_bar,
+        )
+
+    def _setup_learn(
+        self,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        reset_num_timesteps: bool = True,
+        tb_log_name: str = "run",
+        progress_bar: bool = False,
+    ) -> tuple[int, Any]:
+        if self.replay_buffer is not None and (reset_num_timesteps or self._last_obs is None):
+            mark_episode_break(self.replay_buffer)  # SB3 is about to reset the envs mid-episode
+        return super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
+
+    @classmethod
+    def load(  # type: ignore[override]
+        cls: type[SelfWorldModel],
+        path: str | pathlib.Path | io.BufferedIOBase,
+        env: GymEnv | None = None,
+        device: th.device | str = "auto",
+        custom_objects: dict[str, Any] | None = None,
+        print_system_info: bool = False,
+        force_reset: bool = True,
+        **kwargs: Any,
+    ) -> SelfWorldModel:
+        """
+        See SB3's ``load``. Overrides in ``kwargs`` take effect as constructor arguments would, ``target_entropy``
+        and ``model_trainer`` included (the saved state of the world model must fit the trainer given).
+        """
+        if "target_entropy" in kwargs:
+            kwargs["_target_entropy_spec"] = kwargs.pop("target_entropy")
+        if "model_trainer" in kwargs:
+            spec = kwargs.pop("model_trainer")
+            kwargs["model_trainer_spec"] = copy.deepcopy(spec) if isinstance(spec, ModelTrainer) else spec
+        try:
+            return super().load(path, env=env, device=device, custom_objects=custom_objects, print_system_info=print_system_info, force_reset=force_reset, **kwargs)
+        except KeyError as error:
+            # SB3 answers a ValueError of set_parameters (e.g. a trainer whose parts differ) with a KeyError of its
+            # DQN compatibility patch; surface the original
+            if isinstance(error.__context__, ValueError):
+                raise error.__context__ from None
+            raise
+
+    def _excluded_save_params(self) -> list[str]:
+        return [
+            *super()._excluded_save_params(),
+            "model_trainer",
+            "reward_model",
+            "termination_model",
+            "head_optimizer",
+            "obs_normalizer",
+            "_input_statistics",
+            "phase_timer",
+        ]
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        state_dicts, variables = super()._get_torch_save_params()
+        state_dicts = [*state_dicts, "obs_normalizer"]
+        if self.model_trainer is not None:
+            state_dicts += ["model_trainer", "reward_model", "termination_model", "head_optimizer"]
+        return state_dicts, variables

@@ -1,0 +1,196 @@
+"""TQCSVG: sb3-contrib's TQC with SAC-SVG's world model; with horizon 0 it is TQC, bit for bit."""
+
+import csv
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from sb3_contrib import TQC
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.logger import configure
+from stable_baselines3.common.torch_layers import FlattenExtractor
+from stable_baselines3.common.vec_env import VecNormalize
+from torch import nn
+
+from sb3_invariant_mbrl import InvariantTQCSVG, ModelTestErrorCallback, SACSVG, TQCSVG
+from sb3_invariant_mbrl.algorithms.policies import NormalizedFlattenExtractor
+from sb3_invariant_mbrl.algorithms.value_expansion import sac_actor_loss
+from tests.conftest import tiny_sac_svg_kwargs
+from tests.test_save_load import state_equal
+
+#: Tiny critics: 2 critics of 5 quantiles, 1 dropped per critic (so that truncation matters).
+QUANTILES = dict(n_quantiles=5, n_critics=2)
+
+
+def tiny(**overrides):
+    kwargs = tiny_sac_svg_kwargs(policy_kwargs=dict(net_arch=[32, 32], **QUANTILES), top_quantiles_to_drop_per_net=1)
+    kwargs.update(overrides)
+    return kwargs
+
+
+def logged(model) -> dict:
+    return dict(model.logger.name_to_value)
+
+
+def widths(module: nn.Module) -> list[int]:
+    return [layer.out_features for layer in module.modules() if isinstance(layer, nn.Linear)]
+
+
+# ---------------------------------------------------------------- horizon 0 is TQC
+
+
+@pytest.mark.parametrize("extractor", [NormalizedFlattenExtractor, FlattenExtractor])
+def test_horizon_0_gives_sb3_contrib_tqc_losses_and_parameters_on_the_same_batch(extractor):
+    policy_kwargs = dict(net_arch=[32, 32], features_extractor_class=extractor, **QUANTILES)
+    svg = TQCSVG("Pendulum-v1", **tiny(horizon=0, learning_starts=300, policy_kwargs=policy_kwargs))
+    svg.learn(300)  # 300 random steps, no gradient step yet
+    assert svg.model_trainer is None and not hasattr(svg, "reward_model")
+    svg._sync_input_statistics()
+
+    tqc = TQC(
+        "MlpPolicy", "Pendulum-v1", learning_rate=svg.learning_rate, batch_size=svg.batch_size, ent_coef="auto_0.1",
+        top_quantiles_to_drop_per_net=1, policy_kwargs=policy_kwargs, seed=1, device="cpu",
+    )  # fmt: skip
+    tqc.policy.load_state_dict(svg.policy.state_dict())
+    tqc.replay_buffer = svg.replay_buffer
+    results = []
+    for algo in (svg, tqc):
+        algo.set_logger(configure(None, []))
+        np.random.seed(123)
+        th.manual_seed(123)
+        algo.train(gradient_steps=3, batch_size=algo.batch_size)
+        results.append((logged(algo), [p.detach().clone() for p in algo.policy.parameters()], algo.log_ent_coef.item()))
+    (svg_log, svg_params, svg_alpha), (tqc_log, tqc_params, tqc_alpha) = results
+    for key in ("train/actor_loss", "train/critic_loss", "train/ent_coef_loss", "train/ent_coef"):
+        assert svg_log[key] == tqc_log[key], key
+    assert svg_alpha == tqc_alpha
+    assert len(svg_params) == len(tqc_params)
+    for ours, theirs in zip(svg_params, tqc_params):
+        assert th.equal(ours, theirs)
+    # the target networks moved too, and identically
+    for ours, theirs in zip(svg.critic_target.parameters(), tqc.critic_target.parameters()):
+        assert th.equal(ours, theirs)
+
+
+def test_value_expansion_ends_on_the_mean_of_all_quantiles_of_all_critics():
+    """With one action (H=1) the expansion is TQC's actor loss: untruncated mean over quantiles and critics."""
+    model = TQCSVG("Pendulum-v1", **tiny(horizon=1))
+    model.learn(150)
+    data = model.replay_buffer.sample(64)
+    states = model.obs_normalizer.normalize(data.observations)
+    actions, log_prob = model.actor.action_log_prob(data.observations)
+    alpha = th.tensor(0.3)
+    quantiles = model.critic(data.observations, actions)  # batch x critics x quantiles
+    expected = sac_actor_loss(log_prob.reshape(-1, 1), quantiles.mean(dim=(1, 2)).reshape(-1, 1), alpha)
+    got = model._value_expansion_loss(states, actions, log_prob, alpha)
+    assert th.allclose(got, expected, atol=1e-5)
+    # a terminal value of the truncated mean or of the lowest critic would differ
+    truncated = th.sort(quantiles.reshape(64, -1)).values[:, : quantiles.shape[1] * (quantiles.shape[2] - 1)].mean(dim=1)
+    lowest = quantiles.mean(dim=2).min(dim=1).values
+    for other in (truncated, lowest):
+        assert not th.allclose(got, sac_actor_loss(log_prob.reshape(-1, 1), other.reshape(-1, 1), alpha), atol=1e-5)
+
+
+# ---------------------------------------------------------------- construction
+
+
+class CountSteps(BaseCallback):
+    def __init__(self) -> None:
+        super().__init__()
+        self.calls = 0
+
+    def _on_step(self) -> bool:
+        self.calls += 1
+        return True
+
+
+@pytest.mark.parametrize(
+    "make, kwargs, message",
+    [
+        (lambda: "CartPole-v1", {}, "continuous .*Box. actions only"),
+        (lambda: "Pendulum-v1", {"horizon": -1}, r"horizon must be an integer >= 0 \(0 is plain TQC\)"),
+        (lambda: "Pendulum-v1", {"model_trainer": "nope"}, "Unknown model_trainer"),
+        (lambda: "Pendulum-v1", {"optimize_memory_usage": True}, "optimize_memory_usage=True drops next_observations"),
+        (lambda: "Pendulum-v1", {"n_steps": 3}, "n_steps=3 gives n-step returns"),
+        (lambda: "Pendulum-v1", {"top_quantiles_to_drop_per_net": -1}, "top_quantiles_to_drop_per_net must be an integer >= 0"),
+        (lambda: "Pendulum-v1", {"top_quantiles_to_drop_per_net": 5}, "drops every one of the critic's 5 quantiles"),
+        (lambda: "Pendulum-v1", {"buffer_size": 2}, "fewer than the 3 transitions"),
+        (lambda: VecNormalize(make_vec_env("Pendulum-v1")), {}, r"VecNormalize\(norm_obs=True\) is not supported"),
+    ],
+)
+def test_bad_input_gets_a_clear_error(make, kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        TQCSVG(make(), **tiny(**kwargs))
+
+
+@pytest.mark.parametrize("preset", ["paper", "cpu"])
+def test_presets_are_sacsvgs_with_tqc_quantile_critics(preset):
+    tqc, sac = (cls("Pendulum-v1", preset=preset, buffer_size=1000, device="cpu") for cls in (TQCSVG, SACSVG))
+    assert tqc.preset == preset and tqc.top_quantiles_to_drop_per_net == 2
+    assert (tqc.critic.n_quantiles, tqc.critic.n_critics) == (25, 2)
+    assert widths(tqc.critic.q_networks[0])[:-1] == widths(sac.critic.qf0)[:-1]
+    assert widths(tqc.actor.latent_pi) == widths(sac.actor.latent_pi) == ([128, 128] if preset == "cpu" else [512] * 4)
+    for attribute in ("learning_rate", "batch_size", "ent_coef", "model_batch_size", "model_gradient_steps", "value_expansion_starts", "dynamics_kwargs"):
+        assert getattr(tqc, attribute) == getattr(sac, attribute), attribute
+    assert widths(tqc.model_trainer.rollout_model) == widths(sac.model_trainer.rollout_model)
+
+
+# ---------------------------------------------------------------- learning and the SB3 API
+
+
+def test_short_learn_on_two_envs_with_callbacks_and_the_model_error_callback(tmp_path):
+    env = make_vec_env("Pendulum-v1", n_envs=2, seed=0)
+    counter = CountSteps()
+    model = TQCSVG(env=env, **tiny())
+    model.set_logger(configure(str(tmp_path), ["csv"]))
+    model.learn(300, callback=[counter, ModelTestErrorCallback(eval_freq=50)])
+    assert model.num_timesteps == 300 and counter.calls == 150 and model.replay_buffer.n_envs == 2
+    with (tmp_path / "progress.csv").open() as file:
+        rows = list(csv.DictReader(file))
+    scored = [row for row in rows if row.get("model_error/model/h1")]
+    assert len(scored) >= 2 and all(np.isfinite(float(row["model_error/model/h1"])) for row in scored)
+    last = rows[-1]
+    assert float(last["train/value_expansion"]) == 1.0
+    for key in ("train/model_loss", "train/reward_loss", "train/termination_loss", "train/actor_loss", "train/critic_loss"):
+        assert np.isfinite(float(last[key])), key
+    actions, _ = model.predict(env.reset(), deterministic=True)
+    assert actions.shape == (2, 1) and np.all(np.abs(actions) <= 2.0)
+
+
+def test_same_seed_same_run_and_the_world_model_shapes_the_actor():
+    def run(**overrides):
+        return TQCSVG("Pendulum-v1", **tiny(**overrides)).learn(220)
+
+    first, second, other_horizon = run(), run(), run(horizon=2)
+    for a, b in zip(first.policy.parameters(), second.policy.parameters()):
+        assert th.equal(a, b)
+    assert not all(th.equal(a, b) for a, b in zip(first.actor.parameters(), other_horizon.actor.parameters()))
+
+
+def test_save_and_load_keep_the_trainer_state_and_the_predictions(tmp_path):
+    model = InvariantTQCSVG("Pendulum-v1", **tiny(model_trainer_kwargs=dict(critic_hidden=(16,), critic_output_dim=8)))
+    model.learn(200)
+    model.save(tmp_path / "tqc_svg")
+    loaded = InvariantTQCSVG.load(tmp_path / "tqc_svg", device="cpu")
+    assert type(loaded) is InvariantTQCSVG and type(loaded.model_trainer).__name__ == "InvariantModelTrainer"
+    assert (loaded.top_quantiles_to_drop_per_net, loaded.critic.n_quantiles, loaded.horizon) == (1, 5, 3)
+    saved, restored = model.get_parameters(), loaded.get_parameters()
+    for part in ("model_trainer", "reward_model", "termination_model", "head_optimizer", "obs_normalizer", "policy", "critic.optimizer"):
+        assert part in saved and state_equal(saved[part], restored[part]), part
+    assert saved["model_trainer"]["optimizer"]["state"], "the trainer's Adam state is part of what is saved"
+    observations = np.stack([gym.make("Pendulum-v1").reset(seed=s)[0] for s in range(4)])
+    np.testing.assert_array_equal(model.predict(observations, deterministic=True)[0], loaded.predict(observations, deterministic=True)[0])
+    loaded.set_env(make_vec_env("Pendulum-v1", n_envs=1, seed=1))
+    loaded.learn(150, reset_num_timesteps=False)  # training goes on from the loaded state
+    assert loaded.num_timesteps == 350 and np.isfinite(logged(loaded)["train/model_loss"])
+
+
+def test_invariant_variant_fits_two_models_with_the_invariance_term():
+    model = InvariantTQCSVG("Pendulum-v1", **tiny(model_trainer_kwargs=dict(critic_hidden=(16,), critic_output_dim=8)))
+    assert isinstance(model, TQCSVG) and type(model.model_trainer).__name__ == "InvariantModelTrainer"
+    model.learn(200)
+    values = logged(model)
+    assert values["train/value_expansion"] == 1.0
+    assert any("invariance" in key and np.isfinite(value) for key, value in values.items()), sorted(values)
