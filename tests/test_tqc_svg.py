@@ -1,6 +1,9 @@
 """TQCSVG: sb3-contrib's TQC with SAC-SVG's world model; with horizon 0 it is TQC, bit for bit."""
 
 import csv
+import os
+import subprocess
+import sys
 
 import gymnasium as gym
 import numpy as np
@@ -19,6 +22,7 @@ from sb3_invariant_mbrl.algorithms.policies import NormalizedFlattenExtractor
 from sb3_invariant_mbrl.algorithms.value_expansion import sac_actor_loss
 from tests.conftest import tiny_sac_svg_kwargs
 from tests.test_save_load import state_equal
+from tests.test_zoo import TINY
 
 #: Tiny critics: 2 critics of 5 quantiles, 1 dropped per critic (so that truncation matters).
 QUANTILES = dict(n_quantiles=5, n_critics=2)
@@ -194,3 +198,28 @@ def test_invariant_variant_fits_two_models_with_the_invariance_term():
     values = logged(model)
     assert values["train/value_expansion"] == 1.0
     assert any("invariance" in key and np.isfinite(value) for key, value in values.items()), sorted(values)
+
+
+# ---------------------------------------------------------------- rl-zoo3
+
+
+def test_zoo_trains_tqc_svg_with_the_cpu_preset_and_our_class_loads_it(tmp_path):
+    command = [sys.executable, "-m", "sb3_invariant_mbrl.zoo", "train", "--algo", "tqc_svg", "--env", "Pendulum-v1", *TINY]
+    command += ["-f", "tmp", "--verbose", "0", "-params", "preset:cpu", "learning_starts:100", "value_expansion_starts:200"]
+    result = subprocess.run(command, cwd=tmp_path, env={**os.environ, "OMP_NUM_THREADS": "1"}, capture_output=True, text=True, timeout=240)
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    run = tmp_path / "tmp" / "tqc_svg" / "Pendulum-v1_1"
+    model = TQCSVG.load(run / "Pendulum-v1.zip", device="cpu")
+    assert type(model) is TQCSVG and model.num_timesteps == 300 and model.value_expansion_starts == 200
+    # the CPU preset replaced the yml's Pendulum sizes (64-wide nets, lr 1e-3, model batch 64); the quantiles stay TQC's
+    assert widths(model.actor.latent_pi) == [128, 128] and model.learning_rate == 3e-4 and model.model_batch_size == 256
+    assert (model.critic.n_quantiles, model.critic.n_critics, model.top_quantiles_to_drop_per_net) == (25, 2, 2)
+    with np.load(run / "evaluations.npz") as evaluations:
+        assert list(evaluations["timesteps"]) == [150, 300]
+
+
+def test_bare_preset_name_on_the_command_line_is_quoted_for_rl_zoo3():
+    from sb3_invariant_mbrl.zoo.__main__ import with_quoted_preset
+
+    args = ["-params", "preset:cpu", "horizon:5", "preset:'paper'", "my_preset:cpu"]
+    assert with_quoted_preset(args) == ["-params", "preset:'cpu'", "horizon:5", "preset:'paper'", "my_preset:cpu"]

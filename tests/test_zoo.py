@@ -77,7 +77,7 @@ def test_sampler_and_converter_agree(algo):
         "one_minus_gamma": 0.01,
         "invariance_weight": 2.0,
     }
-    params = {key: value for key, value in params.items() if algo == "invariant_sac_svg" or key != "invariance_weight"}
+    params = {key: value for key, value in params.items() if algo.startswith("invariant_") or key != "invariance_weight"}
     sampled = SAMPLERS[algo](optuna.trial.FixedTrial(params), 1, 1, {})
     assert sampled == CONVERTERS[algo](params)
     assert (sampled["batch_size"], sampled["model_batch_size"], sampled["horizon"]) == (256, 64, 4)

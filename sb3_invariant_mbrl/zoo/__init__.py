@@ -1,5 +1,5 @@
 """
-RL Baselines3 Zoo integration: ``sac_svg`` and ``invariant_sac_svg`` as rl-zoo3 algorithms.
+RL Baselines3 Zoo integration: ``sac_svg``, ``invariant_sac_svg``, ``tqc_svg`` and ``invariant_tqc_svg`` as rl-zoo3 algorithms.
 
 rl-zoo3 has no plugin mechanism; its documented way to add an algorithm is to put it into the shared
 dictionaries before its own ``train()`` / ``enjoy()`` parse their arguments. :func:`register` does that:
@@ -25,6 +25,8 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 ALGORITHMS: dict[str, str] = {
     "sac_svg": "sb3_invariant_mbrl.algorithms.sac_svg:SACSVG",
     "invariant_sac_svg": "sb3_invariant_mbrl.algorithms.invariant_sac_svg:InvariantSACSVG",
+    "tqc_svg": "sb3_invariant_mbrl.algorithms.tqc_svg:TQCSVG",
+    "invariant_tqc_svg": "sb3_invariant_mbrl.algorithms.tqc_svg:InvariantTQCSVG",
 }
 
 _PACKAGE_HYPERPARAMS = Path(__file__).resolve().parent / "hyperparams"
@@ -47,7 +49,7 @@ def default_conf_file(algo: str) -> Path:
 
 
 def algorithm_class(name: str) -> type[BaseAlgorithm]:
-    """Import the class registered as ``name`` (``"sac_svg"`` or ``"invariant_sac_svg"``)."""
+    """Import the class registered as ``name`` (a key of :data:`ALGORITHMS`, e.g. ``"tqc_svg"``)."""
     module_name, class_name = ALGORITHMS[name].split(":")
     return getattr(importlib.import_module(module_name), class_name)
 

@@ -1,19 +1,22 @@
 """
 ``python -m sb3_invariant_mbrl.zoo COMMAND ...`` (console script ``sb3-invariant-zoo``).
 
-Registers ``sac_svg`` and ``invariant_sac_svg`` with rl-zoo3 and runs rl-zoo3's own ``train``, ``enjoy``,
+Registers ``sac_svg``, ``invariant_sac_svg``, ``tqc_svg`` and ``invariant_tqc_svg`` with rl-zoo3 and runs rl-zoo3's own ``train``, ``enjoy``,
 ``record_video`` or plotting scripts, so every rl-zoo3 flag works unchanged. The additions:
 
 - ``--conf-file`` defaults to this package's ``zoo_hyperparams/<algo>.yml`` for our algorithms;
 - ``train`` merges ``model_trainer_kwargs`` / ``dynamics_kwargs`` overrides (``-params``, ``-optimize``,
   ``--trial-id``) into the yml's dicts (:mod:`sb3_invariant_mbrl.zoo.nested`), loads ``--trial-id 0``
   (rl-zoo3 ignores it) and refuses ``--trial-id`` without ``--storage`` and ``--study-name``;
+- ``train`` takes ``-params preset:cpu`` as written: rl-zoo3 evaluates every ``-params`` value as Python, where
+  a bare ``cpu`` is an undefined name, so a bare identifier after ``preset:`` is quoted first;
 - ``enjoy`` and ``record-video`` load our models with ``buffer_size=1`` (rl-zoo3 does so only for its own
   off-policy algorithms), so watching an agent does not allocate a million-transition replay buffer.
 """
 
 import argparse
 import importlib
+import re
 import runpy
 import sys
 from collections.abc import Callable, Iterator, Sequence
@@ -53,6 +56,15 @@ def with_default_conf_file(args: Sequence[str]) -> list[str]:
     if known.algo in ALGORITHMS and known.conf_file is None and "-h" not in args and "--help" not in args:
         args += ["--conf-file", str(default_conf_file(known.algo))]
     return args
+
+
+#: ``preset:NAME`` with a bare identifier (``preset:cpu``), which rl-zoo3's ``eval`` would take for a variable.
+_BARE_PRESET = re.compile(r"preset:([A-Za-z_]\w*)")
+
+
+def with_quoted_preset(args: Sequence[str]) -> list[str]:
+    """``preset:cpu`` -> ``preset:'cpu'``, so that rl-zoo3's ``-params`` parser reads the preset's name as a string."""
+    return [f"preset:{match.group(1)!r}" if (match := _BARE_PRESET.fullmatch(arg)) else arg for arg in args]
 
 
 class _ReplayFreeLoader:
@@ -114,7 +126,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     register()
     script = _load_command(command)
     if command == "train":
-        args = with_default_conf_file(args)
+        args = with_quoted_preset(with_default_conf_file(args))
         check_trial_id(args)
     saved_argv = sys.argv
     sys.argv = [f"sb3-invariant-zoo {command}", *args]

@@ -1,5 +1,6 @@
 """
-Optuna search spaces of ``sac_svg`` and ``invariant_sac_svg`` for rl-zoo3's ``-optimize``.
+Optuna search spaces of ``sac_svg`` and ``invariant_sac_svg`` for rl-zoo3's ``-optimize``; ``tqc_svg`` and
+``invariant_tqc_svg`` search the same spaces (the quantile settings stay as the yml sets them).
 
 rl-zoo3 calls a sampler as ``sampler(trial, n_actions, n_envs, additional_args)`` and updates the yml's
 hyperparameters with the returned constructor arguments; a converter maps a stored trial's raw
@@ -71,5 +72,15 @@ def sample_invariant_sac_svg_params(trial: optuna.Trial, n_actions: int, n_envs:
     return convert_invariant_sac_svg_params(params)
 
 
-SAMPLERS = {"sac_svg": sample_sac_svg_params, "invariant_sac_svg": sample_invariant_sac_svg_params}
-CONVERTERS = {"sac_svg": convert_sac_svg_params, "invariant_sac_svg": convert_invariant_sac_svg_params}
+SAMPLERS = {
+    "sac_svg": sample_sac_svg_params,
+    "invariant_sac_svg": sample_invariant_sac_svg_params,
+    "tqc_svg": sample_sac_svg_params,
+    "invariant_tqc_svg": sample_invariant_sac_svg_params,
+}
+CONVERTERS = {
+    "sac_svg": convert_sac_svg_params,
+    "invariant_sac_svg": convert_invariant_sac_svg_params,
+    "tqc_svg": convert_sac_svg_params,
+    "invariant_tqc_svg": convert_invariant_sac_svg_params,
+}

@@ -1,0 +1,204 @@
+"""
+TQC-SVG against sb3-contrib's TQC (and SACSVG beside it) on HalfCheetah-v4, on a CPU.
+
+    OMP_NUM_THREADS=1 python benchmarks/tqc_svg.py learning   # 30k steps x 3 seeds, evaluation returns
+    OMP_NUM_THREADS=1 python benchmarks/tqc_svg.py timing     # TQC vs TQCSVG(horizon=0) per env step, one run
+    python benchmarks/tqc_svg.py tables                       # only rebuild the table
+
+Algorithms: ``TQC`` is ``sb3_contrib.TQC("MlpPolicy", env)`` with every default; ``TQCSVG-H3`` is
+``TQCSVG(env, preset="cpu")`` and ``SACSVG-H3`` is ``SACSVG(env, preset="cpu")`` (both ``horizon=3``, the
+default); ``TQCSVG-H0`` is ``TQCSVG(env, horizon=0)`` with TQC's defaults spelled out (learning rate, batch,
+temperature, 2 x 256 networks, ``learning_starts=100``), i.e. the same algorithm as ``TQC`` plus this package's
+input normalisation and per-phase timers.
+
+- ``learning``: each run to the last checkpoint, the deterministic policy evaluated (5 episodes) at each one,
+  as ``benchmarks/presets.py learning`` does. ``SACSVG-H3`` is the same call as that benchmark's ``SACSVG-cpu``:
+  where its records exist (``benchmarks/results/presets/runs/learning/SACSVG-cpu__<env>__<seed>.json``) they
+  are used instead of a rerun, and the table says so.
+- ``timing``: ``TQC`` and ``TQCSVG-H0`` in turn, ``--repeats`` interleaved repeats in one process; after the
+  random warm-up steps and 20 untimed training steps, ``--steps`` training steps are timed. One record.
+
+Every run writes one small JSON record under ``benchmarks/results/tqc_svg/runs/<part>/`` (git-ignored);
+recorded runs are skipped, so an interrupted benchmark resumes with the same command. The table, from
+whatever is recorded, goes to ``benchmarks/results/tqc_svg.md`` after every record.
+"""
+
+import argparse
+import json
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from compare_algorithms import run_one
+from presets import RUNS as PRESET_RUNS
+from presets import load_note, save, summary
+
+RESULTS = Path(__file__).parent / "results"
+RUNS = RESULTS / "tqc_svg" / "runs"
+LEARNING = ["TQC", "TQCSVG-H3", "SACSVG-H3"]
+TIMING = ["TQC", "TQCSVG-H0"]
+#: TQC's own defaults, given to TQCSVG(horizon=0) so that the timing compares the same algorithm.
+TQC_DEFAULTS: dict[str, Any] = dict(learning_rate=3e-4, batch_size=256, ent_coef="auto", learning_starts=100, policy_kwargs=dict(net_arch=[256, 256]))
+#: TQCSVG(horizon=0)'s time per step, as a multiple of TQC's, that the issue asks for.
+COST_TARGET = 1.05
+
+
+def make_model(algorithm: str, env_id: str, seed: int):
+    """The named algorithm on ``env_id``, on the CPU."""
+    from sb3_contrib import TQC
+
+    from sb3_invariant_mbrl import SACSVG, TQCSVG
+
+    if algorithm == "TQC":
+        return TQC("MlpPolicy", env_id, seed=seed, device="cpu")
+    if algorithm == "TQCSVG-H0":
+        return TQCSVG(env_id, horizon=0, seed=seed, device="cpu", cost_warning_hours=None, **TQC_DEFAULTS)
+    cls = {"TQCSVG-H3": TQCSVG, "SACSVG-H3": SACSVG}[algorithm]
+    return cls(env_id, preset="cpu", horizon=3, seed=seed, device="cpu", cost_warning_hours=None)
+
+
+def cited_path(algorithm: str, env_id: str, seed: int) -> Path | None:
+    """The presets benchmark's record of the same call, which stands in for a rerun (SACSVG-H3 only)."""
+    return PRESET_RUNS / "learning" / f"SACSVG-cpu__{env_id}__{seed}.json" if algorithm == "SACSVG-H3" else None
+
+
+def learning_path(algorithm: str, env_id: str, seed: int) -> Path:
+    return RUNS / "learning" / f"{algorithm}__{env_id}__{seed}.json"
+
+
+def learning_records(env_id: str, seeds: list[int]) -> dict[str, list[dict[str, Any]]]:
+    """Per algorithm, the records done (own first, else the cited one), each with ``cited`` set."""
+    runs: dict[str, list[dict[str, Any]]] = {}
+    for algorithm in LEARNING:
+        runs[algorithm] = []
+        for seed in seeds:
+            own, cited = learning_path(algorithm, env_id, seed), cited_path(algorithm, env_id, seed)
+            if own.exists():
+                runs[algorithm].append({**json.loads(own.read_text()), "cited": False})
+            elif cited is not None and cited.exists():
+                runs[algorithm].append({**json.loads(cited.read_text()), "cited": True})
+    return runs
+
+
+def timing_record(env_id: str, repeats: int, steps: int, warmup_steps: int = 20) -> dict[str, Any]:
+    """Seconds per env step of each timed algorithm, interleaved repeats in this one process."""
+    seconds: dict[str, list[float]] = {algorithm: [] for algorithm in TIMING}
+    for repeat in range(repeats):
+        for algorithm in TIMING:
+            model = make_model(algorithm, env_id, seed=repeat)
+            model.learn(model.learning_starts + warmup_steps)
+            start = time.perf_counter()
+            model.learn(steps, reset_num_timesteps=False)
+            seconds[algorithm].append((time.perf_counter() - start) / steps)
+            print(f"  repeat {repeat}: {algorithm} {1000 * seconds[algorithm][-1]:.2f} ms/step", flush=True)
+    return dict(env=env_id, repeats=repeats, steps=steps, warmup_steps=warmup_steps, seconds_per_step=seconds)
+
+
+# ------------------------------------------------------------------ tables
+
+
+def learning_lines(env_id: str, seeds: list[int]) -> list[str]:
+    runs = learning_records(env_id, seeds)
+    checkpoints = next((r["checkpoints"] for rs in runs.values() for r in rs), None)
+    if checkpoints is None:
+        return [f"- {env_id}: no learning run done yet (all {len(LEARNING) * len(seeds)} to do).", ""]
+    lines = [f"#### {env_id}: evaluation return (mean ± std. error over the seeds done; 5 episodes per evaluation)", ""]
+    lines.append("| algorithm | seeds done | " + " | ".join(f"{c // 1000}k" for c in checkpoints) + " | ms / env step |")
+    lines.append("|---" * (len(checkpoints) + 3) + "|")
+    for algorithm, rs in runs.items():
+        if not rs:
+            continue
+        cells = [summary([r["returns"][i] for r in rs]) for i in range(len(checkpoints))]
+        done = ", ".join(str(r["seed"]) for r in sorted(rs, key=lambda r: r["seed"]))
+        note = " (records of `benchmarks/presets.py learning`, SACSVG-cpu: the same call)" if any(r["cited"] for r in rs) else ""
+        lines.append(f"| {algorithm}{note} | {done} | " + " | ".join(cells) + f" | {summary([1000 * r['seconds_per_step'] for r in rs])} |")
+    lines.append("")
+    if runs["TQCSVG-H3"] and runs["TQC"]:
+        ours, theirs = (float(np.mean([r["returns"][-1] for r in runs[a]])) for a in ("TQCSVG-H3", "TQC"))
+        verdict = "met" if ours >= theirs and all(len(runs[a]) == len(seeds) for a in ("TQCSVG-H3", "TQC")) else ("not met" if ours < theirs else "not settled")
+        lines.append(
+            f"- Target (TQCSVG-H3's mean return at {checkpoints[-1] // 1000}k >= TQC's, {len(seeds)} seeds each): {verdict}; "
+            f"TQCSVG-H3 {ours:.0f} ({len(runs['TQCSVG-H3'])} seeds) against TQC {theirs:.0f} ({len(runs['TQC'])} seeds)."
+        )
+    missing = [f"{a} seed {s}" for a in LEARNING for s in seeds if not any(r["seed"] == s for r in runs[a])]
+    lines += [f"- Not run yet: {', '.join(missing)}." if missing else f"- All {len(LEARNING) * len(seeds)} runs done.", ""]
+    return lines + load_note([r for rs in runs.values() for r in rs if not r["cited"]])
+
+
+def timing_lines(records: list[dict[str, Any]]) -> list[str]:
+    lines = []
+    for r in records:
+        per = {a: r["seconds_per_step"][a] for a in TIMING}
+        lines += [
+            f"#### {r['env']}: time per environment step, TQC against TQCSVG(horizon=0) ({r['repeats']} interleaved repeats in one "
+            f"process, {r['steps']} timed training steps each, one thread)",
+            "",
+            "| algorithm | ms / env step, best | ms / env step, mean ± std | x TQC, best | x TQC, mean |",
+            "|---|---|---|---|---|",
+        ]
+        for algorithm, values in per.items():
+            lines.append(
+                f"| {algorithm} | {1000 * min(values):.2f} | {1000 * np.mean(values):.2f} ± {1000 * np.std(values):.2f} | "
+                f"{min(values) / min(per['TQC']):.3f}x | {np.mean(values) / np.mean(per['TQC']):.3f}x |"
+            )
+        ratio = min(per["TQCSVG-H0"]) / min(per["TQC"])
+        lines += ["", f"- Target (TQCSVG(horizon=0) <= {COST_TARGET}x TQC per step, best of the repeats): {'met' if ratio <= COST_TARGET else 'missed'} ({ratio:.3f}x).", ""]
+    return lines + load_note(records)
+
+
+def write_tables(envs: list[str], seeds: list[int], output: Path) -> str:
+    timing = [json.loads(p.read_text()) for p in sorted((RUNS / "timing").glob("*.json"))]
+    text = "\n".join([line for env_id in envs for line in learning_lines(env_id, seeds)] + timing_lines(timing))
+    output.parent.mkdir(parents=True, exist_ok=True)
+    output.write_text(text + "\n")
+    return text
+
+
+# ------------------------------------------------------------------ main
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("part", choices=["learning", "timing", "tables"])
+    parser.add_argument("--envs", nargs="+", default=["HalfCheetah-v4"])
+    parser.add_argument("--algorithms", nargs="+", default=LEARNING, choices=LEARNING, help="learning runs to do")
+    parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
+    parser.add_argument("--checkpoints", nargs="+", type=int, default=[10_000, 20_000, 30_000])
+    parser.add_argument("--eval-episodes", type=int, default=5)
+    parser.add_argument("--steps", type=int, default=1000, help="timed training steps per timing repeat")
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--output", type=Path, default=RESULTS / "tqc_svg.md")
+    args = parser.parse_args()
+    os.environ["OMP_NUM_THREADS"] = "1"
+    import torch as th
+
+    th.set_num_threads(1)
+    RUNS.mkdir(parents=True, exist_ok=True)  # fail now, not after an hour of training
+    jobs: list[tuple[Path, Any]] = []
+    if args.part == "learning":
+        for env_id in args.envs:
+            for seed in args.seeds:
+                for algorithm in args.algorithms:
+                    cited = cited_path(algorithm, env_id, seed)
+                    if cited is None or not cited.exists():
+                        jobs.append((learning_path(algorithm, env_id, seed), (run_one, algorithm, env_id, seed, args.checkpoints, args.eval_episodes, make_model)))
+    elif args.part == "timing":
+        for env_id in args.envs:
+            jobs.append((RUNS / "timing" / f"{env_id}__{args.repeats}x{args.steps}.json", (timing_record, env_id, args.repeats, args.steps)))
+    jobs = [(path, job) for path, job in jobs if not path.exists()]
+    print(f"{len(jobs)} {args.part} runs to do", flush=True)
+    for index, (path, (function, *job_args)) in enumerate(jobs, 1):
+        start = time.perf_counter()
+        record = function(*job_args)
+        save(path, record)
+        returns = f": returns {[round(r) for r in record['returns']]}" if "returns" in record else ""
+        print(f"[{index}/{len(jobs)}] {path.stem}{returns} ({time.perf_counter() - start:.0f} s)", flush=True)
+        write_tables(args.envs, args.seeds, args.output)
+    print(write_tables(args.envs, args.seeds, args.output))
+
+
+if __name__ == "__main__":
+    main()
