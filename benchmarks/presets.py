@@ -183,6 +183,22 @@ def seed_count(runs: list[dict[str, Any]]) -> str:
     return f"{len(runs)} seed" + ("s" if len(runs) != 1 else "")
 
 
+def return_table(runs: dict[str, list[dict[str, Any]]], checkpoints: list[int], labels: dict[str, str] | None = None) -> list[str]:
+    """
+    A markdown table: per algorithm with records, the seeds done, the evaluation return at each checkpoint
+    and the time per env step (mean ± std. error over the seeds). ``labels`` renames rows.
+    """
+    lines = ["| algorithm | seeds done | " + " | ".join(f"{c // 1000}k" for c in checkpoints) + " | ms / env step |"]
+    lines.append("|---" * (len(checkpoints) + 3) + "|")
+    for algorithm, rs in runs.items():
+        if rs:
+            cells = [summary([r["returns"][i] for r in rs]) for i in range(len(checkpoints))]
+            done = ", ".join(str(r["seed"]) for r in sorted(rs, key=lambda r: r["seed"]))
+            name = (labels or {}).get(algorithm, algorithm)
+            lines.append(f"| {name} | {done} | " + " | ".join(cells) + f" | {summary([1000 * r['seconds_per_step'] for r in rs])} |")
+    return lines
+
+
 def warning_lines(records: list[dict[str, Any]]) -> list[str]:
     lines = []
     for r in records:
@@ -200,15 +216,7 @@ def learning_lines(records: list[dict[str, Any]], envs: list[str], seeds: list[i
         if checkpoints is None:
             lines += [f"- {env_id}: no learning run done yet (all {len(COMPARED) * len(seeds)} to do).", ""]
             continue
-        lines += [f"#### {env_id}: evaluation return (mean ± std. error over the seeds done)", ""]
-        lines.append("| algorithm | seeds done | " + " | ".join(f"{c // 1000}k" for c in checkpoints) + " | ms / env step |")
-        lines.append("|---" * (len(checkpoints) + 3) + "|")
-        for algorithm, rs in runs.items():
-            if rs:
-                cells = [summary([r["returns"][i] for r in rs]) for i in range(len(checkpoints))]
-                done = ", ".join(str(r["seed"]) for r in sorted(rs, key=lambda r: r["seed"]))
-                lines.append(f"| {algorithm} | {done} | " + " | ".join(cells) + f" | {summary([1000 * r['seconds_per_step'] for r in rs])} |")
-        lines.append("")
+        lines += [f"#### {env_id}: evaluation return (mean ± std. error over the seeds done)", "", *return_table(runs, checkpoints), ""]
         for algorithm in COMPARED[1:]:
             if runs[algorithm] and runs["SAC"]:
                 ours, sac = (float(np.mean([r["returns"][-1] for r in runs[a]])) for a in (algorithm, "SAC"))
@@ -238,6 +246,21 @@ def write_tables(envs: list[str], seeds: list[int], output: Path) -> str:
 # ------------------------------------------------------------------ main
 
 
+def add_learning_arguments(parser: argparse.ArgumentParser) -> None:
+    """The learning runs' seeds, checkpoints and evaluation episodes (30k steps x 3 seeds by default)."""
+    parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
+    parser.add_argument("--checkpoints", nargs="+", type=int, default=[10_000, 20_000, 30_000])
+    parser.add_argument("--eval-episodes", type=int, default=5)
+
+
+def one_thread() -> None:
+    """Every benchmark run uses one thread (the machine is shared)."""
+    os.environ["OMP_NUM_THREADS"] = "1"
+    import torch as th
+
+    th.set_num_threads(1)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("part", choices=["timing", "headline", "warning", "learning", "tables"])
@@ -247,15 +270,10 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--headline-env", default="Humanoid-v4")
     parser.add_argument("--headline-steps", type=int, default=10)
-    parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
-    parser.add_argument("--checkpoints", nargs="+", type=int, default=[10_000, 20_000, 30_000])
-    parser.add_argument("--eval-episodes", type=int, default=5)
+    add_learning_arguments(parser)
     parser.add_argument("--output", type=Path, default=RESULTS / "presets.md")
     args = parser.parse_args()
-    os.environ["OMP_NUM_THREADS"] = "1"
-    import torch as th
-
-    th.set_num_threads(1)
+    one_thread()
     RUNS.mkdir(parents=True, exist_ok=True)  # fail now, not after an hour of training
     jobs: list[tuple[Path, Any]] = []
     if args.part == "timing":
@@ -273,17 +291,25 @@ def main() -> None:
             for seed in args.seeds:
                 for algorithm in args.algorithms:
                     jobs.append((RUNS / "learning" / f"{algorithm}__{env_id}__{seed}.json", (learning_record, algorithm, env_id, seed, args.checkpoints, args.eval_episodes)))
+    run_jobs(jobs, args.part, lambda: write_tables(args.envs, args.seeds, args.output))
+
+
+def run_jobs(jobs: list[tuple[Path, Any]], part: str, write: Any) -> None:
+    """
+    Run the ``(path, (function, *args))`` jobs whose record does not exist yet, one at a time: save each
+    record, then ``write()`` the tables; print them at the end.
+    """
     jobs = [(path, job) for path, job in jobs if not path.exists()]
-    print(f"{len(jobs)} {args.part} runs to do", flush=True)
+    print(f"{len(jobs)} {part} runs to do", flush=True)
     for index, (path, (function, *job_args)) in enumerate(jobs, 1):
         start = time.perf_counter()
         record = function(*job_args)
         save(path, record)
-        rate = f": {1000 * record['seconds_per_step']:.1f} ms/step" if "seconds_per_step" in record else ""
+        rate = f": {1000 * record['seconds_per_step']:.1f} ms/step" if isinstance(record.get("seconds_per_step"), float) else ""
         returns = f", returns {[round(r) for r in record['returns']]}" if "returns" in record else ""
         print(f"[{index}/{len(jobs)}] {path.stem}{rate}{returns} ({time.perf_counter() - start:.0f} s)", flush=True)
-        write_tables(args.envs, args.seeds, args.output)
-    print(write_tables(args.envs, args.seeds, args.output))
+        write()
+    print(write())
 
 
 if __name__ == "__main__":

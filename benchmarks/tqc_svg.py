@@ -25,7 +25,6 @@ whatever is recorded, goes to ``benchmarks/results/tqc_svg.md`` after every reco
 
 import argparse
 import json
-import os
 import time
 from pathlib import Path
 from typing import Any
@@ -34,7 +33,7 @@ import numpy as np
 
 from compare_algorithms import run_one
 from presets import RUNS as PRESET_RUNS
-from presets import load_note, save, summary
+from presets import add_learning_arguments, load_note, one_thread, return_table, run_jobs
 
 RESULTS = Path(__file__).parent / "results"
 RUNS = RESULTS / "tqc_svg" / "runs"
@@ -105,17 +104,9 @@ def learning_lines(env_id: str, seeds: list[int]) -> list[str]:
     checkpoints = next((r["checkpoints"] for rs in runs.values() for r in rs), None)
     if checkpoints is None:
         return [f"- {env_id}: no learning run done yet (all {len(LEARNING) * len(seeds)} to do).", ""]
+    cited = {a: f"{a} (records of `benchmarks/presets.py learning`, SACSVG-cpu: the same call)" for a, rs in runs.items() if any(r["cited"] for r in rs)}
     lines = [f"#### {env_id}: evaluation return (mean ± std. error over the seeds done; 5 episodes per evaluation)", ""]
-    lines.append("| algorithm | seeds done | " + " | ".join(f"{c // 1000}k" for c in checkpoints) + " | ms / env step |")
-    lines.append("|---" * (len(checkpoints) + 3) + "|")
-    for algorithm, rs in runs.items():
-        if not rs:
-            continue
-        cells = [summary([r["returns"][i] for r in rs]) for i in range(len(checkpoints))]
-        done = ", ".join(str(r["seed"]) for r in sorted(rs, key=lambda r: r["seed"]))
-        note = " (records of `benchmarks/presets.py learning`, SACSVG-cpu: the same call)" if any(r["cited"] for r in rs) else ""
-        lines.append(f"| {algorithm}{note} | {done} | " + " | ".join(cells) + f" | {summary([1000 * r['seconds_per_step'] for r in rs])} |")
-    lines.append("")
+    lines += [*return_table(runs, checkpoints, cited), ""]
     if runs["TQCSVG-H3"] and runs["TQC"]:
         ours, theirs = (float(np.mean([r["returns"][-1] for r in runs[a]])) for a in ("TQCSVG-H3", "TQC"))
         verdict = "met" if ours >= theirs and all(len(runs[a]) == len(seeds) for a in ("TQCSVG-H3", "TQC")) else ("not met" if ours < theirs else "not settled")
@@ -160,23 +151,8 @@ def write_tables(envs: list[str], seeds: list[int], output: Path) -> str:
 # ------------------------------------------------------------------ main
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("part", choices=["learning", "timing", "tables"])
-    parser.add_argument("--envs", nargs="+", default=["HalfCheetah-v4"])
-    parser.add_argument("--algorithms", nargs="+", default=LEARNING, choices=LEARNING, help="learning runs to do")
-    parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
-    parser.add_argument("--checkpoints", nargs="+", type=int, default=[10_000, 20_000, 30_000])
-    parser.add_argument("--eval-episodes", type=int, default=5)
-    parser.add_argument("--steps", type=int, default=1000, help="timed training steps per timing repeat")
-    parser.add_argument("--repeats", type=int, default=5)
-    parser.add_argument("--output", type=Path, default=RESULTS / "tqc_svg.md")
-    args = parser.parse_args()
-    os.environ["OMP_NUM_THREADS"] = "1"
-    import torch as th
-
-    th.set_num_threads(1)
-    RUNS.mkdir(parents=True, exist_ok=True)  # fail now, not after an hour of training
+def planned_jobs(args: argparse.Namespace) -> list[tuple[Path, Any]]:
+    """The ``(record path, (function, *args))`` of every run the command asks for (recorded ones are skipped later)."""
     jobs: list[tuple[Path, Any]] = []
     if args.part == "learning":
         for env_id in args.envs:
@@ -188,16 +164,22 @@ def main() -> None:
     elif args.part == "timing":
         for env_id in args.envs:
             jobs.append((RUNS / "timing" / f"{env_id}__{args.repeats}x{args.steps}.json", (timing_record, env_id, args.repeats, args.steps)))
-    jobs = [(path, job) for path, job in jobs if not path.exists()]
-    print(f"{len(jobs)} {args.part} runs to do", flush=True)
-    for index, (path, (function, *job_args)) in enumerate(jobs, 1):
-        start = time.perf_counter()
-        record = function(*job_args)
-        save(path, record)
-        returns = f": returns {[round(r) for r in record['returns']]}" if "returns" in record else ""
-        print(f"[{index}/{len(jobs)}] {path.stem}{returns} ({time.perf_counter() - start:.0f} s)", flush=True)
-        write_tables(args.envs, args.seeds, args.output)
-    print(write_tables(args.envs, args.seeds, args.output))
+    return jobs
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("part", choices=["learning", "timing", "tables"])
+    parser.add_argument("--envs", nargs="+", default=["HalfCheetah-v4"])
+    parser.add_argument("--algorithms", nargs="+", default=LEARNING, choices=LEARNING, help="learning runs to do")
+    add_learning_arguments(parser)
+    parser.add_argument("--steps", type=int, default=500, help="timed training steps per timing repeat")
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--output", type=Path, default=RESULTS / "tqc_svg.md")
+    args = parser.parse_args()
+    RUNS.mkdir(parents=True, exist_ok=True)  # fail now, not after an hour of training
+    one_thread()
+    run_jobs(planned_jobs(args), args.part, lambda: write_tables(args.envs, args.seeds, args.output))
 
 
 if __name__ == "__main__":

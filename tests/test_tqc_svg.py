@@ -59,23 +59,22 @@ def test_horizon_0_gives_sb3_contrib_tqc_losses_and_parameters_on_the_same_batch
     )  # fmt: skip
     tqc.policy.load_state_dict(svg.policy.state_dict())
     tqc.replay_buffer = svg.replay_buffer
-    results = []
-    for algo in (svg, tqc):
-        algo.set_logger(configure(None, []))
-        np.random.seed(123)
-        th.manual_seed(123)
-        algo.train(gradient_steps=3, batch_size=algo.batch_size)
-        results.append((logged(algo), [p.detach().clone() for p in algo.policy.parameters()], algo.log_ent_coef.item()))
-    (svg_log, svg_params, svg_alpha), (tqc_log, tqc_params, tqc_alpha) = results
+    ours, theirs = train_on_seeded_batches(svg), train_on_seeded_batches(tqc)
     for key in ("train/actor_loss", "train/critic_loss", "train/ent_coef_loss", "train/ent_coef"):
-        assert svg_log[key] == tqc_log[key], key
-    assert svg_alpha == tqc_alpha
-    assert len(svg_params) == len(tqc_params)
-    for ours, theirs in zip(svg_params, tqc_params):
-        assert th.equal(ours, theirs)
-    # the target networks moved too, and identically
-    for ours, theirs in zip(svg.critic_target.parameters(), tqc.critic_target.parameters()):
-        assert th.equal(ours, theirs)
+        assert ours["log"][key] == theirs["log"][key], key
+    assert ours["log_alpha"] == theirs["log_alpha"]
+    assert len(ours["parameters"]) == len(theirs["parameters"])  # actor, critics and target critics
+    assert all(th.equal(a, b) for a, b in zip(ours["parameters"], theirs["parameters"]))
+
+
+def train_on_seeded_batches(algo) -> dict:
+    """Three gradient steps with the global RNGs seeded alike; what the step changed."""
+    algo.set_logger(configure(None, []))
+    np.random.seed(123)
+    th.manual_seed(123)
+    algo.train(gradient_steps=3, batch_size=algo.batch_size)
+    parameters = [p.detach().clone() for p in [*algo.policy.parameters(), *algo.critic_target.parameters()]]
+    return dict(log=logged(algo), parameters=parameters, log_alpha=algo.log_ent_coef.item())
 
 
 def test_value_expansion_ends_on_the_mean_of_all_quantiles_of_all_critics():

@@ -10,8 +10,7 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv
 
 from sb3_invariant_mbrl.algorithms.presets import TQC_SVG_PRESETS, TRAINER_PRESETS
-from sb3_invariant_mbrl.algorithms.world_model_mixin import WorldModelMixin
-from sb3_invariant_mbrl.trainers import ModelTrainer
+from sb3_invariant_mbrl.algorithms.world_model_mixin import WorldModelMixin, with_default_model_trainer
 
 
 class TQCSVG(WorldModelMixin, TQC):
@@ -93,21 +92,8 @@ class InvariantTQCSVG(TQCSVG):
     Invariant-TQC-SVG: :class:`TQCSVG` whose dynamics models are fit by the model-invariant trainer (Tomar et
     al., 2021), i.e. ``model_trainer="invariant"`` by default, as :class:`InvariantSACSVG` is to SACSVG.
 
-    :param policy: As for :class:`TQCSVG`.
-    :param env: As for :class:`TQCSVG`.
-    :param model_trainer: How the dynamics models are fit (default: "invariant").
-    :param top_quantiles_to_drop_per_net: As for :class:`TQCSVG`.
-    :param kwargs: Every other argument of :class:`TQCSVG`.
+    Its constructor is :class:`TQCSVG`'s, with ``model_trainer="invariant"`` as the default; options of the
+    trainer go in ``model_trainer_kwargs`` (e.g. ``dict(invariance_weight=1.0)``).
     """
 
-    def __init__(
-        self,
-        policy: str | type[TQCPolicy] = "MlpPolicy",
-        env: GymEnv | str | None = None,
-        *args: Any,
-        model_trainer: str | type[ModelTrainer] | ModelTrainer = "invariant",
-        top_quantiles_to_drop_per_net: int = 2,
-        **kwargs: Any,
-    ):
-        kwargs.update(model_trainer=model_trainer, top_quantiles_to_drop_per_net=top_quantiles_to_drop_per_net)
-        super().__init__(policy, env, *args, **kwargs)
+    __init__ = with_default_model_trainer(TQCSVG.__init__, "invariant")

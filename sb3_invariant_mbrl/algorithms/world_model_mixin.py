@@ -15,9 +15,12 @@ cost estimate, ``set_env`` / ``load`` and the saved state. The algorithm supplie
 """
 
 import copy
+import functools
+import inspect
 import io
 import pathlib
 import warnings
+from collections.abc import Callable
 from typing import Any, ClassVar, TypeVar
 
 import gymnasium as gym
@@ -52,6 +55,29 @@ SelfWorldModel = TypeVar("SelfWorldModel", bound="WorldModelMixin")
 
 #: Steps ``learn()`` runs when called without ``total_timesteps``: the paper reports its tables at 200k steps.
 DEFAULT_TOTAL_TIMESTEPS = 200_000
+
+
+InitT = TypeVar("InitT", bound=Callable[..., None])
+
+
+def with_default_model_trainer(init: InitT, model_trainer: str) -> InitT:
+    """
+    ``init`` with ``model_trainer`` defaulting to ``model_trainer`` (for a subclass such as InvariantTQCSVG that
+    changes only that default). The signature ``inspect`` shows is ``init``'s with the new default, so rl-zoo3's
+    preset handling and the yml checks see it.
+    """
+
+    @functools.wraps(init)
+    def wrapper(self: Any, *args: Any, **kwargs: Any) -> None:
+        kwargs.setdefault("model_trainer", model_trainer)
+        init(self, *args, **kwargs)
+
+    signature = inspect.signature(init)
+    parameters = [p for p in signature.parameters.values() if p.name != "model_trainer"]
+    default = inspect.Parameter("model_trainer", inspect.Parameter.KEYWORD_ONLY, default=model_trainer)
+    at = next((i for i, p in enumerate(parameters) if p.kind == inspect.Parameter.VAR_KEYWORD), len(parameters))
+    wrapper.__signature__ = signature.replace(parameters=[*parameters[:at], default, *parameters[at:]])  # type: ignore[attr-defined]
+    return wrapper  # type: ignore[return-value]
 
 
 class WorldModelMixin:
