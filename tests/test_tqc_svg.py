@@ -166,10 +166,11 @@ def test_same_seed_same_run_and_the_world_model_shapes_the_actor():
     def run(**overrides):
         return TQCSVG("Pendulum-v1", **tiny(**overrides)).learn(220)
 
-    first, second, other_horizon = run(), run(), run(horizon=2)
+    first, second, without_expansion = run(), run(), run(value_expansion_starts=10_000)
     for a, b in zip(first.policy.parameters(), second.policy.parameters()):
         assert th.equal(a, b)
-    assert not all(th.equal(a, b) for a, b in zip(first.actor.parameters(), other_horizon.actor.parameters()))
+    # the same model training, only the actor's loss differs: value expansion reaches the actor
+    assert not all(th.equal(a, b) for a, b in zip(first.actor.parameters(), without_expansion.actor.parameters()))
 
 
 def test_save_and_load_keep_the_trainer_state_and_the_predictions(tmp_path):
