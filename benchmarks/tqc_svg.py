@@ -33,7 +33,7 @@ import numpy as np
 
 from compare_algorithms import run_one
 from presets import RUNS as PRESET_RUNS
-from presets import add_learning_arguments, load_note, one_thread, return_table, run_jobs
+from presets import add_learning_arguments, load_note, one_thread, return_table, run_jobs, seed_count
 
 RESULTS = Path(__file__).parent / "results"
 RUNS = RESULTS / "tqc_svg" / "runs"
@@ -109,10 +109,12 @@ def learning_lines(env_id: str, seeds: list[int]) -> list[str]:
     lines += [*return_table(runs, checkpoints, cited), ""]
     if runs["TQCSVG-H3"] and runs["TQC"]:
         ours, theirs = (float(np.mean([r["returns"][-1] for r in runs[a]])) for a in ("TQCSVG-H3", "TQC"))
-        verdict = "met" if ours >= theirs and all(len(runs[a]) == len(seeds) for a in ("TQCSVG-H3", "TQC")) else ("not met" if ours < theirs else "not settled")
+        complete = all(len(runs[a]) == len(seeds) for a in ("TQCSVG-H3", "TQC"))
+        ahead = ours >= theirs
+        verdict = ("met" if ahead else "not met") if complete else f"not settled ({'ahead' if ahead else 'behind'} on the seeds done)"
         lines.append(
             f"- Target (TQCSVG-H3's mean return at {checkpoints[-1] // 1000}k >= TQC's, {len(seeds)} seeds each): {verdict}; "
-            f"TQCSVG-H3 {ours:.0f} ({len(runs['TQCSVG-H3'])} seeds) against TQC {theirs:.0f} ({len(runs['TQC'])} seeds)."
+            f"TQCSVG-H3 {ours:.0f} ({seed_count(runs['TQCSVG-H3'])}) against TQC {theirs:.0f} ({seed_count(runs['TQC'])})."
         )
     missing = [f"{a} seed {s}" for a in LEARNING for s in seeds if not any(r["seed"] == s for r in runs[a])]
     lines += [f"- Not run yet: {', '.join(missing)}." if missing else f"- All {len(LEARNING) * len(seeds)} runs done.", ""]
