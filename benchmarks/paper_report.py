@@ -25,6 +25,8 @@ from scipy import stats
 from sb3_invariant_mbrl.offline.report import plot_error_curves, read_csv
 
 SMALL_SIZES = (5000, 10000)
+#: The verdict waits for the planned largest size and this many seeds (the issue asks for at least 5).
+LARGEST_SIZE, MIN_SEEDS = 80000, 5
 GAIN_RATIO, CONVERGED = 0.9, (0.9, 1.1)
 
 
@@ -50,19 +52,21 @@ def paired_ratios(rows: list[dict[str, Any]], trainer: str, test: str) -> dict[t
     return ratios
 
 
-def fig5_verdict(ratios: dict[tuple[int, int], list[float]], sizes: list[int], horizons: list[int]) -> str:
-    if not all((size, h) in ratios for size in (*SMALL_SIZES, max(sizes)) for h in horizons) or max(sizes) <= max(SMALL_SIZES):
-        return "not decided: sizes missing"
+def fig5_verdict(ratios: dict[tuple[int, int], list[float]], horizons: list[int], largest: int = LARGEST_SIZE, min_seeds: int = MIN_SEEDS) -> str:
+    """The Figure 5 verdict (module docstring); decided only once the small sizes and ``largest`` have ``min_seeds`` seeds at every H."""
+    missing = [size for size in (*SMALL_SIZES, largest) if any(len(ratios.get((size, h), [])) < min_seeds for h in horizons)]
+    if missing:
+        return f"not decided yet: N={', '.join(map(str, missing))} without {min_seeds} seeds"
     gain = all(
         interval(ratios[(size, h)])[0] <= GAIN_RATIO and interval(ratios[(size, h)])[3] < 1.0 for size in SMALL_SIZES for h in horizons
     )
-    converge = all(CONVERGED[0] <= interval(ratios[(max(sizes), h)])[0] <= CONVERGED[1] for h in horizons)
+    converge = all(CONVERGED[0] <= interval(ratios[(largest, h)])[0] <= CONVERGED[1] for h in horizons)
     if gain and converge:
         return "reproduced (small-data gain and convergence)"
-    return f"not reproduced (small-data gain: {'yes' if gain else 'no'}; convergence at N={max(sizes)}: {'yes' if converge else 'no'})"
+    return f"not reproduced (small-data gain: {'yes' if gain else 'no'}; convergence at N={largest}: {'yes' if converge else 'no'})"
 
 
-def fig5_lines(rows: list[dict[str, Any]], env_id: str, title: str = "Figure 5") -> list[str]:
+def fig5_lines(rows: list[dict[str, Any]], env_id: str, title: str = "Figure 5", with_verdict: bool = True) -> list[str]:
     sizes = sorted({r["size"] for r in rows})
     horizons = sorted({r["horizon"] for r in rows})
     seeds = sorted({r["seed"] for r in rows})
@@ -74,7 +78,7 @@ def fig5_lines(rows: list[dict[str, Any]], env_id: str, title: str = "Figure 5")
         lines.append("|---" * (len(sizes) + 3) + "|")
         for trainer in trainers:
             ratios = paired_ratios(rows, trainer, test)
-            verdict = fig5_verdict(ratios, sizes, horizons)
+            verdict = fig5_verdict(ratios, horizons) if with_verdict else "-"
             for h in horizons:
                 cells = []
                 for size in sizes:
@@ -184,7 +188,7 @@ def write_report(results: Path, output: Path) -> Path:
     ablation = results / "ablation_Humanoid-v4.csv"
     if ablation.exists():
         rows = read_csv(ablation)
-        lines += fig5_lines(rows, "Humanoid-v4", title="Per-state vs per-variable invariance (appendix ablation)")
+        lines += fig5_lines(rows, "Humanoid-v4", title="Per-state vs per-variable invariance (appendix ablation)", with_verdict=False)
         lines += ablation_lines(rows)
     fig4_rows = [row for path in sorted((results / "fig4_runs").glob("seed*.csv")) for row in read_csv(path)]
     if fig4_rows:

@@ -28,7 +28,7 @@ def fig5_rows(ratio_at: dict[int, float], noise: float = 0.01, seeds: int = 5) -
 
 
 def verdict(rows: list[dict]) -> str:
-    return report.fig5_verdict(report.paired_ratios(rows, "invariant", "shifted"), SIZES, HORIZONS)
+    return report.fig5_verdict(report.paired_ratios(rows, "invariant", "shifted"), HORIZONS)
 
 
 def test_fig5_gain_at_small_data_that_closes_at_large_data_is_reproduced():
@@ -42,9 +42,11 @@ def test_fig5_no_gain_or_no_convergence_or_a_noisy_gain_is_not_reproduced():
     assert "small-data gain: no" in verdict(fig5_rows({5000: 0.85, 10000: 0.85, 80000: 1.0}, noise=0.4))
 
 
-def test_fig5_with_a_size_missing_decides_nothing():
+def test_fig5_with_a_size_or_seeds_missing_decides_nothing():
     rows = [row for row in fig5_rows({5000: 0.7, 10000: 0.8, 80000: 1.0}) if row["size"] != 80000]
-    assert report.fig5_verdict(report.paired_ratios(rows, "invariant", "shifted"), [5000, 10000], HORIZONS).startswith("not decided")
+    assert report.fig5_verdict(report.paired_ratios(rows, "invariant", "shifted"), HORIZONS).startswith("not decided")
+    few_seeds = fig5_rows({5000: 0.7, 10000: 0.8, 80000: 1.0}, seeds=4)
+    assert report.fig5_verdict(report.paired_ratios(few_seeds, "invariant", "shifted"), HORIZONS).startswith("not decided")
 
 
 def test_fig4_verdict_needs_mask_below_and_mask_2_above_no_mask_at_every_horizon():
