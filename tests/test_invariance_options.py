@@ -224,6 +224,26 @@ def test_both_schedule_steps_each_model_on_its_own_minibatch_every_update():
     assert len(seen) == 6 and not th.equal(seen[0], seen[1])
 
 
+def test_both_schedule_reports_each_models_loss_on_its_own_minibatch_before_its_step():
+    import copy
+
+    trainer = make_invariant(literal=False)
+    sample, batches = linear_system(), []
+
+    def recording(batch_size):
+        batches.append(sample(batch_size))
+        return batches[-1]
+
+    trainer.update(recording)  # one update to move off the initial weights
+    batches.clear()
+    before = {"f": copy.deepcopy(trainer.model_f), "h": copy.deepcopy(trainer.model_h)}
+    metrics = trainer.update(recording)
+    for name, windows in zip(("f", "h"), batches):  # f steps on the first minibatch, h on the second
+        with th.no_grad():
+            predicted = before[name].rollout(windows.observations[0], windows.length, actions=windows.actions, detach_feedback=trainer.detach_feedback).states[1:]
+        assert metrics[f"model_loss_{name}"] == pytest.approx(multistep_mse(predicted, windows.observations[1:]).item(), rel=1e-5)
+
+
 def test_literal_trainer_fixes_the_pseudocode_options():
     trainer = LiteralInvariantModelTrainer(temperature=0.5)
     assert TRAINERS["invariant_literal"] is LiteralInvariantModelTrainer

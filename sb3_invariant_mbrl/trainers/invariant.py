@@ -259,8 +259,10 @@ class InvariantModelTrainer(ModelTrainer):
             steps = [self._model_step(chosen, other, sample(self.batch_size), measure, "f" if chose_f else "h")]
         self.n_updates += 1
         metrics = {key: sum(step[key] for step in steps) / len(steps) for key in steps[0] if not key.startswith("model_loss_")}
-        for step in steps:  # each model's loss on the minibatch of its own step, else on the other's
+        for step in steps:  # a model's loss on the other model's minibatch, unless it took a step of its own (below)
             metrics.update({key: value for key, value in step.items() if key.startswith("model_loss_")})
+        for name, step in zip(("f", "h") if len(steps) == 2 else (), steps):  # both stepped: each on its own minibatch
+            metrics[f"model_loss_{name}"] = step[f"model_loss_{name}"]
         if measure:
             metrics.update(self.diagnostics)
         return metrics
