@@ -145,7 +145,7 @@ def parents_lines(path: Path) -> list[str]:
     import gymnasium as gym
 
     from sb3_invariant_mbrl.offline.mask import HUMANOID_SCHEMES
-    from sb3_invariant_mbrl.offline.parents import joint_sensitivity, load_runs
+    from sb3_invariant_mbrl.offline.parents import joint_sensitivity, load_runs, run_label
 
     runs = load_runs(path)
     env = gym.make("Humanoid-v4")
@@ -154,7 +154,7 @@ def parents_lines(path: Path) -> list[str]:
         sums = joint_sensitivity(matrix, env, "left_knee")
         spurious = sum(sums[j] for j in HUMANOID_SCHEMES["Mask"])
         parents = sum(sums[j] for j in HUMANOID_SCHEMES["Mask_2"])
-        per_trainer[key.rsplit("__seed", 1)[0]].append(spurious / parents)
+        per_trainer[run_label(key)].append(spurious / parents)
     env.close()
     lines = ["### Learned parents, Humanoid-v4 left knee: sensitivity to Mask joints over Mask_2 joints (lower = less spurious)", ""]
     lines += ["| trainer | seeds | ratio (mean ± s.e.) |", "|---|---|---|"]

@@ -400,7 +400,7 @@ def run_parents(args: argparse.Namespace) -> None:
         of=args.of, done=done, on_run=on_run, progress=not args.no_progress,
     )  # fmt: skip
     means = parents.mean_by_trainer(runs, list(trainers))
-    seeds = {label: sum(key.rsplit("__seed", 1)[0] == label for key in runs) for label in means}
+    seeds = {label: sum(parents.run_label(key) == label for key in runs) for label in means}
     counts = sorted(set(seeds.values()))
     title = f"input sensitivity of the predicted {args.of} (mean over {'-'.join(map(str, counts))} seed{'s' if counts != [1] else ''})"
     written = [Path(args.output), plot_sensitivity_maps(means, figure, obs_dim, title=title)]

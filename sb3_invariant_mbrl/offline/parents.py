@@ -31,6 +31,11 @@ def run_key(label: str, seed: int) -> str:
     return f"{label}__seed{seed}"
 
 
+def run_label(key: str) -> str:
+    """The trainer label of a :func:`run_key`."""
+    return key.rsplit("__seed", 1)[0]
+
+
 def load_runs(path: str | Path) -> dict[str, np.ndarray]:
     """The matrices already in an ``.npz`` file of :func:`learned_parents` (empty when there is none)."""
     path = Path(path)
@@ -54,7 +59,7 @@ def mean_by_trainer(runs: Mapping[str, np.ndarray], labels: Sequence[str]) -> di
     """The mean matrix over seeds of each trainer label that has at least one fit."""
     means = {}
     for label in labels:
-        matrices = [matrix for key, matrix in runs.items() if key.rsplit("__seed", 1)[0] == label]
+        matrices = [matrix for key, matrix in runs.items() if run_label(key) == label]
         if matrices:
             means[label] = np.mean(matrices, axis=0)
     return means
