@@ -5,7 +5,7 @@ SACSVG, InvariantSACSVG and SB3's SAC on the same envs, seeds and checkpoints, o
 
 Every (algorithm, env, seed) run trains in its own process with one torch thread, evaluates the
 deterministic policy at fixed step checkpoints (evaluation time is excluded from the training time), and
-writes a small JSON record under ``benchmarks/results/runs/`` (git-ignored; runs already recorded are
+writes a small JSON record under ``benchmarks/results/runs/`` (committed; runs already recorded are
 skipped, so an interrupted benchmark resumes). The tables go to stdout and ``benchmarks/results/``:
 returns at each checkpoint (mean +- std. error over seeds), wall seconds per environment step, how
 SACSVG's training time splits between its phases, and the invariant trainer's cost per model update
@@ -25,17 +25,13 @@ import numpy as np
 
 RESULTS = Path(__file__).parent / "results"
 
-#: One CPU-sized configuration shared by every algorithm (SB3-SAC-style learning rate, smaller networks,
-#: one model update per gradient step); SACSVG-specific keys are added only to the model-based runs.
+#: One CPU-sized configuration shared by every algorithm (SB3-SAC-style learning rate, smaller networks);
+#: the model-based runs add the package's ``preset="cpu"`` (the same networks and batch, a GRU model of width
+#: 64, one model update per gradient step, and the invariant trainer's critic at 64 -> 32), so this benchmark,
+#: ``presets.py`` and the docs' "CPU preset" are one configuration. Before issue 11's curves, InvariantSACSVG
+#: here kept the paper's 512 -> 128 critic (``compare_algorithms.md``'s 20k-step records were made that way).
 COMMON = dict(learning_rate=3e-4, batch_size=256, learning_starts=1000, buffer_size=100_000, policy_kwargs=dict(net_arch=[128, 128]))
-MODEL_BASED = dict(
-    model_gradient_steps=1,
-    model_batch_size=256,
-    value_expansion_starts=2000,
-    dynamics_kwargs=dict(encoder_hidden=(64,), latent_dim=64, gru_hidden=64, gru_layers=1),
-    reward_net_arch=[64, 64],
-    termination_net_arch=[64],
-)
+MODEL_BASED = dict(preset="cpu")
 ALGORITHMS: dict[str, dict[str, Any]] = {
     "SAC": {},
     "SACSVG-H0": dict(horizon=0),
@@ -191,7 +187,7 @@ def main() -> None:
     parser.add_argument("--jobs", type=int, default=2, help="runs in parallel, one core each")
     parser.add_argument("--tables-only", action="store_true", help="only rebuild the tables from recorded runs")
     parser.add_argument("--output", type=Path, default=RESULTS / "compare_algorithms.md")
-    parser.add_argument("--runs-dir", type=Path, default=RESULTS / "runs", help="where the per-run JSON records go (git-ignored)")
+    parser.add_argument("--runs-dir", type=Path, default=RESULTS / "runs", help="where the per-run JSON records go (small; commit them so that a later session resumes)")
     args = parser.parse_args()
 
     jobs = [

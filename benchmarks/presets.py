@@ -20,7 +20,7 @@ Algorithms: ``SAC`` is ``stable_baselines3.SAC("MlpPolicy", env)`` with every de
 - ``learning``: runs to the last checkpoint, the deterministic policy evaluated at each checkpoint.
 
 Each measurement writes one small JSON record under ``benchmarks/results/presets/runs/<part>/``
-(git-ignored); recorded ones are skipped, so an interrupted benchmark resumes with the same command.
+(committed, so that a later session resumes); recorded ones are skipped, so an interrupted benchmark resumes with the same command.
 The tables, from whatever is recorded, go to ``benchmarks/results/presets.md`` after every record.
 """
 
@@ -233,7 +233,7 @@ def learning_lines(records: list[dict[str, Any]], envs: list[str], seeds: list[i
 def write_tables(envs: list[str], seeds: list[int], output: Path) -> str:
     parts = {part: load(part) for part in ("timing", "headline", "warning", "learning")}
     text = "\n".join([
-        *timing_lines(parts["timing"], envs), *load_note(parts["timing"]),
+        *timing_lines(parts["timing"], list(dict.fromkeys([*ENVS, *envs]))), *load_note(parts["timing"]),  # every env timed
         *headline_lines(parts["headline"]), *load_note(parts["headline"]),
         *warning_lines(parts["warning"]), *load_note(parts["warning"]),
         *learning_lines(parts["learning"], envs, seeds), *load_note(parts["learning"]),

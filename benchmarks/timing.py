@@ -31,18 +31,19 @@ from typing import Any
 import torch as th
 from torch.utils.flop_counter import FlopCounterMode
 
-from compare_algorithms import ALGORITHMS, MODEL_BASED, make_model
+from compare_algorithms import ALGORITHMS, make_model
 
+from sb3_invariant_mbrl.algorithms.presets import CPU
 from sb3_invariant_mbrl.buffers import TransitionWindows
 from sb3_invariant_mbrl.trainers import ModelTrainer, make_trainer
 
 #: Trainer sizes whose update cost is compared directly: the benchmark's CPU-sized model and the reference's.
 UPDATE_SIZES: dict[str, dict[str, Any]] = {
-    "CPU-sized": dict(dynamics_kwargs=MODEL_BASED["dynamics_kwargs"], batch_size=256),
+    "CPU-sized": dict(dynamics_kwargs=CPU["dynamics_kwargs"], batch_size=256),
     "reference": dict(dynamics_kwargs={}, batch_size=512),
 }
-#: The trainers timed alone: the MLE trainer, the invariant trainer with the critic the benchmark's runs use (the
-#: paper's, one hidden layer of 512 and 128 outputs) and with the ``"cpu"`` preset's smaller critic.
+#: The trainers timed alone: the MLE trainer, the invariant trainer with the paper's critic (one hidden layer of
+#: 512, 128 outputs) and with the ``"cpu"`` preset's smaller one (which the InvariantSACSVG-H3 runs use).
 TRAINERS: dict[str, tuple[str, dict[str, Any]]] = {
     "mle": ("mle", {}),
     "invariant": ("invariant", {}),

@@ -18,7 +18,7 @@ input normalisation and per-phase timers.
 - ``timing``: ``TQC`` and ``TQCSVG-H0`` in turn, ``--repeats`` interleaved repeats in one process; after the
   random warm-up steps and 20 untimed training steps, ``--steps`` training steps are timed. One record.
 
-Every run writes one small JSON record under ``benchmarks/results/tqc_svg/runs/<part>/`` (git-ignored);
+Every run writes one small JSON record under ``benchmarks/results/tqc_svg/runs/<part>/`` (committed);
 recorded runs are skipped, so an interrupted benchmark resumes with the same command. The table, from
 whatever is recorded, goes to ``benchmarks/results/tqc_svg.md`` after every record.
 """
