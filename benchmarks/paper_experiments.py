@@ -140,7 +140,10 @@ def main() -> None:
             print(write_report(RESULTS, ROOT.parent / "benchmarks" / "results" / "paper_experiments.md").read_text())
             continue
         for command in commands(stage, args.envs, args.device):
-            if args.dry_run:
+            missing = [part for part in command if part.startswith(str(DATA)) and not Path(part).exists()]
+            if missing and stage != "collect":
+                print(f"skipped ({shown([missing[0]])} is missing: run the collect stage first):", shown(command), flush=True)
+            elif args.dry_run:
                 print("$", shown(command))
             else:
                 run(stage, command)
