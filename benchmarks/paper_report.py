@@ -24,6 +24,7 @@ from scipy import stats
 
 from sb3_invariant_mbrl.offline.report import plot_error_curves, read_csv
 
+REPOSITORY = Path(__file__).resolve().parent.parent
 SMALL_SIZES = (5000, 10000)
 #: The verdict waits for the planned largest size and this many seeds (the issue asks for at least 5).
 LARGEST_SIZE, MIN_SEEDS = 80000, 5
@@ -50,6 +51,29 @@ def paired_ratios(rows: list[dict[str, Any]], trainer: str, test: str) -> dict[t
         if name == trainer and mle:
             ratios[(size, horizon)].append(error / mle)
     return ratios
+
+
+def ratio_rows(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """One row per (trainer, test slice, seed, size, horizon): the trainer's error over MLE's on the same fit data."""
+    mle = {(r["test"], r["seed"], r["size"], r["horizon"]): r["error"] for r in rows if r["trainer"] == "mle"}
+    return [
+        {"horizon": f"{r['test']}, H={r['horizon']}", "trainer": r["trainer"], "seed": r["seed"], "size": r["size"], "error": r["error"] / mle[key]}
+        for r in rows
+        if r["trainer"] != "mle" and (key := (r["test"], r["seed"], r["size"], r["horizon"])) in mle and mle[key]
+    ]
+
+
+def plot_fig5_ratios(rows: list[dict[str, Any]], env_id: str, path: Path) -> Path | None:
+    """
+    Figure 5 as the paper's claim reads: each trainer's error over MLE's against N, paired by seed (each fit
+    normalizes by its own training slice, so raw curves are not comparable across N; ratios are).
+    """
+    ratios = ratio_rows(rows)
+    if not ratios:
+        return None
+    return plot_error_curves(ratios, path, x="size", line="trainer", xlabel="training transitions N", log_x=True, ylabel="error / MLE's error",
+                             panel_title="{}", columns=len({r["horizon"] for r in rows}), reference=1.0,
+                             title=f"{env_id}: invariant trainers' H-step error over MLE's (mean, std. err. over seeds; below 1 = better)")  # fmt: skip
 
 
 def fig5_verdict(ratios: dict[tuple[int, int], list[float]], horizons: list[int], largest: int = LARGEST_SIZE, min_seeds: int = MIN_SEEDS) -> str:
@@ -184,7 +208,10 @@ def write_report(results: Path, output: Path) -> Path:
     if timings:
         lines += ["Stage wall times on a 2-core CPU machine, one thread per process: " + ", ".join(f"{k} {v / 60:.0f} min" for k, v in timings.items()), ""]
     for csv_path in sorted(results.glob("fig5_*.csv")):
-        lines += fig5_lines(read_csv(csv_path), csv_path.stem.removeprefix("fig5_"))
+        env_id = csv_path.stem.removeprefix("fig5_")
+        lines += fig5_lines(read_csv(csv_path), env_id)
+        figure = plot_fig5_ratios(read_csv(csv_path), env_id, results / f"fig5_{env_id}_ratio_figure.png")
+        lines += [f"Figure: `{figure.resolve().relative_to(REPOSITORY)}`", ""] if figure else []
     ablation = results / "ablation_Humanoid-v4.csv"
     if ablation.exists():
         rows = read_csv(ablation)
@@ -201,6 +228,6 @@ def write_report(results: Path, output: Path) -> Path:
     if (results / "curves.md").exists():
         figure = plot_curves(results / "curves_runs", results / "curves_figure.png")
         lines += ["### Learning curves (CPU-sized configuration)", "", (results / "curves.md").read_text(), ""]
-        lines += [f"Figure: `{figure.relative_to(output.parent.parent.parent)}`", ""] if figure else []
+        lines += [f"Figure: `{figure.resolve().relative_to(REPOSITORY)}`", ""] if figure else []
     output.write_text("\n".join(lines))
     return output

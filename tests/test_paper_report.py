@@ -60,3 +60,16 @@ def test_fig4_verdict_needs_mask_below_and_mask_2_above_no_mask_at_every_horizon
     assert "**reproduced**" in "\n".join(report.fig4_lines(rows(0.9, 1.1)))
     assert "**not reproduced**" in "\n".join(report.fig4_lines(rows(1.0, 1.1)))
     assert "**not reproduced**" in "\n".join(report.fig4_lines(rows(1.05, 1.2)))
+
+
+def test_fig5_ratio_figure_pairs_each_fit_with_mles_on_the_same_seed_size_slice_and_horizon(tmp_path):
+    rows = fig5_rows({5000: 0.7, 10000: 0.8, 80000: 1.0}, noise=0.0)
+    rows.append(dict(trainer="invariant", seed=99, size=5000, test="shifted", horizon=1, error=5.0))  # no MLE partner: left out
+    ratios = report.ratio_rows(rows)
+    assert len(ratios) == 5 * len(SIZES) * len(HORIZONS)
+    for row in ratios:
+        expected = {5000: 0.7, 10000: 0.8, 80000: 1.0}[row["size"]]
+        assert abs(row["error"] - expected) < 1e-12 and row["horizon"].startswith("shifted, H=")
+    path = report.plot_fig5_ratios(rows, "Toy-v0", tmp_path / "ratio.png")
+    assert path.stat().st_size > 10_000
+    assert report.plot_fig5_ratios([r for r in rows if r["trainer"] == "mle"], "Toy-v0", tmp_path / "none.png") is None

@@ -56,14 +56,19 @@ def seed_statistics(rows: Sequence[dict[str, Any]], keys: Sequence[str], value: 
     return stats
 
 
-def _panels(n: int) -> tuple[Any, np.ndarray]:
+def _panels(n: int, columns: int | None = None) -> tuple[Any, np.ndarray]:
+    """``n`` panels in rows of ``columns`` (default: one row); the flat array of the first ``n`` axes."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    figure, axes = plt.subplots(1, n, figsize=(4.2 * n, 3.4), squeeze=False)
-    return figure, axes[0]
+    columns = min(columns or n, n)
+    rows = -(-n // columns)
+    figure, axes = plt.subplots(rows, columns, figsize=(4.2 * columns, 3.4 * rows), squeeze=False)
+    for axis in axes.flat[n:]:
+        axis.set_visible(False)
+    return figure, axes.flat[:n]
 
 
 def _save(figure: Any, path: str | Path) -> Path:
@@ -87,14 +92,20 @@ def plot_error_curves(
     xlabel: str = "",
     title: str = "",
     log_x: bool = False,
+    ylabel: str = "",
+    panel_title: str = "H={}",
+    columns: int | None = None,
+    reference: float | None = None,
 ) -> Path:
     """
     One panel per horizon: ``value`` against ``x`` with one line per ``line`` value, mean over seeds and a
     shaded band of one standard error (``spread="sem"``) or one standard deviation (``"std"``).
+    ``panel_title`` formats each panel's ``horizon`` key, ``columns`` wraps the panels into rows, and
+    ``reference`` draws a dashed horizontal line (e.g. 1.0 under ratios).
     """
     horizons = sorted({row["horizon"] for row in rows})
     stats = seed_statistics(rows, ("horizon", line, x), value)
-    figure, axes = _panels(len(horizons))
+    figure, axes = _panels(len(horizons), columns)
     for axis, horizon in zip(axes, horizons):
         for name in sorted({row[line] for row in rows}, key=_order):
             points = [(key[2], *stat) for key, stat in stats.items() if key[0] == horizon and key[1] == name]
@@ -102,9 +113,11 @@ def plot_error_curves(
             band = sems if spread == "sem" else stds
             axis.plot(xs, means, marker="o", label=str(name))
             axis.fill_between(xs, means - band, means + band, alpha=0.25)
-        axis.set_title(f"H={horizon}")
+        if reference is not None:
+            axis.axhline(reference, color="black", linestyle="--", linewidth=0.8)
+        axis.set_title(panel_title.format(horizon))
         axis.set_xlabel(xlabel or x)
-        axis.set_ylabel("test error" + (" (raw units)" if value.startswith("raw") else " (normalized)"))
+        axis.set_ylabel(ylabel or "test error" + (" (raw units)" if value.startswith("raw") else " (normalized)"))
         if log_x:
             axis.set_xscale("log")
             ticks = sorted({row[x] for row in rows})
