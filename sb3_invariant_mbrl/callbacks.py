@@ -81,11 +81,12 @@ class ModelTestErrorCallback(BaseCallback):
         trainer = getattr(self.model, "model_trainer", None)
         self._inactive = trainer is None and getattr(self.model, "horizon", None) == 0
         if self._inactive:
-            warnings.warn(f"{type(self).__name__}: horizon=0 is plain SAC with no world model; no model error is logged.", UserWarning, stacklevel=2)
+            base_name = getattr(self.model, "base_name", "SAC")
+            warnings.warn(f"{type(self).__name__}: horizon=0 is plain {base_name} with no world model; no model error is logged.", UserWarning, stacklevel=2)
             return
         if trainer is None or getattr(self.model, "obs_normalizer", None) is None:
             raise ValueError(
-                f"{type(self).__name__} needs an algorithm with a world model (SACSVG with horizon >= 1); "
+                f"{type(self).__name__} needs an algorithm with a world model (SACSVG or TQCSVG with horizon >= 1); "
                 f"{type(self.model).__name__} has no model_trainer."
             )
         if self.horizon is None:

@@ -119,13 +119,20 @@ class CountSteps(BaseCallback):
         (lambda: "Pendulum-v1", {"n_steps": 3}, "n_steps=3 gives n-step returns"),
         (lambda: "Pendulum-v1", {"top_quantiles_to_drop_per_net": -1}, "top_quantiles_to_drop_per_net must be an integer >= 0"),
         (lambda: "Pendulum-v1", {"top_quantiles_to_drop_per_net": 5}, "drops every one of the critic's 5 quantiles"),
-        (lambda: "Pendulum-v1", {"buffer_size": 2}, "fewer than the 3 transitions"),
-        (lambda: VecNormalize(make_vec_env("Pendulum-v1")), {}, r"VecNormalize\(norm_obs=True\) is not supported"),
+        (lambda: "Pendulum-v1", {"buffer_size": 2}, "fewer than the 3 transitions.*horizon=0 for plain TQC"),
+        (lambda: VecNormalize(make_vec_env("Pendulum-v1")), {}, r"VecNormalize\(norm_obs=True\) is not supported: TQCSVG normalizes"),
     ],
 )
 def test_bad_input_gets_a_clear_error(make, kwargs, message):
     with pytest.raises(ValueError, match=message):
         TQCSVG(make(), **tiny(**kwargs))
+
+
+def test_horizon_0_warnings_name_tqc_not_sac():
+    with pytest.warns(UserWarning, match=r"horizon=0 is plain TQC with no world model: model_trainer_kwargs"):
+        model = TQCSVG("Pendulum-v1", **tiny(horizon=0, model_trainer_kwargs=dict(detach_feedback=True)))
+    with pytest.warns(UserWarning, match="horizon=0 is plain TQC with no world model; no model error is logged"):
+        model.learn(10, callback=ModelTestErrorCallback(eval_freq=5))
 
 
 @pytest.mark.parametrize("preset", ["paper", "cpu"])

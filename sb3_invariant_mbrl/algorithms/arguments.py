@@ -46,6 +46,7 @@ def check_world_model_arguments(
     model_trainer_kwargs: dict[str, Any] | None,
     model_gradient_steps: Any,
     model_horizon: Any,
+    base_name: str = "SAC",
     **trainer_arguments: Any,
 ) -> TrainerSettings:
     """
@@ -56,6 +57,7 @@ def check_world_model_arguments(
     ``TRAINER_ARGUMENTS`` (nor ``model_trainer_kwargs``) may come with it; the settings are then read from the
     instance (its learning rate also drives the reward and termination models).
 
+    :param base_name: The SB3 algorithm that ``horizon=0`` reproduces (``"SAC"``, ``"TQC"``), for the messages.
     :param trainer_arguments: The constructor's ``TRAINER_ARGUMENTS``, ``None`` where not given.
     """
     if not _is_integer(model_gradient_steps) or model_gradient_steps < 0:
@@ -67,7 +69,7 @@ def check_world_model_arguments(
     given = {name: value for name, value in trainer_arguments.items() if value is not None}
     if horizon == 0 and model_trainer_kwargs:
         warnings.warn(
-            f"horizon=0 is plain SAC with no world model: model_trainer_kwargs {sorted(model_trainer_kwargs)} are not used.",
+            f"horizon=0 is plain {base_name} with no world model: model_trainer_kwargs {sorted(model_trainer_kwargs)} are not used.",
             UserWarning,
             stacklevel=3,
         )
@@ -87,17 +89,17 @@ def check_world_model_arguments(
     )
 
 
-def check_buffer_holds_a_window(buffer_rows: int, n_envs: int, window_length: int) -> None:
+def check_buffer_holds_a_window(buffer_rows: int, n_envs: int, window_length: int, base_name: str = "SAC") -> None:
     """Refuse a replay buffer whose env columns are shorter than one model training window."""
     if buffer_rows < window_length:
         raise ValueError(
             f"buffer_size={buffer_rows * n_envs} keeps {buffer_rows} steps per env (n_envs={n_envs}), fewer than the "
             f"{window_length} transitions of one model training window (model_horizon, or horizon): the world model "
-            f"would never be trained. Use buffer_size >= {window_length * n_envs}, or horizon=0 for plain SAC."
+            f"would never be trained. Use buffer_size >= {window_length * n_envs}, or horizon=0 for plain {base_name}."
         )
 
 
-def check_no_observation_normalization(normalize_vec: VecNormalize | None, needs_own_normalization: bool) -> None:
+def check_no_observation_normalization(normalize_vec: VecNormalize | None, needs_own_normalization: bool, algorithm: str = "SACSVG") -> None:
     """
     Refuse ``VecNormalize(norm_obs=True)``: SACSVG normalizes observations itself, and SB3 would hand the
     actor and critics VecNormalize's observations while the world model and the running statistics see raw ones.
@@ -105,11 +107,12 @@ def check_no_observation_normalization(normalize_vec: VecNormalize | None, needs
     :param normalize_vec: The algorithm's ``VecNormalize`` wrapper, if any.
     :param needs_own_normalization: Whether the algorithm normalizes observations itself (a world model, or a
         ``NormalizedFlattenExtractor`` in the policy); plain SAC with another extractor may use VecNormalize.
+    :param algorithm: The algorithm's class name, for the message.
     """
     if normalize_vec is None or not normalize_vec.norm_obs or not needs_own_normalization:
         return
     raise ValueError(
-        "VecNormalize(norm_obs=True) is not supported: SACSVG normalizes observations itself (running mean and "
+        f"VecNormalize(norm_obs=True) is not supported: {algorithm} normalizes observations itself (running mean and "
         "std shared by the world model, the actor and the critics). Use VecNormalize(norm_obs=False) (norm_reward "
         "is fine) or no VecNormalize; in rl-zoo3, normalize: \"dict(norm_obs=False, norm_reward=True)\"."
     )

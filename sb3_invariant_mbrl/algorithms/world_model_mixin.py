@@ -158,7 +158,7 @@ class WorldModelMixin:
                 f"rewards; use n_steps=1 (or horizon=0 for plain {self.base_name})."
             )
         trainer_settings = check_world_model_arguments(
-            horizon, model_trainer, model_trainer_kwargs, model_gradient_steps, model_horizon,
+            horizon, model_trainer, model_trainer_kwargs, model_gradient_steps, model_horizon, base_name=self.base_name,
             dynamics_kwargs=dynamics_kwargs, model_learning_rate=model_learning_rate,
             model_batch_size=model_batch_size, model_max_grad_norm=model_max_grad_norm,
         )  # fmt: skip
@@ -214,7 +214,7 @@ class WorldModelMixin:
         self.compile_model = compile_model
         if _init_setup_model:  # not on load(), which may ask for a tiny buffer only to predict (rl-zoo3's enjoy)
             if self.horizon > 0:
-                check_buffer_holds_a_window(max(self.buffer_size // self.n_envs, 1), self.n_envs, self._window_length)
+                check_buffer_holds_a_window(max(self.buffer_size // self.n_envs, 1), self.n_envs, self._window_length, self.base_name)
             self._setup_model()
 
     # ------------------------------------------------------------------ construction
@@ -291,7 +291,9 @@ class WorldModelMixin:
         )
 
     def _check_env(self, normalize_vec: Any) -> None:
-        check_no_observation_normalization(normalize_vec, needs_own_normalization=self.horizon > 0 or bool(self._input_statistics))
+        check_no_observation_normalization(
+            normalize_vec, needs_own_normalization=self.horizon > 0 or bool(self._input_statistics), algorithm=type(self).__name__
+        )
 
     def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
         self._check_env(unwrap_vec_normalize(env))  # before the model takes the env
