@@ -110,7 +110,7 @@ def commands(stage: str, envs: list[str], device: str) -> list[list[str]]:
         return [
             offline("shift", str(buffer_path(HUMANOID)), "--trainers", "mle", "per_dim=invariant_living", "per_state=invariant_living", "--trainer-kwargs",
                     json.dumps({"per_dim": CRITIC, "per_state": {"invariance": "per_state", **CRITIC}}), "--sizes", "20000", "--test-size", "10000", "--horizons", "1", "3", "5",
-                    "--seeds", *SEEDS, *FIT, "--resume", "--output", str(RESULTS / "ablation_Humanoid-v4.csv"), "--figure", str(RESULTS / "ablation_Humanoid-v4.png"), *threads)  # fmt: skip
+                    "--seeds", *SEEDS, *FIT, "--resume", "--output", str(RESULTS / "ablation_Humanoid-v4.csv"), "--figure", str(RESULTS / "ablation_Humanoid-v4_figure.png"), *threads)  # fmt: skip
         ]
     if stage == "curves":
         return [
