@@ -78,7 +78,7 @@ def run(stage: str, command: list[str]) -> None:
     TIMINGS.write_text(json.dumps(timings, indent=1))
 
 
-def commands(stage: str, envs: list[str], device: str) -> list[list[str]]:
+def commands(stage: str, envs: list[str], device: str, jobs: int = 1) -> list[list[str]]:
     """The commands of one stage, those whose output already exists left out."""
     threads = ["--threads", "1", "--device", device]
     if stage == "collect":
@@ -115,7 +115,7 @@ def commands(stage: str, envs: list[str], device: str) -> list[list[str]]:
     if stage == "curves":
         return [
             [sys.executable, str(ROOT / "compare_algorithms.py"), "--envs", *envs, "--algorithms", "SAC", "SACSVG-H3", "InvariantSACSVG-H3", "--seeds", "0", "1", "2",
-             "--checkpoints", *CURVE_CHECKPOINTS, "--jobs", "1", "--runs-dir", str(RESULTS / "curves_runs"), "--output", str(RESULTS / "curves.md")]  # fmt: skip
+             "--checkpoints", *CURVE_CHECKPOINTS, "--jobs", str(jobs), "--runs-dir", str(RESULTS / "curves_runs"), "--output", str(RESULTS / "curves.md")]  # fmt: skip
         ]
     raise ValueError(stage)
 
@@ -128,6 +128,7 @@ def main() -> None:
     parser.add_argument("stages", nargs="+", choices=STAGES)
     parser.add_argument("--envs", nargs="+", default=FIG5_ENVS, choices=FIG5_ENVS, help="envs of fig5 and curves (collect adds Humanoid)")
     parser.add_argument("--device", default="cpu", help="torch device of the offline fits (cpu, cuda)")
+    parser.add_argument("--jobs", type=int, default=1, help="curves: learning runs at a time, one process each (2 on a 2-core machine with nothing else running)")
     parser.add_argument("--dry-run", action="store_true", help="print the commands that would run")
     args = parser.parse_args()
     DATA.mkdir(parents=True, exist_ok=True)
@@ -139,7 +140,7 @@ def main() -> None:
 
             print(write_report(RESULTS, ROOT.parent / "benchmarks" / "results" / "paper_experiments.md").read_text())
             continue
-        for command in commands(stage, args.envs, args.device):
+        for command in commands(stage, args.envs, args.device, args.jobs):
             missing = [part for part in command if part.startswith(str(DATA)) and not Path(part).exists()]
             if missing and stage != "collect":
                 print(f"skipped ({shown([missing[0]])} is missing: run the collect stage first):", shown(command), flush=True)
