@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 from scipy import stats
 
-from sb3_invariant_mbrl.offline.report import plot_error_curves, read_csv
+from sb3_invariant_mbrl.offline.report import plot_error_curves, read_csv, write_csv
 
 REPOSITORY = Path(__file__).resolve().parent.parent
 SMALL_SIZES = (5000, 10000)
@@ -164,27 +164,34 @@ def fig4_lines(rows: list[dict[str, Any]]) -> list[str]:
     return lines
 
 
-def parents_lines(path: Path) -> list[str]:
-    """The Humanoid knee's summed sensitivity to the paper's spurious joints (Mask) against its parents (Mask_2)."""
+def knee_rows(path: Path) -> list[dict[str, Any]]:
+    """
+    Per fit in a ``parents`` ``.npz``: the Humanoid left knee's summed sensitivity to the paper's spurious joints
+    (``Mask``) and to its parents (``Mask_2``), and their ratio. Small enough to commit, unlike the ``.npz``.
+    """
     import gymnasium as gym
 
     from sb3_invariant_mbrl.offline.mask import HUMANOID_SCHEMES
     from sb3_invariant_mbrl.offline.parents import joint_sensitivity, load_runs, run_label
 
-    runs = load_runs(path)
     env = gym.make("Humanoid-v4")
-    per_trainer: dict[str, list[float]] = defaultdict(list)
-    for key, matrix in runs.items():
+    rows = []
+    for key, matrix in load_runs(path).items():
         sums = joint_sensitivity(matrix, env, "left_knee")
-        spurious = sum(sums[j] for j in HUMANOID_SCHEMES["Mask"])
-        parents = sum(sums[j] for j in HUMANOID_SCHEMES["Mask_2"])
-        per_trainer[run_label(key)].append(spurious / parents)
+        spurious = float(sum(sums[j] for j in HUMANOID_SCHEMES["Mask"]))
+        parents = float(sum(sums[j] for j in HUMANOID_SCHEMES["Mask_2"]))
+        rows.append({"trainer": run_label(key), "seed": int(key.rsplit("__seed", 1)[1]), "spurious": spurious, "parents": parents, "ratio": spurious / parents})
     env.close()
+    return rows
+
+
+def parents_lines(rows: list[dict[str, Any]]) -> list[str]:
+    """The Humanoid knee's sensitivity to the Mask joints over the Mask_2 joints, per trainer (rows of :func:`knee_rows`)."""
     lines = ["### Learned parents, Humanoid-v4 left knee: sensitivity to Mask joints over Mask_2 joints (lower = less spurious)", ""]
     lines += ["| trainer | seeds | ratio (mean ± s.e.) |", "|---|---|---|"]
-    for trainer, values in per_trainer.items():
-        mean, sem, _, _ = interval(values)
-        lines.append(f"| {trainer} | {len(values)} | {mean:.3f} ± {sem:.3f} |")
+    for trainer in dict.fromkeys(r["trainer"] for r in rows):
+        mean, sem, _, _ = interval([r["ratio"] for r in rows if r["trainer"] == trainer])
+        lines.append(f"| {trainer} | {sum(r['trainer'] == trainer for r in rows)} | {mean:.3f} ± {sem:.3f} |")
     return lines + [""]
 
 
@@ -223,8 +230,11 @@ def write_report(results: Path, output: Path) -> Path:
         final = max(r["updates"] for r in fig4_rows)
         plot_error_curves(fig4_rows, results / "fig4_figure.png", x="updates", line="scheme", spread="sem", xlabel="model updates",
                           title=f"Humanoid-v4 left knee position error (mean, std. err. over seeds; final at {final})")  # fmt: skip
-    if (results / "parents_humanoid.npz").exists():
-        lines += parents_lines(results / "parents_humanoid.npz")
+    knee = results / "parents_humanoid_knee.csv"
+    if (results / "parents_humanoid.npz").exists():  # the .npz is git-ignored (MBs); its summary CSV is committed
+        write_csv(knee_rows(results / "parents_humanoid.npz"), knee, ["trainer", "seed", "spurious", "parents", "ratio"])
+    if knee.exists():
+        lines += parents_lines(read_csv(knee))
     if (results / "curves.md").exists():
         figure = plot_curves(results / "curves_runs", results / "curves_figure.png")
         lines += ["### Learning curves (CPU-sized configuration)", "", (results / "curves.md").read_text(), ""]

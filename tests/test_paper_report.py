@@ -73,3 +73,26 @@ def test_fig5_ratio_figure_pairs_each_fit_with_mles_on_the_same_seed_size_slice_
     path = report.plot_fig5_ratios(rows, "Toy-v0", tmp_path / "ratio.png")
     assert path.stat().st_size > 10_000
     assert report.plot_fig5_ratios([r for r in rows if r["trainer"] == "mle"], "Toy-v0", tmp_path / "none.png") is None
+
+
+def test_knee_summary_reads_the_mask_and_parent_joints_of_each_stored_fit(tmp_path):
+    import gymnasium as gym
+
+    from sb3_invariant_mbrl.offline.parents import joint_observation_indices, run_key
+
+    env = gym.make("Humanoid-v4")
+    obs_dim, action_dim = env.observation_space.shape[0], env.action_space.shape[0]
+    joints = joint_observation_indices(env, ["left_knee", "left_shoulder1", "left_hip_x"])
+    runs = {}
+    for seed, (spurious, parent) in enumerate([(1.0, 4.0), (3.0, 2.0)]):
+        matrix = np.zeros((obs_dim, obs_dim + action_dim))
+        matrix[joints["left_knee"].qpos[0], joints["left_shoulder1"].qpos[0]] = spurious  # a Mask joint
+        matrix[joints["left_hip_x"].qpos[0], joints["left_shoulder1"].qpos[0]] = 100.0  # another variable's row: ignored
+        matrix[joints["left_knee"].qpos[0], joints["left_hip_x"].qpos[0]] = parent  # a Mask_2 joint
+        runs[run_key("invariant", seed)] = matrix
+    env.close()
+    np.savez_compressed(tmp_path / "parents.npz", **runs)
+    rows = report.knee_rows(tmp_path / "parents.npz")
+    assert sorted((r["seed"], r["ratio"]) for r in rows) == [(0, 0.25), (1, 1.5)]
+    table = report.parents_lines(rows)
+    assert "| invariant | 2 | 0.875 ± 0.625 |" in table
