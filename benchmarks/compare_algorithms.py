@@ -6,7 +6,8 @@ SACSVG, InvariantSACSVG and SB3's SAC on the same envs, seeds and checkpoints, o
 Every (algorithm, env, seed) run trains in its own process with one torch thread, evaluates the
 deterministic policy at fixed step checkpoints (evaluation time is excluded from the training time), and
 writes a small JSON record under ``benchmarks/results/runs/`` (committed; runs already recorded are
-skipped, so an interrupted benchmark resumes). The tables go to stdout and ``benchmarks/results/``:
+skipped, so an interrupted benchmark resumes; each run is claimed as it starts, so the same command in a
+second process runs the others alongside). The tables go to stdout and ``benchmarks/results/``:
 returns at each checkpoint (mean +- std. error over seeds), wall seconds per environment step, how
 SACSVG's training time splits between its phases, and the invariant trainer's cost per model update
 against the MLE trainer's.
@@ -22,6 +23,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from claims import claim, release
 
 RESULTS = Path(__file__).parent / "results"
 
@@ -89,12 +92,17 @@ def run_path(algorithm: str, env_id: str, seed: int, runs_dir: Path = RESULTS / 
 
 
 def run_and_save(job: tuple) -> str:
+    """Claim, train and record one run (skipped when another process holds it: the same command twice splits the runs)."""
     algorithm, env_id, seed, checkpoints, eval_episodes, runs_dir = job
-    os.environ["OMP_NUM_THREADS"] = "1"
-    record = run_one(algorithm, env_id, seed, checkpoints, eval_episodes)
     path = run_path(algorithm, env_id, seed, runs_dir)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(record, indent=1))
+    if not claim(path):
+        return f"{algorithm} {env_id} seed {seed}: recorded or running in another process, skipped"
+    os.environ["OMP_NUM_THREADS"] = "1"
+    try:
+        record = run_one(algorithm, env_id, seed, checkpoints, eval_episodes)
+        path.write_text(json.dumps(record, indent=1))
+    finally:
+        release(path)
     return f"{algorithm} {env_id} seed {seed}: returns {[round(r) for r in record['returns']]}, {record['seconds_per_step'] * 1000:.2f} ms/step"
 
 

@@ -35,6 +35,7 @@ from typing import Any
 
 import numpy as np
 
+from claims import claim, release
 from compare_algorithms import mean_sem, run_one
 
 RESULTS = Path(__file__).parent / "results"
@@ -296,39 +297,11 @@ def main() -> None:
     run_jobs(jobs, args.part, lambda: write_tables(args.envs, args.seeds, args.output))
 
 
-def claim(path: Path) -> bool:
-    """
-    Claim the run whose record is ``path`` for this process: False when it is recorded, or claimed by another
-    live process. The claim is a ``.claim`` file holding the claimer's pid (git-ignored), so that two processes
-    given the same command share its runs; a claim whose process has died is taken over.
-    """
-    if path.exists():
-        return False
-    lock = path.with_suffix(".claim")
-    lock.parent.mkdir(parents=True, exist_ok=True)
-    for _ in range(2):
-        try:
-            descriptor = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
-        except FileExistsError:
-            try:
-                os.kill(int(lock.read_text() or 0), 0)
-                return False  # its claimer is alive
-            except (ProcessLookupError, ValueError):
-                lock.unlink(missing_ok=True)  # a dead claim: take it over
-                continue
-            except (PermissionError, FileNotFoundError):
-                return False
-        with os.fdopen(descriptor, "w") as file:
-            file.write(str(os.getpid()))
-        return not path.exists()  # recorded between the check and the claim
-    return False
-
-
 def run_jobs(jobs: list[tuple[Path, Any]], part: str, write: Any) -> None:
     """
     Run the ``(path, (function, *args))`` jobs whose record does not exist yet, one at a time: save each
     record, then ``write()`` the tables; print them at the end. Each job is claimed just before it starts
-    (:func:`claim`), so a second process with the same command runs the other jobs alongside.
+    (:func:`claims.claim`), so a second process with the same command runs the other jobs alongside.
     """
     jobs = [(path, job) for path, job in jobs if not path.exists()]
     print(f"{len(jobs)} {part} runs to do", flush=True)
@@ -341,7 +314,7 @@ def run_jobs(jobs: list[tuple[Path, Any]], part: str, write: Any) -> None:
             record = function(*job_args)
             save(path, record)
         finally:
-            path.with_suffix(".claim").unlink(missing_ok=True)
+            release(path)
         rate = f": {1000 * record['seconds_per_step']:.1f} ms/step" if isinstance(record.get("seconds_per_step"), float) else ""
         returns = f", returns {[round(r) for r in record['returns']]}" if "returns" in record else ""
         print(f"[{index}/{len(jobs)}] {path.stem}{rate}{returns} ({time.perf_counter() - start:.0f} s)", flush=True)
