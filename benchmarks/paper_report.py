@@ -172,7 +172,7 @@ def knee_rows(path: Path) -> list[dict[str, Any]]:
     import gymnasium as gym
 
     from sb3_invariant_mbrl.offline.mask import HUMANOID_SCHEMES
-    from sb3_invariant_mbrl.offline.parents import joint_sensitivity, load_runs, run_label
+    from sb3_invariant_mbrl.offline.parents import joint_sensitivity, load_runs, run_label, run_seed
 
     env = gym.make("Humanoid-v4")
     rows = []
@@ -180,7 +180,7 @@ def knee_rows(path: Path) -> list[dict[str, Any]]:
         sums = joint_sensitivity(matrix, env, "left_knee")
         spurious = float(sum(sums[j] for j in HUMANOID_SCHEMES["Mask"]))
         parents = float(sum(sums[j] for j in HUMANOID_SCHEMES["Mask_2"]))
-        rows.append({"trainer": run_label(key), "seed": int(key.rsplit("__seed", 1)[1]), "spurious": spurious, "parents": parents, "ratio": spurious / parents})
+        rows.append({"trainer": run_label(key), "seed": run_seed(key), "spurious": spurious, "parents": parents, "ratio": spurious / parents})
     env.close()
     return rows
 

@@ -195,3 +195,8 @@ def test_one_trainer_under_two_labels_gets_each_labels_options(tmp_path, capsys,
     assert code == 2 and "repeats a name" in err
     code, _, err = run_cli(["parents", str(source), "--trainers", "bad label=mle", "--output", str(output), *FIT], capsys)
     assert code == 2 and "Malformed trainer label" in err and err.count("\n") == 1
+
+
+def test_a_run_key_gives_back_its_label_and_seed_even_when_the_label_has_underscores():
+    key = parents.run_key("invariant__living_x", 12)
+    assert (parents.run_label(key), parents.run_seed(key)) == ("invariant__living_x", 12)

@@ -36,6 +36,11 @@ def run_label(key: str) -> str:
     return key.rsplit("__seed", 1)[0]
 
 
+def run_seed(key: str) -> int:
+    """The seed of a :func:`run_key`."""
+    return int(key.rsplit("__seed", 1)[1])
+
+
 def load_runs(path: str | Path) -> dict[str, np.ndarray]:
     """The matrices already in an ``.npz`` file of :func:`learned_parents` (empty when there is none)."""
     path = Path(path)
