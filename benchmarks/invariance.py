@@ -1,9 +1,10 @@
 """
 Is the invariance term alive, and what does it do under a policy shift? (issue: "bring the invariance term to life")
 
-Stages, each resumable (one small JSON record per run under ``benchmarks/data/invariance/``, git-ignored; runs
-already recorded are skipped), each writing its tables to ``benchmarks/results/invariance.md`` and its rows to
-``benchmarks/results/invariance_<stage>.csv``:
+Stages, each resumable (one small JSON record per run under ``benchmarks/results/invariance/runs/``, committed;
+runs already recorded are skipped), each writing its tables to ``benchmarks/results/invariance.md`` and its rows to
+``benchmarks/results/invariance_<stage>.csv``. A stage without records here (they were git-ignored before) keeps its
+section of the earlier ``invariance.md`` and its CSVs:
 
 - ``select``: candidate designs on the testbed ``SpuriousCorrelation-v0`` at the smallest size, on selection seeds
   (100, 101) that the report stages never use. The selection rule is fixed in :func:`select_default` and printed.
@@ -23,6 +24,7 @@ Every model of every trainer takes the same number of gradient steps (``--update
 
 import argparse
 import json
+import re
 import time
 from pathlib import Path
 from typing import Any
@@ -38,8 +40,8 @@ from sb3_invariant_mbrl.offline.shift import RELIANCE_FIELDS, SHIFT_FIELDS, buff
 from sb3_invariant_mbrl.trainers.invariant import LIVING_OPTIONS, InvariantModelTrainer
 
 ROOT = Path(__file__).resolve().parent
-RECORDS = ROOT / "data" / "invariance"
 RESULTS = ROOT / "results"
+RECORDS = RESULTS / "invariance" / "runs"
 HORIZONS = (1, 3, 5)
 TESTBED = "SpuriousCorrelation-v0"
 CHEETAH_BUFFER = ROOT / "data" / "halfcheetah_sac_30k.pkl"
@@ -127,6 +129,14 @@ def run_stage(stage: str, progress: bool = True, only: list[str] | None = None) 
         path = record_path(stage, label, size, seed)
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps(record, indent=1))
+
+
+def earlier_sections(path: Path) -> dict[str, str]:
+    """The ``## Stage`` sections of an earlier report, by stage: kept for the stages whose records are not here."""
+    if not path.exists():
+        return {}
+    sections = re.split(r"(?m)^(?=## Stage `)", path.read_text())[1:]
+    return {re.match(r"## Stage `(\w+)`", section).group(1): section.rstrip("\n") for section in sections}
 
 
 def load_records(stage: str) -> list[dict[str, Any]]:
@@ -234,13 +244,17 @@ def stage_tables(stage: str, records: list[dict[str, Any]]) -> list[str]:
 def report() -> None:
     lines = ["# Invariance benchmark (`benchmarks/invariance.py`)", "",
              "Machine: 2-core CPU machine, one thread per run (shared with other jobs, so seconds are indicative).", ""]  # fmt: skip
+    earlier = earlier_sections(RESULTS / "invariance.md")
     for stage in STAGES:
         records = load_records(stage)
         if records:
             expected = len(STAGES[stage]["trainers"]) * len(STAGES[stage]["sizes"]) * len(STAGES[stage]["seeds"])
-            lines += [f"{len(records)} of {expected} runs recorded.", ""] + stage_tables(stage, records)
+            tables = stage_tables(stage, records)
+            lines += tables[:2] + [f"{len(records)} of {expected} runs recorded.", ""] + tables[2:]
+        elif stage in earlier:
+            lines += [earlier[stage], ""]
     text = "\n".join(lines)
-    (RESULTS / "invariance.md").write_text(text + "\n")
+    (RESULTS / "invariance.md").write_text(text.rstrip("\n") + "\n")
     print(text)
 
 
