@@ -151,17 +151,24 @@ def tables(records: list[dict[str, Any]], algorithms: list[str], envs: list[str]
 
 def difference_lines(runs: dict[str, list[dict[str, Any]]], algorithm: str, baseline: str) -> list[str]:
     """``algorithm`` minus ``baseline`` in final return, with a 95% Welch confidence interval (seeds are independent runs)."""
-    from scipy import stats
-
-    a = np.array([r["returns"][-1] for r in runs.get(algorithm, [])], dtype=float)
-    b = np.array([r["returns"][-1] for r in runs.get(baseline, [])], dtype=float)
+    a = [r["returns"][-1] for r in runs.get(algorithm, [])]
+    b = [r["returns"][-1] for r in runs.get(baseline, [])]
     if len(a) < 2 or len(b) < 2:
         return []
-    va, vb = a.var(ddof=1) / len(a), b.var(ddof=1) / len(b)
-    dof = (va + vb) ** 2 / (va**2 / (len(a) - 1) + vb**2 / (len(b) - 1)) if va + vb > 0 else len(a) + len(b) - 2
-    half = stats.t.ppf(0.975, dof) * np.sqrt(va + vb)
-    diff = a.mean() - b.mean()
-    return [f"- {algorithm} - {baseline}, final return: {diff:+.1f} (95% CI {diff - half:+.1f} to {diff + half:+.1f}, Welch, {len(a)} vs {len(b)} seeds).", ""]
+    diff, low, high = welch_difference(a, b)
+    return [f"- {algorithm} - {baseline}, final return: {diff:+.1f} (95% CI {low:+.1f} to {high:+.1f}, Welch, {len(a)} vs {len(b)} seeds).", ""]
+
+
+def welch_difference(a: list[float], b: list[float]) -> tuple[float, float, float]:
+    """Mean of ``a`` minus mean of ``b``, and its 95% Welch interval (the runs are independent)."""
+    from scipy import stats
+
+    a_array, b_array = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    va, vb = a_array.var(ddof=1) / len(a_array), b_array.var(ddof=1) / len(b_array)
+    dof = (va + vb) ** 2 / (va**2 / (len(a_array) - 1) + vb**2 / (len(b_array) - 1)) if va + vb > 0 else len(a_array) + len(b_array) - 2
+    half = stats.t.ppf(0.975, dof) * math.sqrt(va + vb)
+    diff = float(a_array.mean() - b_array.mean())
+    return diff, diff - half, diff + half
 
 
 def ratio_lines(runs: dict[str, list[dict[str, Any]]]) -> list[str]:

@@ -11,6 +11,9 @@ The verdict rules were fixed before the runs:
 - **Figure 4** (the paper: masking the spurious shoulder/elbow inputs, ``Mask``, lowers the knee's error; masking
   its parents, ``Mask_2``, raises it). Per seed, each scheme's final error minus No_Mask's; reproduced when at
   every H ``Mask``'s difference has its interval's upper end below 0 and ``Mask_2``'s its lower end above 0.
+- **Learning curves** (issue 11's target: at 50k steps both model-based agents beat SB3 SAC's mean return on
+  both envs). Per env and agent, met when its mean return at 50k over at least 3 seeds is above SAC's; the
+  difference is given with its 95% Welch interval, which the target does not ask for.
 """
 
 import json
@@ -22,12 +25,15 @@ from typing import Any
 import numpy as np
 from scipy import stats
 
+from compare_algorithms import welch_difference
 from sb3_invariant_mbrl.offline.report import plot_error_curves, read_csv, write_csv
 
 REPOSITORY = Path(__file__).resolve().parent.parent
 SMALL_SIZES = (5000, 10000)
 #: The verdict waits for the planned largest size and this many seeds (the issue asks for at least 5).
 LARGEST_SIZE, MIN_SEEDS = 80000, 5
+#: The learning curves' target checkpoint and seeds, and the agents held against SAC there.
+CURVE_STEPS, CURVE_SEEDS, CURVE_AGENTS = 50000, 3, ("SACSVG-H3", "InvariantSACSVG-H3")
 GAIN_RATIO, CONVERGED = 0.9, (0.9, 1.1)
 
 
@@ -208,6 +214,32 @@ def plot_curves(runs_dir: Path, path: Path) -> Path | None:
     return plot_error_curves(rows, path, x="steps", line="algorithm", xlabel="environment steps", title="evaluation return (mean, std. err. over seeds)")
 
 
+def curves_lines(records: list[dict[str, Any]]) -> list[str]:
+    """Per env, each model-based agent's mean return at :data:`CURVE_STEPS` against SAC's, and the target's verdict."""
+    lines = [f"#### Target: both model-based agents above SB3 SAC's mean return at {CURVE_STEPS // 1000}k steps, on each env", ""]
+    lines += ["| env | agent | seeds | return | SAC | agent - SAC (95% Welch CI) | above SAC |", "|---|---|---|---|---|---|---|"]
+    met, decided = [], True
+    for env_id in dict.fromkeys(r["env"] for r in records):
+
+        def finals(algorithm: str) -> list[float]:
+            runs = [r for r in records if r["env"] == env_id and r["algorithm"] == algorithm and CURVE_STEPS in r["checkpoints"]]
+            return [r["returns"][r["checkpoints"].index(CURVE_STEPS)] for r in runs]
+
+        sac = finals("SAC")
+        for agent in CURVE_AGENTS:
+            ours = finals(agent)
+            if min(len(ours), len(sac)) < CURVE_SEEDS:
+                decided = False
+                lines.append(f"| {env_id} | {agent} | {len(ours)} | - | - | - | not decided ({len(ours)} and {len(sac)} seeds) |")
+                continue
+            diff, low, high = welch_difference(ours, sac)
+            met.append(np.mean(ours) > np.mean(sac))
+            lines.append(f"| {env_id} | {agent} | {len(ours)} | {np.mean(ours):.1f} ± {stats.sem(ours):.1f} | {np.mean(sac):.1f} ± {stats.sem(sac):.1f} "
+                         f"| {diff:+.1f} ({low:+.1f} to {high:+.1f}) | {'yes' if met[-1] else 'no'} |")  # fmt: skip
+    verdict = "not decided" if not decided or not met else ("met" if all(met) else f"missed ({len(met) - sum(met)} of {len(met)} below SAC)")
+    return lines + ["", f"Target: **{verdict}**.", ""]
+
+
 def write_report(results: Path, output: Path) -> Path:
     lines = ["# The paper's model-learning experiments (issue 11): what `benchmarks/paper_experiments.py` has recorded", ""]
     lines += [__doc__.strip().split("\n\n", 1)[1], ""]
@@ -237,7 +269,8 @@ def write_report(results: Path, output: Path) -> Path:
         lines += parents_lines(read_csv(knee))
     if (results / "curves.md").exists():
         figure = plot_curves(results / "curves_runs", results / "curves_figure.png")
-        lines += ["### Learning curves (CPU-sized configuration)", "", (results / "curves.md").read_text(), ""]
+        records = [json.loads(p.read_text()) for p in sorted((results / "curves_runs").glob("*.json"))]
+        lines += ["### Learning curves (CPU-sized configuration)", "", (results / "curves.md").read_text(), ""] + curves_lines(records)
         lines += [f"Figure: `{figure.resolve().relative_to(REPOSITORY)}`", ""] if figure else []
     output.write_text("\n".join(lines))
     return output

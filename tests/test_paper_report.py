@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "benchmarks"))
 spec = importlib.util.spec_from_file_location("paper_report_under_test", REPO / "benchmarks" / "paper_report.py")
 report = importlib.util.module_from_spec(spec)
 sys.modules[spec.name] = report
@@ -96,3 +97,38 @@ def test_knee_summary_reads_the_mask_and_parent_joints_of_each_stored_fit(tmp_pa
     assert sorted((r["seed"], r["ratio"]) for r in rows) == [(0, 0.25), (1, 1.5)]
     table = report.parents_lines(rows)
     assert "| invariant | 2 | 0.875 ± 0.625 |" in table
+
+
+def curve_records(finals: dict[tuple[str, str], list[float]]) -> list[dict]:
+    """Compare-algorithms records whose return at 50k is given (negated at 25k, so that reading the wrong checkpoint flips the order)."""
+    return [
+        dict(env=env_id, algorithm=algorithm, seed=seed, checkpoints=[25000, 50000], returns=[-final, final])
+        for (env_id, algorithm), values in finals.items()
+        for seed, final in enumerate(values)
+    ]
+
+
+def test_curves_target_needs_both_agents_above_sacs_mean_at_50k_on_every_env():
+    above = {("Hopper-v4", "SAC"): [100.0, 110.0, 120.0], ("Hopper-v4", "SACSVG-H3"): [150.0, 100.0, 140.0], ("Hopper-v4", "InvariantSACSVG-H3"): [111.0, 112.0, 113.0]}
+    lines = report.curves_lines(curve_records(above))
+    assert lines[-2] == "Target: **met**."
+    row = next(line for line in lines if "| SACSVG-H3 |" in line)
+    assert "| 130.0 ± 15.3 | 110.0 ± 5.8 | +20.0 (" in row and row.endswith("| yes |")
+    below = {**above, ("Hopper-v4", "InvariantSACSVG-H3"): [109.0, 110.0, 110.0]}
+    assert report.curves_lines(curve_records(below))[-2] == "Target: **missed (1 of 2 below SAC)**."
+
+
+def test_curves_target_with_a_seed_or_the_50k_checkpoint_missing_decides_nothing():
+    finals = {("HalfCheetah-v4", "SAC"): [1.0, 2.0, 3.0], ("HalfCheetah-v4", "SACSVG-H3"): [5.0, 6.0, 7.0], ("HalfCheetah-v4", "InvariantSACSVG-H3"): [5.0, 6.0]}
+    assert report.curves_lines(curve_records(finals))[-2] == "Target: **not decided**."
+    short = [dict(r, checkpoints=[10000, 25000]) for r in curve_records({**finals, ("HalfCheetah-v4", "InvariantSACSVG-H3"): [5.0, 6.0, 7.0]})]
+    assert report.curves_lines(short)[-2] == "Target: **not decided**."
+
+
+def test_welch_interval_matches_scipys_welch_test():
+    from scipy import stats
+
+    a, b = [150.0, 100.0, 140.0], [100.0, 110.0, 120.0, 90.0]
+    diff, low, high = report.welch_difference(a, b)
+    expected = stats.ttest_ind(a, b, equal_var=False).confidence_interval(0.95)
+    np.testing.assert_allclose([diff, low, high], [25.0, expected.low, expected.high])
