@@ -224,9 +224,11 @@ def learning_lines(records: list[dict[str, Any]], envs: list[str], seeds: list[i
             if runs[algorithm] and runs["SAC"]:
                 ours, sac = (float(np.mean([r["returns"][-1] for r in runs[a]])) for a in (algorithm, "SAC"))
                 verdict = "at least" if ours >= sac else "below"
+                complete = min(len(runs[algorithm]), len(runs["SAC"])) >= len(seeds)
+                target = ("target met" if ours >= sac else "target missed") if complete else f"not decided: the target asks for {len(seeds)} seeds each"
                 lines.append(
                     f"- {algorithm}: mean return {ours:.0f} at {checkpoints[-1] // 1000}k ({seed_count(runs[algorithm])}), {verdict} "
-                    f"SAC's {sac:.0f} ({seed_count(runs['SAC'])}); the target asks for {len(seeds)} seeds each."
+                    f"SAC's {sac:.0f} ({seed_count(runs['SAC'])}); {target}."
                 )
         missing = [f"{a} seed {s}" for a in COMPARED for s in seeds if not any(r["seed"] == s for r in runs[a])]
         lines += [f"- Not run yet on {env_id}: {', '.join(missing)}." if missing else f"- All {len(COMPARED) * len(seeds)} runs done on {env_id}.", ""]

@@ -1,4 +1,4 @@
-"""The benchmarks' run claims (benchmarks/claims.py): two processes given the same command never run the same run."""
+"""The long benchmarks' run claims (benchmarks/claims.py: two processes given the same command never run the same run) and verdict lines."""
 
 import importlib.util
 import subprocess
@@ -77,3 +77,15 @@ def test_compare_algorithms_skips_a_run_another_process_holds_and_releases_its_o
     assert trained == [1] and not held.exists()
     free = compare_algorithms.run_path("SAC", "Pendulum-v1", 1, tmp_path)
     assert free.exists() and not free.with_suffix(".claim").exists()
+
+
+def test_presets_learning_verdict_waits_for_every_seed_and_then_says_met_or_missed():
+    def records(finals: dict[str, list[float]]) -> list[dict]:
+        return [dict(algorithm=a, env="Pendulum-v1", seed=s, checkpoints=[30000], returns=[v], seconds_per_step=0.01) for a, vs in finals.items() for s, v in enumerate(vs)]
+
+    sac, low, high = [100.0, 110.0, 120.0], [50.0, 60.0, 70.0], [200.0, 210.0, 220.0]
+    partial = presets.learning_lines(records({"SAC": sac, presets.COMPARED[1]: high[:2], presets.COMPARED[2]: low}), ["Pendulum-v1"], [0, 1, 2])
+    assert any("at least SAC's 110 (3 seeds); not decided" in line for line in partial)
+    assert any("below SAC's 110 (3 seeds); target missed." in line for line in partial)
+    done = presets.learning_lines(records({"SAC": sac, presets.COMPARED[1]: high, presets.COMPARED[2]: low}), ["Pendulum-v1"], [0, 1, 2])
+    assert any(f"- {presets.COMPARED[1]}: mean return 210 at 30k (3 seeds), at least SAC's 110 (3 seeds); target met." == line for line in done)
