@@ -211,7 +211,8 @@ def plot_curves(runs_dir: Path, path: Path) -> Path | None:
         for r in records
         for c, value in zip(r["checkpoints"], r["returns"])
     ]  # plot_error_curves draws one panel per "horizon": here, per env
-    return plot_error_curves(rows, path, x="steps", line="algorithm", xlabel="environment steps", title="evaluation return (mean, std. err. over seeds)")
+    return plot_error_curves(rows, path, x="steps", line="algorithm", value="error", xlabel="environment steps", ylabel="evaluation return",
+                             panel_title="{}", title="evaluation return (mean, std. err. over seeds)")  # fmt: skip
 
 
 def curves_lines(records: list[dict[str, Any]]) -> list[str]:
@@ -236,7 +237,10 @@ def curves_lines(records: list[dict[str, Any]]) -> list[str]:
             met.append(np.mean(ours) > np.mean(sac))
             lines.append(f"| {env_id} | {agent} | {len(ours)} | {np.mean(ours):.1f} ± {stats.sem(ours):.1f} | {np.mean(sac):.1f} ± {stats.sem(sac):.1f} "
                          f"| {diff:+.1f} ({low:+.1f} to {high:+.1f}) | {'yes' if met[-1] else 'no'} |")  # fmt: skip
-    verdict = "not decided" if not decided or not met else ("met" if all(met) else f"missed ({len(met) - sum(met)} of {len(met)} below SAC)")
+    if not all(met):
+        verdict = f"missed ({len(met) - sum(met)} of {len(met)} below SAC" + ("" if decided else "; the rest not decided yet") + ")"
+    else:
+        verdict = "met" if decided and met else "not decided"
     return lines + ["", f"Target: **{verdict}**.", ""]
 
 

@@ -121,6 +121,9 @@ def test_curves_target_needs_both_agents_above_sacs_mean_at_50k_on_every_env():
 def test_curves_target_with_a_seed_or_the_50k_checkpoint_missing_decides_nothing():
     finals = {("HalfCheetah-v4", "SAC"): [1.0, 2.0, 3.0], ("HalfCheetah-v4", "SACSVG-H3"): [5.0, 6.0, 7.0], ("HalfCheetah-v4", "InvariantSACSVG-H3"): [5.0, 6.0]}
     assert report.curves_lines(curve_records(finals))[-2] == "Target: **not decided**."
+    assert report.curves_lines([])[-2] == "Target: **not decided**."
+    one_miss = {**finals, ("Hopper-v4", "SAC"): [9.0, 9.0, 9.0], ("Hopper-v4", "SACSVG-H3"): [1.0, 2.0, 3.0]}
+    assert report.curves_lines(curve_records(one_miss))[-2] == "Target: **missed (1 of 2 below SAC; the rest not decided yet)**."
     short = [dict(r, checkpoints=[10000, 25000]) for r in curve_records({**finals, ("HalfCheetah-v4", "InvariantSACSVG-H3"): [5.0, 6.0, 7.0]})]
     assert report.curves_lines(short)[-2] == "Target: **not decided**."
 
@@ -132,3 +135,21 @@ def test_welch_interval_matches_scipys_welch_test():
     diff, low, high = report.welch_difference(a, b)
     expected = stats.ttest_ind(a, b, equal_var=False).confidence_interval(0.95)
     np.testing.assert_allclose([diff, low, high], [25.0, expected.low, expected.high])
+
+
+def test_learning_curve_figure_draws_an_env_where_an_algorithm_has_no_run_yet(tmp_path, monkeypatch):
+    import json
+
+    from sb3_invariant_mbrl.offline import report as offline_report
+
+    records = curve_records({("HalfCheetah-v4", "SAC"): [1.0, 2.0], ("HalfCheetah-v4", "SACSVG-H3"): [3.0, 4.0], ("Hopper-v4", "SACSVG-H3"): [5.0]})
+    for index, record in enumerate(records):
+        (tmp_path / f"run{index}.json").write_text(json.dumps(record))
+    drawn = {}
+    monkeypatch.setattr(offline_report, "_save", lambda figure, path: drawn.setdefault("figure", figure) and Path(path))
+    report.plot_curves(tmp_path, tmp_path / "curves_figure.png")
+    cheetah, hopper = drawn["figure"].axes[:2]
+    color = {axis.get_title(): {line.get_label(): line.get_color() for line in axis.get_lines()} for axis in (cheetah, hopper)}
+    assert sorted(color["HalfCheetah-v4"]) == ["SAC", "SACSVG-H3"] and list(color["Hopper-v4"]) == ["SACSVG-H3"]
+    assert color["Hopper-v4"]["SACSVG-H3"] == color["HalfCheetah-v4"]["SACSVG-H3"]  # one color per algorithm in every panel
+    assert [text.get_text() for text in drawn["figure"].legends[0].get_texts()] == ["SAC", "SACSVG-H3"]

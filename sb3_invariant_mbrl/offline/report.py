@@ -106,13 +106,18 @@ def plot_error_curves(
     horizons = sorted({row["horizon"] for row in rows})
     stats = seed_statistics(rows, ("horizon", line, x), value)
     figure, axes = _panels(len(horizons), columns)
+    names = sorted({row[line] for row in rows}, key=_order)
+    colors = {name: f"C{index % 10}" for index, name in enumerate(names)}  # one color per line in every panel
+    legend: dict[str, Any] = {}
     for axis, horizon in zip(axes, horizons):
-        for name in sorted({row[line] for row in rows}, key=_order):
+        for name in names:
             points = [(key[2], *stat) for key, stat in stats.items() if key[0] == horizon and key[1] == name]
+            if not points:  # this line has no rows in this panel (e.g. a run not recorded yet)
+                continue
             xs, means, stds, sems = (np.asarray(column, dtype=float) for column in list(zip(*points))[:4])
             band = sems if spread == "sem" else stds
-            axis.plot(xs, means, marker="o", label=str(name))
-            axis.fill_between(xs, means - band, means + band, alpha=0.25)
+            (legend[str(name)],) = axis.plot(xs, means, marker="o", label=str(name), color=colors[name])
+            axis.fill_between(xs, means - band, means + band, alpha=0.25, color=colors[name])
         if reference is not None:
             axis.axhline(reference, color="black", linestyle="--", linewidth=0.8)
         axis.set_title(panel_title.format(horizon))
@@ -124,8 +129,8 @@ def plot_error_curves(
             axis.set_xticks(ticks, [f"{tick:g}" for tick in ticks])
             axis.minorticks_off()
         axis.grid(alpha=0.3)
-    handles, labels = axes[0].get_legend_handles_labels()
-    figure.legend(handles, labels, loc="center left", bbox_to_anchor=(1.0, 0.5), fontsize="small")  # one legend, beside the panels
+    labels = [str(name) for name in names if str(name) in legend]
+    figure.legend([legend[label] for label in labels], labels, loc="center left", bbox_to_anchor=(1.0, 0.5), fontsize="small")  # one legend, beside the panels
     if title:
         figure.suptitle(title)
     return _save(figure, path)
