@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 from scipy import stats
 
-from compare_algorithms import welch_difference
+from compare_algorithms import mean_sem, welch_difference
 from sb3_invariant_mbrl.offline.report import plot_error_curves, read_csv, write_csv
 
 REPOSITORY = Path(__file__).resolve().parent.parent
@@ -201,9 +201,8 @@ def parents_lines(rows: list[dict[str, Any]]) -> list[str]:
     return lines + [""]
 
 
-def plot_curves(runs_dir: Path, path: Path) -> Path | None:
-    """Evaluation return against environment steps, one panel per env (mean, one std. error shaded)."""
-    records = [json.loads(p.read_text()) for p in sorted(runs_dir.glob("*.json"))]
+def plot_curves(records: list[dict[str, Any]], path: Path) -> Path | None:
+    """Evaluation return against environment steps, one panel per env (mean, one std. error shaded), from compare_algorithms records."""
     if not records:
         return None
     rows = [
@@ -235,7 +234,7 @@ def curves_lines(records: list[dict[str, Any]]) -> list[str]:
                 continue
             diff, low, high = welch_difference(ours, sac)
             met.append(np.mean(ours) > np.mean(sac))
-            lines.append(f"| {env_id} | {agent} | {len(ours)} | {np.mean(ours):.1f} ± {stats.sem(ours):.1f} | {np.mean(sac):.1f} ± {stats.sem(sac):.1f} "
+            lines.append(f"| {env_id} | {agent} | {len(ours)} | {mean_sem(ours)} | {mean_sem(sac)} "
                          f"| {diff:+.1f} ({low:+.1f} to {high:+.1f}) | {'yes' if met[-1] else 'no'} |")  # fmt: skip
     if not all(met):
         verdict = f"missed ({len(met) - sum(met)} of {len(met)} below SAC" + ("" if decided else "; the rest not decided yet") + ")"
@@ -272,8 +271,8 @@ def write_report(results: Path, output: Path) -> Path:
     if knee.exists():
         lines += parents_lines(read_csv(knee))
     if (results / "curves.md").exists():
-        figure = plot_curves(results / "curves_runs", results / "curves_figure.png")
         records = [json.loads(p.read_text()) for p in sorted((results / "curves_runs").glob("*.json"))]
+        figure = plot_curves(records, results / "curves_figure.png")
         lines += ["### Learning curves (CPU-sized configuration)", "", (results / "curves.md").read_text(), ""] + curves_lines(records)
         lines += [f"Figure: `{figure.resolve().relative_to(REPOSITORY)}`", ""] if figure else []
     output.write_text("\n".join(lines))

@@ -138,16 +138,12 @@ def test_welch_interval_matches_scipys_welch_test():
 
 
 def test_learning_curve_figure_draws_an_env_where_an_algorithm_has_no_run_yet(tmp_path, monkeypatch):
-    import json
-
     from sb3_invariant_mbrl.offline import report as offline_report
 
     records = curve_records({("HalfCheetah-v4", "SAC"): [1.0, 2.0], ("HalfCheetah-v4", "SACSVG-H3"): [3.0, 4.0], ("Hopper-v4", "SACSVG-H3"): [5.0]})
-    for index, record in enumerate(records):
-        (tmp_path / f"run{index}.json").write_text(json.dumps(record))
     drawn = {}
     monkeypatch.setattr(offline_report, "_save", lambda figure, path: drawn.setdefault("figure", figure) and Path(path))
-    report.plot_curves(tmp_path, tmp_path / "curves_figure.png")
+    report.plot_curves(records, tmp_path / "curves_figure.png")
     cheetah, hopper = drawn["figure"].axes[:2]
     color = {axis.get_title(): {line.get_label(): line.get_color() for line in axis.get_lines()} for axis in (cheetah, hopper)}
     assert sorted(color["HalfCheetah-v4"]) == ["SAC", "SACSVG-H3"] and list(color["Hopper-v4"]) == ["SACSVG-H3"]
