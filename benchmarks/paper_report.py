@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 from scipy import stats
 
-from compare_algorithms import mean_sem, welch_difference
+from compare_algorithms import mean_sem, tables, welch_difference
 from sb3_invariant_mbrl.offline.report import plot_error_curves, read_csv, write_csv
 
 REPOSITORY = Path(__file__).resolve().parent.parent
@@ -214,20 +214,21 @@ def plot_curves(records: list[dict[str, Any]], path: Path) -> Path | None:
                              panel_title="{}", title="evaluation return (mean, std. err. over seeds)")  # fmt: skip
 
 
+def returns_at(records: list[dict[str, Any]], env_id: str, algorithm: str, steps: int = CURVE_STEPS) -> list[float]:
+    """Each recorded seed's evaluation return at ``steps`` (runs without that checkpoint left out)."""
+    runs = [r for r in records if r["env"] == env_id and r["algorithm"] == algorithm and steps in r["checkpoints"]]
+    return [r["returns"][r["checkpoints"].index(steps)] for r in runs]
+
+
 def curves_lines(records: list[dict[str, Any]]) -> list[str]:
     """Per env, each model-based agent's mean return at :data:`CURVE_STEPS` against SAC's, and the target's verdict."""
     lines = [f"#### Target: both model-based agents above SB3 SAC's mean return at {CURVE_STEPS // 1000}k steps, on each env", ""]
     lines += ["| env | agent | seeds | return | SAC | agent - SAC (95% Welch CI) | above SAC |", "|---|---|---|---|---|---|---|"]
     met, decided = [], True
     for env_id in dict.fromkeys(r["env"] for r in records):
-
-        def finals(algorithm: str) -> list[float]:
-            runs = [r for r in records if r["env"] == env_id and r["algorithm"] == algorithm and CURVE_STEPS in r["checkpoints"]]
-            return [r["returns"][r["checkpoints"].index(CURVE_STEPS)] for r in runs]
-
-        sac = finals("SAC")
+        sac = returns_at(records, env_id, "SAC")
         for agent in CURVE_AGENTS:
-            ours = finals(agent)
+            ours = returns_at(records, env_id, agent)
             if min(len(ours), len(sac)) < CURVE_SEEDS:
                 decided = False
                 lines.append(f"| {env_id} | {agent} | {len(ours)} | - | - | - | not decided ({len(ours)} and {len(sac)} seeds) |")
@@ -241,6 +242,14 @@ def curves_lines(records: list[dict[str, Any]]) -> list[str]:
     else:
         verdict = "met" if decided and met else "not decided"
     return lines + ["", f"Target: **{verdict}**.", ""]
+
+
+def write_curve_tables(records: list[dict[str, Any]], path: Path) -> str:
+    """Rebuild ``curves.md`` (``compare_algorithms.py``'s tables) from the records, so the report never shows stale tables."""
+    algorithms = [a for a in ("SAC", *CURVE_AGENTS) if any(r["algorithm"] == a for r in records)]
+    text = tables(records, algorithms, list(dict.fromkeys(r["env"] for r in records)))
+    path.write_text(text + "\n")
+    return text
 
 
 def write_report(results: Path, output: Path) -> Path:
@@ -270,10 +279,10 @@ def write_report(results: Path, output: Path) -> Path:
         write_csv(knee_rows(results / "parents_humanoid.npz"), knee, ["trainer", "seed", "spurious", "parents", "ratio"])
     if knee.exists():
         lines += parents_lines(read_csv(knee))
-    if (results / "curves.md").exists():
-        records = [json.loads(p.read_text()) for p in sorted((results / "curves_runs").glob("*.json"))]
+    records = [json.loads(p.read_text()) for p in sorted((results / "curves_runs").glob("*.json"))]
+    if records:
         figure = plot_curves(records, results / "curves_figure.png")
-        lines += ["### Learning curves (CPU-sized configuration)", "", (results / "curves.md").read_text(), ""] + curves_lines(records)
+        lines += ["### Learning curves (CPU-sized configuration)", "", write_curve_tables(records, results / "curves.md"), ""] + curves_lines(records)
         lines += [f"Figure: `{figure.resolve().relative_to(REPOSITORY)}`", ""] if figure else []
     output.write_text("\n".join(lines))
     return output

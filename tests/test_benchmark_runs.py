@@ -81,7 +81,8 @@ def test_compare_algorithms_skips_a_run_another_process_holds_and_releases_its_o
 
 def test_presets_learning_verdict_waits_for_every_seed_and_then_says_met_or_missed():
     def records(finals: dict[str, list[float]]) -> list[dict]:
-        return [dict(algorithm=a, env="Pendulum-v1", seed=s, checkpoints=[30000], returns=[v], seconds_per_step=0.01) for a, vs in finals.items() for s, v in enumerate(vs)]
+        # negated at 15k, so that a verdict read at the wrong checkpoint flips
+        return [dict(algorithm=a, env="Pendulum-v1", seed=s, checkpoints=[15000, 30000], returns=[-v, v], seconds_per_step=0.01) for a, vs in finals.items() for s, v in enumerate(vs)]
 
     sac, low, high = [100.0, 110.0, 120.0], [50.0, 60.0, 70.0], [200.0, 210.0, 220.0]
     partial = presets.learning_lines(records({"SAC": sac, presets.COMPARED[1]: high[:2], presets.COMPARED[2]: low}), ["Pendulum-v1"], [0, 1, 2])

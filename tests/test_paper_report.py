@@ -1,6 +1,7 @@
 """The verdict rules of benchmarks/paper_report.py, on made-up errors whose answer is known."""
 
 import importlib.util
+import json
 import sys
 from pathlib import Path
 
@@ -149,3 +150,19 @@ def test_learning_curve_figure_draws_an_env_where_an_algorithm_has_no_run_yet(tm
     assert sorted(color["HalfCheetah-v4"]) == ["SAC", "SACSVG-H3"] and list(color["Hopper-v4"]) == ["SACSVG-H3"]
     assert color["Hopper-v4"]["SACSVG-H3"] == color["HalfCheetah-v4"]["SACSVG-H3"]  # one color per algorithm in every panel
     assert [text.get_text() for text in drawn["figure"].legends[0].get_texts()] == ["SAC", "SACSVG-H3"]
+
+
+def test_report_rebuilds_the_curve_tables_from_the_records_and_never_shows_stale_ones(tmp_path, monkeypatch):
+    monkeypatch.setattr(report, "REPOSITORY", tmp_path)
+    runs = tmp_path / "curves_runs"
+    runs.mkdir()
+    finals = {("Hopper-v4", "SAC"): [100.0, 110.0, 120.0], ("Hopper-v4", "SACSVG-H3"): [150.0, 100.0, 140.0]}
+    for record in curve_records(finals):
+        record.update(seconds_per_step=0.01, train_seconds=600.0)
+        (runs / f"{record['algorithm']}__{record['env']}__{record['seed']}.json").write_text(json.dumps(record))
+    (tmp_path / "curves.md").write_text("| SAC | 2 | stale |\n")
+    text = report.write_report(tmp_path, tmp_path / "report.md").read_text()
+    rebuilt = (tmp_path / "curves.md").read_text()
+    assert "stale" not in rebuilt and "stale" not in text
+    assert "| SAC | 3 | -110.0 ± 5.8 | 110.0 ± 5.8 |" in rebuilt and "| SACSVG-H3 | 3 | -130.0 ± 15.3 | 130.0 ± 15.3 |" in rebuilt
+    assert rebuilt.strip() in text and (tmp_path / "curves_figure.png").exists()
