@@ -73,6 +73,8 @@ def run(stage: str, command: list[str]) -> None:
     print("$", shown(command), flush=True)
     start = time.perf_counter()
     subprocess.run(command, check=True, env={**os.environ, "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "1")})
+    if stage == "curves":  # each run records its own training time; the stage's, split over processes and sessions, would mislead
+        return
     timings = json.loads(TIMINGS.read_text()) if TIMINGS.exists() else {}
     timings[stage] = timings.get(stage, 0.0) + time.perf_counter() - start
     TIMINGS.write_text(json.dumps(timings, indent=1))

@@ -1,0 +1,39 @@
+"""benchmarks/paper_experiments.py: stages resume (done outputs are left out) and stage times are recorded honestly."""
+
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+spec = importlib.util.spec_from_file_location("paper_experiments_under_test", REPO / "benchmarks" / "paper_experiments.py")
+experiments = importlib.util.module_from_spec(spec)
+sys.modules[spec.name] = experiments
+spec.loader.exec_module(experiments)
+
+
+def test_fig4_and_collect_leave_out_what_is_already_recorded(tmp_path, monkeypatch):
+    monkeypatch.setattr(experiments, "RESULTS", tmp_path)
+    monkeypatch.setattr(experiments, "DATA", tmp_path / "data")
+    (tmp_path / "fig4_runs").mkdir()
+    (tmp_path / "fig4_runs" / "seed1.csv").write_text("done\n")
+    seeds = [command[command.index("--seeds") + 1] for command in experiments.commands("fig4", experiments.FIG5_ENVS, "cpu")]
+    assert seeds == [s for s in experiments.SEEDS if s != "1"]
+    (tmp_path / "data").mkdir()
+    experiments.buffer_path("Hopper-v4").write_text("buffer")
+    envs = [command[command.index("--env") + 1] for command in experiments.commands("collect", experiments.FIG5_ENVS, "cpu")]
+    assert envs == ["HalfCheetah-v4", experiments.HUMANOID]
+
+
+def test_stage_time_adds_up_over_commands_but_the_learning_curves_keep_theirs_per_run(tmp_path, monkeypatch):
+    monkeypatch.setattr(experiments, "TIMINGS", tmp_path / "stage_seconds.json")
+    ran = []
+    monkeypatch.setattr(experiments.subprocess, "run", lambda command, **kwargs: ran.append(command))
+    clock = iter([0.0, 5.0, 10.0, 12.0, 20.0, 99.0])
+    monkeypatch.setattr(experiments.time, "perf_counter", lambda: next(clock))
+    experiments.run("fig4", ["true"])
+    experiments.run("fig4", ["true"])
+    experiments.run("curves", ["true"])
+    assert len(ran) == 3
+    timings = json.loads((tmp_path / "stage_seconds.json").read_text())
+    assert timings == {"fig4": 7.0}
