@@ -22,6 +22,7 @@ Stages (each resumable: a stage skips what it has already recorded, so rerun the
 
     OMP_NUM_THREADS=1 python benchmarks/paper_experiments.py collect fig4 parents fig5 curves report
     OMP_NUM_THREADS=1 python benchmarks/paper_experiments.py fig5 --envs Hopper-v4   # one part
+    OMP_NUM_THREADS=1 python benchmarks/paper_experiments.py curves --curve-envs Walker2d-v4   # the curves' extra env
 
 Every command is printed as it would be typed; with ``--device cuda`` the fits run on a GPU.
 """
@@ -41,6 +42,8 @@ RESULTS = ROOT / "results" / "paper"
 TIMINGS = RESULTS / "stage_seconds.json"
 
 FIG5_ENVS = ["HalfCheetah-v4", "Hopper-v4"]
+#: The learning curves run on FIG5_ENVS by default; Walker2d-v4 is the issue's "if time allows".
+CURVE_ENVS = [*FIG5_ENVS, "Walker2d-v4"]
 HUMANOID = "Humanoid-v4"
 BUFFER_STEPS = 100_000
 SIZES = ["5000", "10000", "20000", "40000", "80000"]
@@ -80,8 +83,8 @@ def run(stage: str, command: list[str]) -> None:
     TIMINGS.write_text(json.dumps(timings, indent=1))
 
 
-def commands(stage: str, envs: list[str], device: str, jobs: int = 1) -> list[list[str]]:
-    """The commands of one stage, those whose output already exists left out."""
+def commands(stage: str, envs: list[str], device: str, jobs: int = 1, curve_envs: list[str] | None = None) -> list[list[str]]:
+    """The commands of one stage, those whose output already exists left out (``curve_envs``: the curves' envs, ``envs`` by default)."""
     threads = ["--threads", "1", "--device", device]
     if stage == "collect":
         return [
@@ -116,7 +119,7 @@ def commands(stage: str, envs: list[str], device: str, jobs: int = 1) -> list[li
         ]
     if stage == "curves":
         return [
-            [sys.executable, str(ROOT / "compare_algorithms.py"), "--envs", *envs, "--algorithms", "SAC", "SACSVG-H3", "InvariantSACSVG-H3", "--seeds", "0", "1", "2",
+            [sys.executable, str(ROOT / "compare_algorithms.py"), "--envs", *(curve_envs or envs), "--algorithms", "SAC", "SACSVG-H3", "InvariantSACSVG-H3", "--seeds", "0", "1", "2",
              "--checkpoints", *CURVE_CHECKPOINTS, "--jobs", str(jobs), "--runs-dir", str(RESULTS / "curves_runs"), "--output", str(RESULTS / "curves.md")]  # fmt: skip
         ]
     raise ValueError(stage)
@@ -129,6 +132,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("stages", nargs="+", choices=STAGES)
     parser.add_argument("--envs", nargs="+", default=FIG5_ENVS, choices=FIG5_ENVS, help="envs of fig5 and curves (collect adds Humanoid)")
+    parser.add_argument("--curve-envs", nargs="+", choices=CURVE_ENVS, help="envs of curves (default: --envs)")
     parser.add_argument("--device", default="cpu", help="torch device of the offline fits (cpu, cuda)")
     parser.add_argument("--jobs", type=int, default=1, help="curves: learning runs at a time, one process each (2 on a 2-core machine with nothing else running)")
     parser.add_argument("--dry-run", action="store_true", help="print the commands that would run")
@@ -142,7 +146,7 @@ def main() -> None:
 
             print(write_report(RESULTS, ROOT.parent / "benchmarks" / "results" / "paper_experiments.md").read_text())
             continue
-        for command in commands(stage, args.envs, args.device, args.jobs):
+        for command in commands(stage, args.envs, args.device, args.jobs, args.curve_envs):
             missing = [part for part in command if part.startswith(str(DATA)) and not Path(part).exists()]
             if missing and stage != "collect":
                 print(f"skipped ({shown([missing[0]])} is missing: run the collect stage first):", shown(command), flush=True)

@@ -37,3 +37,12 @@ def test_stage_time_adds_up_over_commands_but_the_learning_curves_keep_theirs_pe
     assert len(ran) == 3
     timings = json.loads((tmp_path / "stage_seconds.json").read_text())
     assert timings == {"fig4": 7.0}
+
+
+def test_curves_run_on_the_fig5_envs_unless_curve_envs_says_otherwise():
+    def curve_envs(**kwargs) -> list[str]:
+        (command,) = experiments.commands("curves", experiments.FIG5_ENVS, "cpu", **kwargs)
+        return command[command.index("--envs") + 1 : command.index("--algorithms")]
+
+    assert curve_envs() == experiments.FIG5_ENVS
+    assert curve_envs(curve_envs=["Walker2d-v4"]) == ["Walker2d-v4"]
