@@ -35,7 +35,18 @@ setup(
         "requests>=2",  # rl-zoo3's enjoy imports it without depending on it
     ],
     extras_require={
-        "tests": ["pytest>=7", "causalicp>=0.1.1", "nbclient>=0.8", "nbformat>=5.7", "ipykernel>=6", "optuna>=3", "seaborn>=0.12", "submitit>=1.5", "minari[hdf5]>=0.5,<0.6"],
+        "tests": [
+            "pytest>=7",
+            "ruff==0.17.7",  # pinned: another version formats differently, and scripts/test.sh checks the format
+            "causalicp>=0.1.1",
+            "nbclient>=0.8",
+            "nbformat>=5.7",
+            "ipykernel>=6",
+            "optuna>=3",
+            "seaborn>=0.12",
+            "submitit>=1.5",
+            "minari[hdf5]>=0.5,<0.6",
+        ],
         # Minari datasets in the offline commands; hdf5 storage only, no jax (minari[create] is not needed)
         "minari": ["minari[hdf5]>=0.5,<0.6"],
         "notebooks": ["nbclient>=0.8", "nbformat>=5.7", "ipykernel>=6", "jupyterlab>=4"],

@@ -23,7 +23,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
 from claims import claim, release
 
 RESULTS = Path(__file__).parent / "results"
@@ -33,7 +32,9 @@ RESULTS = Path(__file__).parent / "results"
 #: 64, one model update per gradient step, and the invariant trainer's critic at 64 -> 32), so this benchmark,
 #: ``presets.py`` and the docs' "CPU preset" are one configuration. Before issue 11's curves, InvariantSACSVG
 #: here kept the paper's 512 -> 128 critic (``compare_algorithms.md``'s 20k-step records were made that way).
-COMMON = dict(learning_rate=3e-4, batch_size=256, learning_starts=1000, buffer_size=100_000, policy_kwargs=dict(net_arch=[128, 128]))
+COMMON = dict(
+    learning_rate=3e-4, batch_size=256, learning_starts=1000, buffer_size=100_000, policy_kwargs=dict(net_arch=[128, 128])
+)
 MODEL_BASED = dict(preset="cpu")
 ALGORITHMS: dict[str, dict[str, Any]] = {
     "SAC": {},
@@ -47,7 +48,7 @@ def make_model(algorithm: str, env_id: str, seed: int, device: str = "cpu", **ex
     """The benchmark's model of ``algorithm``; ``extra`` arguments (e.g. ``compile_model=True``) go to the model-based ones."""
     from stable_baselines3 import SAC
 
-    from sb3_invariant_mbrl import InvariantSACSVG, SACSVG
+    from sb3_invariant_mbrl import SACSVG, InvariantSACSVG
 
     kwargs = dict(COMMON, **ALGORITHMS[algorithm])
     if algorithm == "SAC":
@@ -59,7 +60,10 @@ def make_model(algorithm: str, env_id: str, seed: int, device: str = "cpu", **ex
 
 
 def run_one(algorithm: str, env_id: str, seed: int, checkpoints: list[int], eval_episodes: int, make=None) -> dict[str, Any]:
-    """Train one run, evaluating at each checkpoint; returns the JSON record. ``make`` builds the model (default: ``make_model``)."""
+    """
+    Train one run, evaluating at each checkpoint; returns the JSON record. ``make`` builds the model (default:
+    ``make_model``).
+    """
     import gymnasium as gym
     import torch as th
     from stable_baselines3.common.evaluation import evaluate_policy
@@ -77,13 +81,20 @@ def run_one(algorithm: str, env_id: str, seed: int, checkpoints: list[int], eval
         mean_return, _ = evaluate_policy(model, eval_env, n_eval_episodes=eval_episodes, deterministic=True)
         returns.append(float(mean_return))
     record: dict[str, Any] = dict(
-        algorithm=algorithm, env=env_id, seed=seed, checkpoints=checkpoints, returns=returns,
-        train_seconds=train_seconds, seconds_per_step=train_seconds / checkpoints[-1],
+        algorithm=algorithm,
+        env=env_id,
+        seed=seed,
+        checkpoints=checkpoints,
+        returns=returns,
+        train_seconds=train_seconds,
+        seconds_per_step=train_seconds / checkpoints[-1],
     )
     timer = getattr(model, "phase_timer", None)
     if timer is not None:
         record["phase_seconds"] = dict(timer.seconds)
-        record["model_updates"] = int(model._n_updates * getattr(model, "model_gradient_steps", 0)) if model.model_trainer else 0
+        record["model_updates"] = (
+            int(model._n_updates * getattr(model, "model_gradient_steps", 0)) if model.model_trainer else 0
+        )
     return record
 
 
@@ -103,7 +114,8 @@ def run_and_save(job: tuple) -> str:
         path.write_text(json.dumps(record, indent=1))
     finally:
         release(path)
-    return f"{algorithm} {env_id} seed {seed}: returns {[round(r) for r in record['returns']]}, {record['seconds_per_step'] * 1000:.2f} ms/step"
+    returns = [round(r) for r in record["returns"]]
+    return f"{algorithm} {env_id} seed {seed}: returns {returns}, {record['seconds_per_step'] * 1000:.2f} ms/step"
 
 
 def mean_sem(values: list[float]) -> str:
@@ -119,7 +131,11 @@ def tables(records: list[dict[str, Any]], algorithms: list[str], envs: list[str]
         runs = {a: [r for r in records if r["algorithm"] == a and r["env"] == env_id] for a in algorithms}
         checkpoints = next((r["checkpoints"] for rs in runs.values() for r in rs), [])
         lines += [f"#### {env_id}: evaluation return (mean ± std. error over seeds)", ""]
-        lines.append("| algorithm | seeds | " + " | ".join(f"{c // 1000}k" for c in checkpoints) + " | ms / env step | training minutes |")
+        lines.append(
+            "| algorithm | seeds | "
+            + " | ".join(f"{c // 1000}k" for c in checkpoints)
+            + " | ms / env step | training minutes |"
+        )
         lines.append("|---" * (len(checkpoints) + 4) + "|")
         for algorithm, rs in runs.items():
             if not rs:
@@ -141,9 +157,15 @@ def tables(records: list[dict[str, Any]], algorithms: list[str], envs: list[str]
                 for phase in phases:
                     shares.append(np.mean([r["phase_seconds"].get(phase, 0.0) / r["train_seconds"] for r in rs]))
                 rest = 1.0 - sum(shares)
-                per_update = [1000 * r["phase_seconds"].get("model", 0.0) / r["model_updates"] for r in rs if r.get("model_updates")]
+                per_update = [
+                    1000 * r["phase_seconds"].get("model", 0.0) / r["model_updates"] for r in rs if r.get("model_updates")
+                ]
                 update_cell = f"{np.mean(per_update):.2f}" if per_update else "-"
-                lines.append(f"| {algorithm} | " + " | ".join(f"{100 * s:.0f}%" for s in shares) + f" | {100 * rest:.0f}% | {update_cell} |")
+                lines.append(
+                    f"| {algorithm} | "
+                    + " | ".join(f"{100 * s:.0f}%" for s in shares)
+                    + f" | {100 * rest:.0f}% | {update_cell} |"
+                )
             lines.append("")
         lines += ratio_lines(runs)
     return "\n".join(lines)
@@ -156,7 +178,11 @@ def difference_lines(runs: dict[str, list[dict[str, Any]]], algorithm: str, base
     if len(a) < 2 or len(b) < 2:
         return []
     diff, low, high = welch_difference(a, b)
-    return [f"- {algorithm} - {baseline}, final return: {diff:+.1f} (95% CI {low:+.1f} to {high:+.1f}, Welch, {len(a)} vs {len(b)} seeds).", ""]
+    return [
+        f"- {algorithm} - {baseline}, final return: {diff:+.1f} (95% CI {low:+.1f} to {high:+.1f}, Welch, {len(a)} vs "
+        f"{len(b)} seeds).",
+        "",
+    ]
 
 
 def welch_difference(a: list[float], b: list[float]) -> tuple[float, float, float]:
@@ -165,7 +191,11 @@ def welch_difference(a: list[float], b: list[float]) -> tuple[float, float, floa
 
     a_array, b_array = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
     va, vb = a_array.var(ddof=1) / len(a_array), b_array.var(ddof=1) / len(b_array)
-    dof = (va + vb) ** 2 / (va**2 / (len(a_array) - 1) + vb**2 / (len(b_array) - 1)) if va + vb > 0 else len(a_array) + len(b_array) - 2
+    dof = (
+        (va + vb) ** 2 / (va**2 / (len(a_array) - 1) + vb**2 / (len(b_array) - 1))
+        if va + vb > 0
+        else len(a_array) + len(b_array) - 2
+    )
     half = stats.t.ppf(0.975, dof) * math.sqrt(va + vb)
     diff = float(a_array.mean() - b_array.mean())
     return diff, diff - half, diff + half
@@ -188,7 +218,9 @@ def ratio_lines(runs: dict[str, list[dict[str, Any]]]) -> list[str]:
 
     mle, inv = mean_of("SACSVG-H3", per_update), mean_of("InvariantSACSVG-H3", per_update)
     if mle and inv:
-        lines.append(f"- The invariant trainer costs {inv / mle:.2f}x the MLE trainer per model update (target: at most 2.2x).")
+        lines.append(
+            f"- The invariant trainer costs {inv / mle:.2f}x the MLE trainer per model update (target: at most 2.2x)."
+        )
     return lines + [""] if lines else []
 
 
@@ -202,7 +234,12 @@ def main() -> None:
     parser.add_argument("--jobs", type=int, default=2, help="runs in parallel, one core each")
     parser.add_argument("--tables-only", action="store_true", help="only rebuild the tables from recorded runs")
     parser.add_argument("--output", type=Path, default=RESULTS / "compare_algorithms.md")
-    parser.add_argument("--runs-dir", type=Path, default=RESULTS / "runs", help="where the per-run JSON records go (small; commit them so that a later session resumes)")
+    parser.add_argument(
+        "--runs-dir",
+        type=Path,
+        default=RESULTS / "runs",
+        help="where the per-run JSON records go (small; commit them so that a later session resumes)",
+    )
     args = parser.parse_args()
 
     jobs = [

@@ -8,7 +8,8 @@ section of the earlier ``invariance.md`` and its CSVs:
 
 - ``select``: candidate designs on the testbed ``SpuriousCorrelation-v0`` at the smallest size, on selection seeds
   (100, 101) that the report stages never use. The selection rule is fixed in :func:`select_default` and printed.
-- ``testbed``: MLE, the literal pseudocode, the default invariant trainer and the best living design on the testbed, sizes 1000 and 4000,
+- ``testbed``: MLE, the literal pseudocode, the default invariant trainer and the best living design on the testbed, sizes 1000
+  and 4000,
   seeds 0-4: k-step error in distribution and under the shifted policy, reliance on non-parents, and the
   gradient ratio through training.
 - ``cheetah``: the same three on a HalfCheetah-v4 SAC buffer (``offline collect``, 30k steps): fit on the first
@@ -58,18 +59,28 @@ CANDIDATES: dict[str, tuple[str, dict[str, Any]]] = {
     "mle": ("mle", {}),
     "literal": ("invariant_literal", SMALL_CRITIC),
     **{
-        label: ("invariant", dict(critic_update=rule, target_grad_ratio=ratio, temperature=0.1, variables=4, update_models="both", **SMALL_CRITIC))
+        label: (
+            "invariant",
+            dict(
+                critic_update=rule, target_grad_ratio=ratio, temperature=0.1, variables=4, update_models="both", **SMALL_CRITIC
+            ),
+        )
         for label, rule, ratio in (("relic_r0.3", "relic", 0.3), ("relic_r1", "relic", 1.0), ("frozen_r1", "frozen", 1.0))
     },
-}  # fmt: skip
+}
 # critic_update="ema" is not a candidate: on the tests' linear system its raw gradient ratio falls from 0.33 to 0.0025
 # within 300 updates (the average only slows the literal critic's collapse), see docs/invariant_trainer.md.
 #: Does each critic rule keep the term alive? Raw weight (no gradient-ratio control), so the ratio shows the critic.
 CRITIC_RULES: dict[str, tuple[str, dict[str, Any]]] = {
     "literal": ("invariant_literal", SMALL_CRITIC),
-    **{f"{rule}_tau0.1": ("invariant", dict(critic_update=rule, temperature=0.1, target_grad_ratio=None, invariance_weight=1.0, **SMALL_CRITIC))
-       for rule in ("literal", "relic", "frozen", "ema")},
-}  # fmt: skip
+    **{
+        f"{rule}_tau0.1": (
+            "invariant",
+            dict(critic_update=rule, temperature=0.1, target_grad_ratio=None, invariance_weight=1.0, **SMALL_CRITIC),
+        )
+        for rule in ("literal", "relic", "frozen", "ema")
+    },
+}
 #: The report stages: MLE, the pseudocode, and the trainer's defaults as they are in the code when the run is made.
 #: ``best_living`` is the selection stage's best eligible living design (``frozen_r1``), reported beside the default.
 REPORTED: dict[str, tuple[str, dict[str, Any]]] = {
@@ -80,11 +91,39 @@ REPORTED: dict[str, tuple[str, dict[str, Any]]] = {
 }
 
 STAGES: dict[str, dict[str, Any]] = {
-    "alive": dict(source=TESTBED, trainers=CRITIC_RULES, sizes=(1000,), seeds=(0, 1, 2), config=FitConfig(updates=600, batch_size=128, hidden=64), test_size=2000),
-    "select": dict(source=TESTBED, trainers=CANDIDATES, sizes=(1000,), seeds=(100, 101), config=FitConfig(updates=1000, batch_size=128, hidden=64), test_size=2000),
-    "testbed": dict(source=TESTBED, trainers=REPORTED, sizes=(1000, 4000), seeds=(0, 1, 2, 3, 4), config=FitConfig(updates=1000, batch_size=128, hidden=64), test_size=2000),
-    "cheetah": dict(source=CHEETAH_BUFFER, trainers=REPORTED, sizes=(10000,), seeds=(0, 1, 2, 3, 4), config=FitConfig(updates=1000, batch_size=128, hidden=128), test_size=5000),
-}  # fmt: skip
+    "alive": dict(
+        source=TESTBED,
+        trainers=CRITIC_RULES,
+        sizes=(1000,),
+        seeds=(0, 1, 2),
+        config=FitConfig(updates=600, batch_size=128, hidden=64),
+        test_size=2000,
+    ),
+    "select": dict(
+        source=TESTBED,
+        trainers=CANDIDATES,
+        sizes=(1000,),
+        seeds=(100, 101),
+        config=FitConfig(updates=1000, batch_size=128, hidden=64),
+        test_size=2000,
+    ),
+    "testbed": dict(
+        source=TESTBED,
+        trainers=REPORTED,
+        sizes=(1000, 4000),
+        seeds=(0, 1, 2, 3, 4),
+        config=FitConfig(updates=1000, batch_size=128, hidden=64),
+        test_size=2000,
+    ),
+    "cheetah": dict(
+        source=CHEETAH_BUFFER,
+        trainers=REPORTED,
+        sizes=(10000,),
+        seeds=(0, 1, 2, 3, 4),
+        config=FitConfig(updates=1000, batch_size=128, hidden=128),
+        test_size=5000,
+    ),
+}
 
 
 def record_path(stage: str, label: str, size: int, seed: int) -> Path:
@@ -93,7 +132,13 @@ def record_path(stage: str, label: str, size: int, seed: int) -> Path:
 
 def run_stage(stage: str, progress: bool = True, only: list[str] | None = None) -> None:
     spec = STAGES[stage]
-    runs = [(label, size, seed) for size in spec["sizes"] for seed in spec["seeds"] for label in spec["trainers"] if not only or label in only]
+    runs = [
+        (label, size, seed)
+        for size in spec["sizes"]
+        for seed in spec["seeds"]
+        for label in spec["trainers"]
+        if not only or label in only
+    ]
     todo = [run for run in runs if not record_path(stage, *run).exists()]
     print(f"{stage}: {len(runs) - len(todo)} of {len(runs)} runs already recorded")
     if not todo:
@@ -116,16 +161,35 @@ def run_stage(stage: str, progress: bool = True, only: list[str] | None = None) 
 
         def watch(done: int, trainer: Any, normalizer: Any) -> None:
             if isinstance(trainer, InvariantModelTrainer) and trainer.diagnostics:
-                ratios.append(trainer.diagnostics["invariance_grad_ratio"])
-                trace.append({"updates": done, **trainer.diagnostics})
+                ratios.append(trainer.diagnostics["invariance_grad_ratio"])  # noqa: B023 (called within this iteration)
+                trace.append({"updates": done, **trainer.diagnostics})  # noqa: B023
 
         start = time.perf_counter()
-        rows, reliance, trainer = shift_run((name, options), data_for_size[size], size, seed, HORIZONS, config, check_every=max(config.updates // 20, 1), on_fit=watch)
+        rows, reliance, trainer = shift_run(
+            (name, options),
+            data_for_size[size],
+            size,
+            seed,
+            HORIZONS,
+            config,
+            check_every=max(config.updates // 20, 1),
+            on_fit=watch,
+        )
         record = {
-            "label": label, "trainer": name, "options": options, "size": size, "seed": seed, "seconds": time.perf_counter() - start,
-            "rows": rows, "reliance": reliance, "grad_ratio_trace": ratios, "diagnostics_trace": trace,
-            "trainer_settings": {key: value for key, value in vars(trainer).items() if isinstance(value, (int, float, str, bool, type(None)))},
-        }  # fmt: skip
+            "label": label,
+            "trainer": name,
+            "options": options,
+            "size": size,
+            "seed": seed,
+            "seconds": time.perf_counter() - start,
+            "rows": rows,
+            "reliance": reliance,
+            "grad_ratio_trace": ratios,
+            "diagnostics_trace": trace,
+            "trainer_settings": {
+                key: value for key, value in vars(trainer).items() if isinstance(value, (int, float, str, bool, type(None)))
+            },
+        }
         path = record_path(stage, label, size, seed)
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps(record, indent=1))
@@ -152,9 +216,16 @@ def ratio_to_mle(records: list[dict[str, Any]], test: str, horizon: int, size: i
                 errors[(record["label"], record["seed"])] = row["error"]
     out = {}
     for label in sorted({label for label, _ in errors}):
-        ratios = [errors[(label, seed)] / errors[("mle", seed)] for l, seed in errors if l == label and ("mle", seed) in errors]
+        ratios = [
+            errors[(label, seed)] / errors[("mle", seed)]
+            for other, seed in errors
+            if other == label and ("mle", seed) in errors
+        ]
         if ratios:
-            out[label] = (float(np.mean(ratios)), float(np.std(ratios, ddof=1) / np.sqrt(len(ratios))) if len(ratios) > 1 else 0.0)
+            out[label] = (
+                float(np.mean(ratios)),
+                float(np.std(ratios, ddof=1) / np.sqrt(len(ratios))) if len(ratios) > 1 else 0.0,
+            )
     return out
 
 
@@ -162,7 +233,11 @@ def reliance_ratio(records: list[dict[str, Any]], size: int) -> dict[str, tuple[
     values = {(r["label"], r["seed"]): r["reliance"]["reliance"] for r in records if r["reliance"] and r["size"] == size}
     out = {}
     for label in sorted({label for label, _ in values}):
-        ratios = [values[(label, seed)] / values[("mle", seed)] for l, seed in values if l == label and ("mle", seed) in values]
+        ratios = [
+            values[(label, seed)] / values[("mle", seed)]
+            for other, seed in values
+            if other == label and ("mle", seed) in values
+        ]
         out[label] = (float(np.mean(ratios)), float(np.std(ratios, ddof=1) / np.sqrt(len(ratios))) if len(ratios) > 1 else 0.0)
     return out
 
@@ -191,11 +266,21 @@ def stage_tables(stage: str, records: list[dict[str, Any]]) -> list[str]:
     rows = [{"trainer": r["label"], **row} for r in records for row in r["rows"]]
     write_csv(rows, RESULTS / f"invariance_{stage}.csv", SHIFT_FIELDS)
     for test in ("in_distribution", "shifted"):
-        lines += [f"k-step error, {test} (normalized; mean ± std. error over seeds):", "",
-                  markdown_table([row for row in rows if row["test"] == test], ("horizon", "trainer"), "size", "error"), ""]  # fmt: skip
+        lines += [
+            f"k-step error, {test} (normalized; mean ± std. error over seeds):",
+            "",
+            markdown_table([row for row in rows if row["test"] == test], ("horizon", "trainer"), "size", "error"),
+            "",
+        ]
     for size in sorted({r["size"] for r in records}):
-        lines += [f"Ratio to MLE on the same seed, N = {size} (mean ± std. error):", "", "| trainer | " + " | ".join(
-            f"{test} k={k}" for test in ("shifted", "in_distribution") for k in HORIZONS) + " | reliance |", "|---" * (2 * len(HORIZONS) + 2) + "|"]  # fmt: skip
+        lines += [
+            f"Ratio to MLE on the same seed, N = {size} (mean ± std. error):",
+            "",
+            "| trainer | "
+            + " | ".join(f"{test} k={k}" for test in ("shifted", "in_distribution") for k in HORIZONS)
+            + " | reliance |",
+            "|---" * (2 * len(HORIZONS) + 2) + "|",
+        ]
         cells = {(test, k): ratio_to_mle(records, test, k, size) for test in ("shifted", "in_distribution") for k in HORIZONS}
         reliance = reliance_ratio(records, size)
         for label in sorted(cells[("shifted", 1)]):
@@ -206,44 +291,77 @@ def stage_tables(stage: str, records: list[dict[str, Any]]) -> list[str]:
     reliance_rows = [{"trainer": r["label"], **r["reliance"]} for r in records if r["reliance"]]
     if reliance_rows:
         write_csv(reliance_rows, RESULTS / f"invariance_{stage}_reliance.csv", RELIANCE_FIELDS)
-        lines += ["Reliance on non-parents (mean non-parent / parent input sensitivity):", "", markdown_table(reliance_rows, ("trainer",), "size", "reliance"), ""]
+        lines += [
+            "Reliance on non-parents (mean non-parent / parent input sensitivity):",
+            "",
+            markdown_table(reliance_rows, ("trainer",), "size", "reliance"),
+            "",
+        ]
     traces = {r["label"]: [] for r in records if r["grad_ratio_trace"]}
     for r in records:
         if r["grad_ratio_trace"]:
             traces[r["label"]] += r["grad_ratio_trace"][1:]  # after the first measurement
     if traces:
-        lines += ["`invariance_grad_ratio` through training (after the first measurement; all seeds and sizes):", "",
-                  "| trainer | min | median | max |", "|---|---|---|---|"]  # fmt: skip
+        lines += [
+            "`invariance_grad_ratio` through training (after the first measurement; all seeds and sizes):",
+            "",
+            "| trainer | min | median | max |",
+            "|---|---|---|---|",
+        ]
         lines += [f"| {label} | {min(v):.3g} | {np.median(v):.3g} | {max(v):.3g} |" for label, v in traces.items() if v]
         lines.append("")
     if stage == "alive":
-        lines += ["Diagnostics through training (mean over seeds): raw gradient ratio ||grad inv|| / ||grad MLE|| at lambda = 1, "
-                  "and the std. of the critic's cosine matrix:", "", "| trainer | updates | raw grad ratio | similarity spread |", "|---|---|---|---|"]  # fmt: skip
+        lines += [
+            "Diagnostics through training (mean over seeds): raw gradient ratio ||grad inv|| / ||grad MLE|| at lambda = 1, "
+            "and the std. of the critic's cosine matrix:",
+            "",
+            "| trainer | updates | raw grad ratio | similarity spread |",
+            "|---|---|---|---|",
+        ]
         for label in sorted({r["label"] for r in records}):
             points: dict[int, list[tuple[float, float]]] = {}
             for r in records:
                 if r["label"] == label:
                     for point in r["diagnostics_trace"]:
-                        points.setdefault(point["updates"], []).append((point["invariance_raw_grad_ratio"], point["critic_similarity_spread"]))
+                        points.setdefault(point["updates"], []).append(
+                            (point["invariance_raw_grad_ratio"], point["critic_similarity_spread"])
+                        )
             for updates in sorted({*sorted(points)[:: max(len(points) // 4, 1)], max(points, default=0)} & set(points)):
                 raw, spread = np.mean(points[updates], axis=0)
                 lines.append(f"| {label} | {updates} | {raw:.3g} | {spread:.3g} |")
         lines.append("")
-    lines.append("Seconds per run (mean): " + ", ".join(f"{label} {np.mean([r['seconds'] for r in records if r['label'] == label]):.0f}" for label in sorted({r['label'] for r in records})))
+    lines.append(
+        "Seconds per run (mean): "
+        + ", ".join(
+            f"{label} {np.mean([r['seconds'] for r in records if r['label'] == label]):.0f}"
+            for label in sorted({r["label"] for r in records})
+        )
+    )
     lines.append("")
     if stage == "select":
         choice, why = select_default(records)
         lines += [f"**Selection rule outcome:** `{choice}` ({why}).", ""]
     if stage != "select":
         shifted = [{**row, "trainer": f"{row['trainer']} ({row['test']})"} for row in rows]
-        plot_error_curves(shifted, RESULTS / f"invariance_{stage}_figure.png", x="size", line="trainer", xlabel="number of samples",
-                          log_x=len({r["size"] for r in records}) > 1, title=f"{stage}: k-step error under a policy shift")  # fmt: skip
+        plot_error_curves(
+            shifted,
+            RESULTS / f"invariance_{stage}_figure.png",
+            x="size",
+            line="trainer",
+            xlabel="number of samples",
+            log_x=len({r["size"] for r in records}) > 1,
+            title=f"{stage}: k-step error under a policy shift",
+        )
     return lines
 
 
 def report() -> None:
-    lines = ["# Invariance benchmark (`benchmarks/invariance.py`)", "",
-             "Machine: 2-core CPU machine, one thread per run (shared with other jobs, so seconds are indicative).", ""]  # fmt: skip
+    lines = [
+        "# Invariance benchmark (`benchmarks/invariance.py`)",
+        "",
+        "Machine: 2-core CPU machine, one thread per run (shared with other jobs, so seconds are indicative).",
+        "",
+    ]
     earlier = earlier_sections(RESULTS / "invariance.md")
     for stage in STAGES:
         records = load_records(stage)

@@ -41,10 +41,20 @@ def sampler_digest(episode: int = 50) -> str:
 def training_digest() -> str:
     """Digest of the policy, world model, heads and normalizer after 300 seeded steps on Pendulum-v1."""
     model = SACSVG(
-        "Pendulum-v1", policy_kwargs=dict(net_arch=[32, 32]), dynamics_kwargs=dict(encoder_hidden=(32,), latent_dim=32, gru_hidden=32, gru_layers=1),
-        reward_net_arch=[32], termination_net_arch=[32], batch_size=32, model_batch_size=16, model_gradient_steps=2, learning_starts=100,
-        value_expansion_starts=150, buffer_size=2000, seed=0, device="cpu",
-    )  # fmt: skip
+        "Pendulum-v1",
+        policy_kwargs=dict(net_arch=[32, 32]),
+        dynamics_kwargs=dict(encoder_hidden=(32,), latent_dim=32, gru_hidden=32, gru_layers=1),
+        reward_net_arch=[32],
+        termination_net_arch=[32],
+        batch_size=32,
+        model_batch_size=16,
+        model_gradient_steps=2,
+        learning_starts=100,
+        value_expansion_starts=150,
+        buffer_size=2000,
+        seed=0,
+        device="cpu",
+    )
     model.learn(300)
     digest = hashlib.sha256()
     for part in (model.policy, model.model_trainer.model, model.reward_model, model.termination_model, model.obs_normalizer):

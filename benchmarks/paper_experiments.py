@@ -76,7 +76,9 @@ def run(stage: str, command: list[str]) -> None:
     print("$", shown(command), flush=True)
     start = time.perf_counter()
     subprocess.run(command, check=True, env={**os.environ, "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "1")})
-    if stage == "curves":  # each run records its own training time; the stage's, split over processes and sessions, would mislead
+    if (
+        stage == "curves"
+    ):  # each run records its own training time; the stage's, split over processes and sessions, would mislead
         return
     timings = json.loads(TIMINGS.read_text()) if TIMINGS.exists() else {}
     timings[stage] = timings.get(stage, 0.0) + time.perf_counter() - start
@@ -84,43 +86,190 @@ def run(stage: str, command: list[str]) -> None:
 
 
 def commands(stage: str, envs: list[str], device: str, jobs: int = 1, curve_envs: list[str] | None = None) -> list[list[str]]:
-    """The commands of one stage, those whose output already exists left out (``curve_envs``: the curves' envs, ``envs`` by default)."""
+    """
+    The commands of one stage, those whose output already exists left out (``curve_envs``: the curves' envs, ``envs`` by
+    default).
+    """
     threads = ["--threads", "1", "--device", device]
     if stage == "collect":
         return [
-            offline("collect", "--env", env_id, "--steps", str(BUFFER_STEPS), "--learning-starts", "10000", "--seed", "0", "--output", str(buffer_path(env_id)), "--threads", "1")
+            offline(
+                "collect",
+                "--env",
+                env_id,
+                "--steps",
+                str(BUFFER_STEPS),
+                "--learning-starts",
+                "10000",
+                "--seed",
+                "0",
+                "--output",
+                str(buffer_path(env_id)),
+                "--threads",
+                "1",
+            )
             for env_id in [*envs, HUMANOID]
             if not buffer_path(env_id).exists()
         ]
     if stage == "fig5":
         return [
-            offline("shift", str(buffer_path(env_id)), "--trainers", *TRAINERS, "--trainer-kwargs", INVARIANT_KWARGS, "--sizes", *SIZES, "--test-size", "10000", "--horizons", "1", "3", "5",
-                    "--seeds", *SEEDS, *FIT, "--resume", "--output", str(RESULTS / f"fig5_{env_id}.csv"), "--figure", str(RESULTS / f"fig5_{env_id}_figure.png"), *threads)  # fmt: skip
+            offline(
+                "shift",
+                str(buffer_path(env_id)),
+                "--trainers",
+                *TRAINERS,
+                "--trainer-kwargs",
+                INVARIANT_KWARGS,
+                "--sizes",
+                *SIZES,
+                "--test-size",
+                "10000",
+                "--horizons",
+                "1",
+                "3",
+                "5",
+                "--seeds",
+                *SEEDS,
+                *FIT,
+                "--resume",
+                "--output",
+                str(RESULTS / f"fig5_{env_id}.csv"),
+                "--figure",
+                str(RESULTS / f"fig5_{env_id}_figure.png"),
+                *threads,
+            )
             for env_id in envs
         ]
     if stage == "fig4":
         return [
-            offline("mask", str(buffer_path(HUMANOID)), "--env", HUMANOID, "--test-size", "10000", "--horizons", "3", "5", "--seeds", seed, *FIT, "--updates", "2000",
-                    "--output", str(RESULTS / "fig4_runs" / f"seed{seed}.csv"), "--figure", str(RESULTS / "fig4_runs" / f"seed{seed}.png"), *threads)  # fmt: skip
+            offline(
+                "mask",
+                str(buffer_path(HUMANOID)),
+                "--env",
+                HUMANOID,
+                "--test-size",
+                "10000",
+                "--horizons",
+                "3",
+                "5",
+                "--seeds",
+                seed,
+                *FIT,
+                "--updates",
+                "2000",
+                "--output",
+                str(RESULTS / "fig4_runs" / f"seed{seed}.csv"),
+                "--figure",
+                str(RESULTS / "fig4_runs" / f"seed{seed}.png"),
+                *threads,
+            )
             for seed in SEEDS
             if not (RESULTS / "fig4_runs" / f"seed{seed}.csv").exists()
         ]
     if stage == "parents":
-        humanoid = offline("parents", str(buffer_path(HUMANOID)), "--env", HUMANOID, "--trainers", "mle", "invariant", "invariant_living", "--seeds", "0", "1", "2",
-                           "--trainer-kwargs", json.dumps({label: CRITIC for label in ("invariant", "invariant_living")}), "--test-size", "10000", *FIT, "--resume", "--output", str(RESULTS / "parents_humanoid.npz"), "--figure", str(RESULTS / "parents_humanoid_figure.png"), *threads)  # fmt: skip
-        cheetah = offline("parents", str(buffer_path("HalfCheetah-v4")), "--trainers", "mle", "invariant", "invariant_living", "--seeds", "0", "1", "2",
-                          "--trainer-kwargs", json.dumps({label: CRITIC for label in ("invariant", "invariant_living")}), "--test-size", "10000", *FIT, "--resume", "--output", str(RESULTS / "parents_halfcheetah.npz"), "--figure", str(RESULTS / "parents_halfcheetah_figure.png"), *threads)  # fmt: skip
+        humanoid = offline(
+            "parents",
+            str(buffer_path(HUMANOID)),
+            "--env",
+            HUMANOID,
+            "--trainers",
+            "mle",
+            "invariant",
+            "invariant_living",
+            "--seeds",
+            "0",
+            "1",
+            "2",
+            "--trainer-kwargs",
+            json.dumps({label: CRITIC for label in ("invariant", "invariant_living")}),
+            "--test-size",
+            "10000",
+            *FIT,
+            "--resume",
+            "--output",
+            str(RESULTS / "parents_humanoid.npz"),
+            "--figure",
+            str(RESULTS / "parents_humanoid_figure.png"),
+            *threads,
+        )
+        cheetah = offline(
+            "parents",
+            str(buffer_path("HalfCheetah-v4")),
+            "--trainers",
+            "mle",
+            "invariant",
+            "invariant_living",
+            "--seeds",
+            "0",
+            "1",
+            "2",
+            "--trainer-kwargs",
+            json.dumps({label: CRITIC for label in ("invariant", "invariant_living")}),
+            "--test-size",
+            "10000",
+            *FIT,
+            "--resume",
+            "--output",
+            str(RESULTS / "parents_halfcheetah.npz"),
+            "--figure",
+            str(RESULTS / "parents_halfcheetah_figure.png"),
+            *threads,
+        )
         return [humanoid, cheetah]
     if stage == "ablation":
         return [
-            offline("shift", str(buffer_path(HUMANOID)), "--trainers", "mle", "per_dim=invariant_living", "per_state=invariant_living", "--trainer-kwargs",
-                    json.dumps({"per_dim": CRITIC, "per_state": {"invariance": "per_state", **CRITIC}}), "--sizes", "20000", "--test-size", "10000", "--horizons", "1", "3", "5",
-                    "--seeds", *SEEDS, *FIT, "--resume", "--output", str(RESULTS / "ablation_Humanoid-v4.csv"), "--figure", str(RESULTS / "ablation_Humanoid-v4_figure.png"), *threads)  # fmt: skip
+            offline(
+                "shift",
+                str(buffer_path(HUMANOID)),
+                "--trainers",
+                "mle",
+                "per_dim=invariant_living",
+                "per_state=invariant_living",
+                "--trainer-kwargs",
+                json.dumps({"per_dim": CRITIC, "per_state": {"invariance": "per_state", **CRITIC}}),
+                "--sizes",
+                "20000",
+                "--test-size",
+                "10000",
+                "--horizons",
+                "1",
+                "3",
+                "5",
+                "--seeds",
+                *SEEDS,
+                *FIT,
+                "--resume",
+                "--output",
+                str(RESULTS / "ablation_Humanoid-v4.csv"),
+                "--figure",
+                str(RESULTS / "ablation_Humanoid-v4_figure.png"),
+                *threads,
+            )
         ]
     if stage == "curves":
         return [
-            [sys.executable, str(ROOT / "compare_algorithms.py"), "--envs", *(curve_envs or envs), "--algorithms", "SAC", "SACSVG-H3", "InvariantSACSVG-H3", "--seeds", "0", "1", "2",
-             "--checkpoints", *CURVE_CHECKPOINTS, "--jobs", str(jobs), "--runs-dir", str(RESULTS / "curves_runs"), "--output", str(RESULTS / "curves.md")]  # fmt: skip
+            [
+                sys.executable,
+                str(ROOT / "compare_algorithms.py"),
+                "--envs",
+                *(curve_envs or envs),
+                "--algorithms",
+                "SAC",
+                "SACSVG-H3",
+                "InvariantSACSVG-H3",
+                "--seeds",
+                "0",
+                "1",
+                "2",
+                "--checkpoints",
+                *CURVE_CHECKPOINTS,
+                "--jobs",
+                str(jobs),
+                "--runs-dir",
+                str(RESULTS / "curves_runs"),
+                "--output",
+                str(RESULTS / "curves.md"),
+            ]
         ]
     raise ValueError(stage)
 
@@ -131,10 +280,17 @@ STAGES = ["collect", "fig5", "fig4", "parents", "ablation", "curves", "report"]
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("stages", nargs="+", choices=STAGES)
-    parser.add_argument("--envs", nargs="+", default=FIG5_ENVS, choices=FIG5_ENVS, help="envs of fig5 and curves (collect adds Humanoid)")
+    parser.add_argument(
+        "--envs", nargs="+", default=FIG5_ENVS, choices=FIG5_ENVS, help="envs of fig5 and curves (collect adds Humanoid)"
+    )
     parser.add_argument("--curve-envs", nargs="+", choices=CURVE_ENVS, help="envs of curves (default: --envs)")
     parser.add_argument("--device", default="cpu", help="torch device of the offline fits (cpu, cuda)")
-    parser.add_argument("--jobs", type=int, default=1, help="curves: learning runs at a time, one process each (2 on a 2-core machine with nothing else running)")
+    parser.add_argument(
+        "--jobs",
+        type=int,
+        default=1,
+        help="curves: learning runs at a time, one process each (2 on a 2-core machine with nothing else running)",
+    )
     parser.add_argument("--dry-run", action="store_true", help="print the commands that would run")
     args = parser.parse_args()
     DATA.mkdir(parents=True, exist_ok=True)

@@ -23,9 +23,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from compare_algorithms import mean_sem, tables, welch_difference
 from scipy import stats
 
-from compare_algorithms import mean_sem, tables, welch_difference
 from sb3_invariant_mbrl.offline.report import plot_error_curves, read_csv, write_csv
 
 REPOSITORY = Path(__file__).resolve().parent.parent
@@ -63,7 +63,13 @@ def ratio_rows(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """One row per (trainer, test slice, seed, size, horizon): the trainer's error over MLE's on the same fit data."""
     mle = {(r["test"], r["seed"], r["size"], r["horizon"]): r["error"] for r in rows if r["trainer"] == "mle"}
     return [
-        {"horizon": f"{r['test']}, H={r['horizon']}", "trainer": r["trainer"], "seed": r["seed"], "size": r["size"], "error": r["error"] / mle[key]}
+        {
+            "horizon": f"{r['test']}, H={r['horizon']}",
+            "trainer": r["trainer"],
+            "seed": r["seed"],
+            "size": r["size"],
+            "error": r["error"] / mle[key],
+        }
         for r in rows
         if r["trainer"] != "mle" and (key := (r["test"], r["seed"], r["size"], r["horizon"])) in mle and mle[key]
     ]
@@ -77,23 +83,41 @@ def plot_fig5_ratios(rows: list[dict[str, Any]], env_id: str, path: Path) -> Pat
     ratios = ratio_rows(rows)
     if not ratios:
         return None
-    return plot_error_curves(ratios, path, x="size", line="trainer", xlabel="training transitions N", log_x=True, ylabel="error / MLE's error",
-                             panel_title="{}", columns=len({r["horizon"] for r in rows}), reference=1.0,
-                             title=f"{env_id}: invariant trainers' H-step error over MLE's (mean, std. err. over seeds; below 1 = better)")  # fmt: skip
+    return plot_error_curves(
+        ratios,
+        path,
+        x="size",
+        line="trainer",
+        xlabel="training transitions N",
+        log_x=True,
+        ylabel="error / MLE's error",
+        panel_title="{}",
+        columns=len({r["horizon"] for r in rows}),
+        reference=1.0,
+        title=f"{env_id}: invariant trainers' H-step error over MLE's (mean, std. err. over seeds; below 1 = better)",
+    )
 
 
-def fig5_verdict(ratios: dict[tuple[int, int], list[float]], horizons: list[int], largest: int = LARGEST_SIZE, min_seeds: int = MIN_SEEDS) -> str:
-    """The Figure 5 verdict (module docstring); decided only once the small sizes and ``largest`` have ``min_seeds`` seeds at every H."""
+def fig5_verdict(
+    ratios: dict[tuple[int, int], list[float]], horizons: list[int], largest: int = LARGEST_SIZE, min_seeds: int = MIN_SEEDS
+) -> str:
+    """
+    The Figure 5 verdict (module docstring); decided only once the small sizes and ``largest`` have ``min_seeds`` seeds at
+    every H.
+    """
     missing = [size for size in (*SMALL_SIZES, largest) if any(len(ratios.get((size, h), [])) < min_seeds for h in horizons)]
     if missing:
         return f"not decided yet: N={', '.join(map(str, missing))} without {min_seeds} seeds"
     gain = all(
-        interval(ratios[(size, h)])[0] <= GAIN_RATIO and interval(ratios[(size, h)])[3] < 1.0 for size in SMALL_SIZES for h in horizons
+        interval(ratios[(size, h)])[0] <= GAIN_RATIO and interval(ratios[(size, h)])[3] < 1.0
+        for size in SMALL_SIZES
+        for h in horizons
     )
     converge = all(CONVERGED[0] <= interval(ratios[(largest, h)])[0] <= CONVERGED[1] for h in horizons)
     if gain and converge:
         return "reproduced (small-data gain and convergence)"
-    return f"not reproduced (small-data gain: {'yes' if gain else 'no'}; convergence at N={largest}: {'yes' if converge else 'no'})"
+    gain_word, converge_word = ("yes" if gain else "no"), ("yes" if converge else "no")
+    return f"not reproduced (small-data gain: {gain_word}; convergence at N={largest}: {converge_word})"
 
 
 def fig5_lines(rows: list[dict[str, Any]], env_id: str, title: str = "Figure 5", with_verdict: bool = True) -> list[str]:
@@ -101,9 +125,21 @@ def fig5_lines(rows: list[dict[str, Any]], env_id: str, title: str = "Figure 5",
     horizons = sorted({r["horizon"] for r in rows})
     seeds = sorted({r["seed"] for r in rows})
     trainers = [t for t in dict.fromkeys(r["trainer"] for r in rows) if t != "mle"]
-    lines = [f"### {title}, {env_id}: error over MLE's (mean ± s.e. over seeds, paired by seed; {len(seeds)} seeds so far)", ""]
+    lines = [
+        f"### {title}, {env_id}: error over MLE's (mean ± s.e. over seeds, paired by seed; {len(seeds)} seeds so far)",
+        "",
+    ]
     for test in ("in_distribution", "shifted"):
-        lines += [f"**{test}** (" + ("the 10k transitions right after the training slice" if test == "in_distribution" else "the buffer's last 10k transitions") + ")", ""]
+        lines += [
+            f"**{test}** ("
+            + (
+                "the 10k transitions right after the training slice"
+                if test == "in_distribution"
+                else "the buffer's last 10k transitions"
+            )
+            + ")",
+            "",
+        ]
         lines.append("| trainer | H | " + " | ".join(f"N={s}" for s in sizes) + " | verdict |")
         lines.append("|---" * (len(sizes) + 3) + "|")
         for trainer in trainers:
@@ -118,10 +154,19 @@ def fig5_lines(rows: list[dict[str, Any]], env_id: str, title: str = "Figure 5",
         lines.append("")
         mle = [r for r in rows if r["trainer"] == "mle" and r["test"] == test]
         if mle:
-            lines.append("MLE's own normalized error, for scale: " + "; ".join(
-                f"H={h}: " + ", ".join(f"{interval([r['error'] for r in mle if r['size'] == s and r['horizon'] == h])[0]:.3g}" for s in sizes if any(r["size"] == s and r["horizon"] == h for r in mle))
-                for h in horizons
-            ) + " (N ascending).")  # fmt: skip
+            lines.append(
+                "MLE's own normalized error, for scale: "
+                + "; ".join(
+                    f"H={h}: "
+                    + ", ".join(
+                        f"{interval([r['error'] for r in mle if r['size'] == s and r['horizon'] == h])[0]:.3g}"
+                        for s in sizes
+                        if any(r["size"] == s and r["horizon"] == h for r in mle)
+                    )
+                    for h in horizons
+                )
+                + " (N ascending)."
+            )
             lines.append("")
     return lines
 
@@ -134,11 +179,19 @@ def ablation_lines(rows: list[dict[str, Any]]) -> list[str]:
         horizons = sorted({r["horizon"] for r in rows})
         cells, better = [], True
         for h in horizons:
-            ratios = [errors[("per_dim", s, h)] / errors[("per_state", s, h)] for (t, s, hh) in errors if t == "per_dim" and hh == h and ("per_state", s, h) in errors]
+            ratios = [
+                errors[("per_dim", s, h)] / errors[("per_state", s, h)]
+                for (t, s, hh) in errors
+                if t == "per_dim" and hh == h and ("per_state", s, h) in errors
+            ]
             mean, _, low, high = interval(ratios) if ratios else (math.nan,) * 4
             better = better and high < 1.0
             cells.append(f"H={h}: {mean:.3f} (95% CI {low:.3f} to {high:.3f}, {len(ratios)} seeds)")
-        lines.append(f"- {test}: per_dim over per_state error " + "; ".join(cells) + f". Per-variable better at every H: **{'yes' if better else 'no'}**.")
+        lines.append(
+            f"- {test}: per_dim over per_state error "
+            + "; ".join(cells)
+            + f". Per-variable better at every H: **{'yes' if better else 'no'}**."
+        )
     return lines + [""]
 
 
@@ -149,7 +202,13 @@ def fig4_lines(rows: list[dict[str, Any]]) -> list[str]:
     horizons = sorted({r["horizon"] for r in final})
     seeds = sorted({r["seed"] for r in final})
     lines = [f"### Figure 4, Humanoid-v4: left knee position error after {final_updates} updates ({len(seeds)} seeds)", ""]
-    lines.append("| scheme | " + " | ".join(f"H={h} error" for h in horizons) + " | " + " | ".join(f"H={h} minus No_Mask (95% CI)" for h in horizons) + " |")
+    lines.append(
+        "| scheme | "
+        + " | ".join(f"H={h} error" for h in horizons)
+        + " | "
+        + " | ".join(f"H={h} minus No_Mask (95% CI)" for h in horizons)
+        + " |"
+    )
     lines.append("|---" * (1 + 2 * len(horizons)) + "|")
     differences = {}
     for scheme in ("No_Mask", "Mask", "Mask_2"):
@@ -158,7 +217,11 @@ def fig4_lines(rows: list[dict[str, Any]]) -> list[str]:
             values = [errors[(scheme, s, h)] for s in seeds if (scheme, s, h) in errors]
             mean, sem, _, _ = interval(values) if values else (math.nan,) * 4
             cells.append(f"{mean:.4g} ± {sem:.2g}")
-            paired = [errors[(scheme, s, h)] - errors[("No_Mask", s, h)] for s in seeds if (scheme, s, h) in errors and ("No_Mask", s, h) in errors]
+            paired = [
+                errors[(scheme, s, h)] - errors[("No_Mask", s, h)]
+                for s in seeds
+                if (scheme, s, h) in errors and ("No_Mask", s, h) in errors
+            ]
             differences[(scheme, h)] = interval(paired) if paired else (math.nan,) * 4
             d = differences[(scheme, h)]
             diffs.append("-" if scheme == "No_Mask" else f"{d[0]:+.3g} ({d[2]:+.3g} to {d[3]:+.3g})")
@@ -166,7 +229,12 @@ def fig4_lines(rows: list[dict[str, Any]]) -> list[str]:
     mask_lower = all(differences[("Mask", h)][3] < 0 for h in horizons)
     parents_higher = all(differences[("Mask_2", h)][2] > 0 for h in horizons)
     verdict = "reproduced" if mask_lower and parents_higher else "not reproduced"
-    lines += ["", f"Verdict: **{verdict}** (Mask below No_Mask at every H: {'yes' if mask_lower else 'no'}; Mask_2 above: {'yes' if parents_higher else 'no'}).", ""]
+    lines += [
+        "",
+        f"Verdict: **{verdict}** (Mask below No_Mask at every H: {'yes' if mask_lower else 'no'}; Mask_2 above: "
+        f"{'yes' if parents_higher else 'no'}).",
+        "",
+    ]
     return lines
 
 
@@ -186,14 +254,25 @@ def knee_rows(path: Path) -> list[dict[str, Any]]:
         sums = joint_sensitivity(matrix, env, "left_knee")
         spurious = float(sum(sums[j] for j in HUMANOID_SCHEMES["Mask"]))
         parents = float(sum(sums[j] for j in HUMANOID_SCHEMES["Mask_2"]))
-        rows.append({"trainer": run_label(key), "seed": run_seed(key), "spurious": spurious, "parents": parents, "ratio": spurious / parents})
+        rows.append(
+            {
+                "trainer": run_label(key),
+                "seed": run_seed(key),
+                "spurious": spurious,
+                "parents": parents,
+                "ratio": spurious / parents,
+            }
+        )
     env.close()
     return rows
 
 
 def parents_lines(rows: list[dict[str, Any]]) -> list[str]:
     """The Humanoid knee's sensitivity to the Mask joints over the Mask_2 joints, per trainer (rows of :func:`knee_rows`)."""
-    lines = ["### Learned parents, Humanoid-v4 left knee: sensitivity to Mask joints over Mask_2 joints (lower = less spurious)", ""]
+    lines = [
+        "### Learned parents, Humanoid-v4 left knee: sensitivity to Mask joints over Mask_2 joints (lower = less spurious)",
+        "",
+    ]
     lines += ["| trainer | seeds | ratio (mean ± s.e.) |", "|---|---|---|"]
     for trainer in dict.fromkeys(r["trainer"] for r in rows):
         mean, sem, _, _ = interval([r["ratio"] for r in rows if r["trainer"] == trainer])
@@ -202,7 +281,10 @@ def parents_lines(rows: list[dict[str, Any]]) -> list[str]:
 
 
 def plot_curves(records: list[dict[str, Any]], path: Path) -> Path | None:
-    """Evaluation return against environment steps, one panel per env (mean, one std. error shaded), from compare_algorithms records."""
+    """
+    Evaluation return against environment steps, one panel per env (mean, one std. error shaded), from compare_algorithms
+    records.
+    """
     if not records:
         return None
     rows = [
@@ -210,8 +292,17 @@ def plot_curves(records: list[dict[str, Any]], path: Path) -> Path | None:
         for r in records
         for c, value in zip(r["checkpoints"], r["returns"])
     ]  # plot_error_curves draws one panel per "horizon": here, per env
-    return plot_error_curves(rows, path, x="steps", line="algorithm", value="error", xlabel="environment steps", ylabel="evaluation return",
-                             panel_title="{}", title="evaluation return (mean, std. err. over seeds)")  # fmt: skip
+    return plot_error_curves(
+        rows,
+        path,
+        x="steps",
+        line="algorithm",
+        value="error",
+        xlabel="environment steps",
+        ylabel="evaluation return",
+        panel_title="{}",
+        title="evaluation return (mean, std. err. over seeds)",
+    )
 
 
 def returns_at(records: list[dict[str, Any]], env_id: str, algorithm: str, steps: int = CURVE_STEPS) -> list[float]:
@@ -222,8 +313,14 @@ def returns_at(records: list[dict[str, Any]], env_id: str, algorithm: str, steps
 
 def curves_lines(records: list[dict[str, Any]]) -> list[str]:
     """Per env, each model-based agent's mean return at :data:`CURVE_STEPS` against SAC's, and the target's verdict."""
-    lines = [f"#### Target: both model-based agents above SB3 SAC's mean return at {CURVE_STEPS // 1000}k steps, on each env", ""]
-    lines += ["| env | agent | seeds | return | SAC | agent - SAC (95% Welch CI) | above SAC |", "|---|---|---|---|---|---|---|"]
+    lines = [
+        f"#### Target: both model-based agents above SB3 SAC's mean return at {CURVE_STEPS // 1000}k steps, on each env",
+        "",
+    ]
+    lines += [
+        "| env | agent | seeds | return | SAC | agent - SAC (95% Welch CI) | above SAC |",
+        "|---|---|---|---|---|---|---|",
+    ]
     met, decided = [], True
     for env_id in dict.fromkeys(r["env"] for r in records):
         sac = returns_at(records, env_id, "SAC")
@@ -231,14 +328,20 @@ def curves_lines(records: list[dict[str, Any]]) -> list[str]:
             ours = returns_at(records, env_id, agent)
             if min(len(ours), len(sac)) < CURVE_SEEDS:
                 decided = False
-                lines.append(f"| {env_id} | {agent} | {len(ours)} | - | - | - | not decided ({len(ours)} and {len(sac)} seeds) |")
+                lines.append(
+                    f"| {env_id} | {agent} | {len(ours)} | - | - | - | not decided ({len(ours)} and {len(sac)} seeds) |"
+                )
                 continue
             diff, low, high = welch_difference(ours, sac)
             met.append(np.mean(ours) > np.mean(sac))
-            lines.append(f"| {env_id} | {agent} | {len(ours)} | {mean_sem(ours)} | {mean_sem(sac)} "
-                         f"| {diff:+.1f} ({low:+.1f} to {high:+.1f}) | {'yes' if met[-1] else 'no'} |")  # fmt: skip
+            lines.append(
+                f"| {env_id} | {agent} | {len(ours)} | {mean_sem(ours)} | {mean_sem(sac)} "
+                f"| {diff:+.1f} ({low:+.1f} to {high:+.1f}) | {'yes' if met[-1] else 'no'} |"
+            )
     if not all(met):
-        verdict = f"missed ({len(met) - sum(met)} of {len(met)} below SAC" + ("" if decided else "; the rest not decided yet") + ")"
+        verdict = (
+            f"missed ({len(met) - sum(met)} of {len(met)} below SAC" + ("" if decided else "; the rest not decided yet") + ")"
+        )
     else:
         verdict = "met" if decided and met else "not decided"
     return lines + ["", f"Target: **{verdict}**.", ""]
@@ -257,7 +360,11 @@ def write_report(results: Path, output: Path) -> Path:
     lines += [__doc__.strip().split("\n\n", 1)[1], ""]
     timings = json.loads((results / "stage_seconds.json").read_text()) if (results / "stage_seconds.json").exists() else {}
     if timings:
-        lines += ["Stage wall times on a 2-core CPU machine, one thread per process: " + ", ".join(f"{k} {v / 60:.0f} min" for k, v in timings.items()), ""]
+        lines += [
+            "Stage wall times on a 2-core CPU machine, one thread per process: "
+            + ", ".join(f"{k} {v / 60:.0f} min" for k, v in timings.items()),
+            "",
+        ]
     for csv_path in sorted(results.glob("fig5_*.csv")):
         env_id = csv_path.stem.removeprefix("fig5_")
         lines += fig5_lines(read_csv(csv_path), env_id)
@@ -266,14 +373,23 @@ def write_report(results: Path, output: Path) -> Path:
     ablation = results / "ablation_Humanoid-v4.csv"
     if ablation.exists():
         rows = read_csv(ablation)
-        lines += fig5_lines(rows, "Humanoid-v4", title="Per-state vs per-variable invariance (appendix ablation)", with_verdict=False)
+        lines += fig5_lines(
+            rows, "Humanoid-v4", title="Per-state vs per-variable invariance (appendix ablation)", with_verdict=False
+        )
         lines += ablation_lines(rows)
     fig4_rows = [row for path in sorted((results / "fig4_runs").glob("seed*.csv")) for row in read_csv(path)]
     if fig4_rows:
         lines += fig4_lines(fig4_rows)
         final = max(r["updates"] for r in fig4_rows)
-        plot_error_curves(fig4_rows, results / "fig4_figure.png", x="updates", line="scheme", spread="sem", xlabel="model updates",
-                          title=f"Humanoid-v4 left knee position error (mean, std. err. over seeds; final at {final})")  # fmt: skip
+        plot_error_curves(
+            fig4_rows,
+            results / "fig4_figure.png",
+            x="updates",
+            line="scheme",
+            spread="sem",
+            xlabel="model updates",
+            title=f"Humanoid-v4 left knee position error (mean, std. err. over seeds; final at {final})",
+        )
     knee = results / "parents_humanoid_knee.csv"
     if (results / "parents_humanoid.npz").exists():  # the .npz is git-ignored (MBs); its summary CSV is committed
         write_csv(knee_rows(results / "parents_humanoid.npz"), knee, ["trainer", "seed", "spurious", "parents", "ratio"])
@@ -282,7 +398,12 @@ def write_report(results: Path, output: Path) -> Path:
     records = [json.loads(p.read_text()) for p in sorted((results / "curves_runs").glob("*.json"))]
     if records:
         figure = plot_curves(records, results / "curves_figure.png")
-        lines += ["### Learning curves (CPU-sized configuration)", "", write_curve_tables(records, results / "curves.md"), ""] + curves_lines(records)
+        lines += [
+            "### Learning curves (CPU-sized configuration)",
+            "",
+            write_curve_tables(records, results / "curves.md"),
+            "",
+        ] + curves_lines(records)
         lines += [f"Figure: `{figure.resolve().relative_to(REPOSITORY)}`", ""] if figure else []
     output.write_text("\n".join(lines))
     return output

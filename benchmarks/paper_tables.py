@@ -107,15 +107,32 @@ def build_grid(algos: Sequence[str], envs: Sequence[str], horizons: Sequence[int
     """The algorithm x env x horizon x seed grid (one horizon-less run per env and seed for ``sac``)."""
     grid = []
     for algo in algos:
-        for horizon in ([None] if algo == "sac" else horizons):
+        for horizon in [None] if algo == "sac" else horizons:
             grid += [Run(algo, env, horizon, seed) for env in envs for seed in seeds]
     return grid
 
 
-def train_command(run: Run, root: Path, steps: int, eval_freq: int, eval_episodes: int, extra_hyperparams: Sequence[str], zoo_args: Sequence[str]) -> list[str]:
+def train_command(
+    run: Run,
+    root: Path,
+    steps: int,
+    eval_freq: int,
+    eval_episodes: int,
+    extra_hyperparams: Sequence[str],
+    zoo_args: Sequence[str],
+) -> list[str]:
     """The CLI call that trains ``run``; ``steps=0`` keeps the yml's ``n_timesteps``."""
     command = [sys.executable, "-m", "sb3_invariant_mbrl.zoo", "train", "--algo", run.algo, "--env", run.env]
-    command += ["--seed", str(run.seed), "-f", str(run.folder(root)), "--eval-freq", str(eval_freq), "--eval-episodes", str(eval_episodes)]
+    command += [
+        "--seed",
+        str(run.seed),
+        "-f",
+        str(run.folder(root)),
+        "--eval-freq",
+        str(eval_freq),
+        "--eval-episodes",
+        str(eval_episodes),
+    ]
     if steps > 0:
         command += ["-n", str(steps)]
     hyperparams = ([f"horizon:{run.horizon}"] if run.horizon is not None else []) + list(extra_hyperparams)
@@ -126,6 +143,7 @@ def train_command(run: Run, root: Path, steps: int, eval_freq: int, eval_episode
 
 def evaluations_file(run: Run, root: Path) -> Path | None:
     """The latest ``evaluations.npz`` rl-zoo3 wrote for ``run``, or None."""
+
     def experiment_id(path: Path) -> int:
         suffix = path.parent.name.rsplit("_", 1)[-1]
         return int(suffix) if suffix.isdigit() else -1
@@ -144,7 +162,9 @@ def return_at(evaluations: Path, step: int, tolerance: int) -> float | None:
     return float(np.mean(results[before[-1]]))
 
 
-def collect(runs: Iterable[Run], root: Path, steps: Sequence[int], tolerance: int) -> dict[tuple[str, int | None, str, int], list[float]]:
+def collect(
+    runs: Iterable[Run], root: Path, steps: Sequence[int], tolerance: int
+) -> dict[tuple[str, int | None, str, int], list[float]]:
     """``(algo, horizon, env, step) -> [return of each seed that reached step]``."""
     returns: dict[tuple[str, int | None, str, int], list[float]] = {}
     for run in runs:
@@ -320,7 +340,8 @@ def check_training_happens(args: argparse.Namespace) -> None:
             value = overrides.get("learning_starts", _yml_entry(algo, env).get("learning_starts"))
             if value is not None and args.steps <= int(float(value)):
                 raise SystemExit(
-                    f"error: --steps {args.steps} does not pass learning_starts {value} of {algo} on {env}: the runs would train nothing. "
+                    f"error: --steps {args.steps} does not pass learning_starts {value} of {algo} on {env}: the runs would "
+                    "train nothing. "
                     "Raise --steps or pass --hyperparams learning_starts:N (with the other overrides, in the one flag)."
                 )
 
@@ -328,7 +349,9 @@ def check_training_happens(args: argparse.Namespace) -> None:
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--table", type=int, choices=(1, 2), default=2, help="which paper table (sets the default horizons)")
-    parser.add_argument("--algos", nargs="+", default=["sac_svg", "invariant_sac_svg"], help="rl-zoo algorithms; 'sac' adds rl-zoo3's SAC")
+    parser.add_argument(
+        "--algos", nargs="+", default=["sac_svg", "invariant_sac_svg"], help="rl-zoo algorithms; 'sac' adds rl-zoo3's SAC"
+    )
     parser.add_argument("--envs", nargs="+", default=list(DEFAULT_ENVS.values()))
     parser.add_argument("--horizons", nargs="+", type=int, default=None, help="default: 3 (table 1) or 3 4 5 (table 2)")
     parser.add_argument("--seeds", nargs="+", type=int, default=list(range(10)))
@@ -340,7 +363,12 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--zoo-args", default="--verbose 0 --num-threads 1", help="extra rl-zoo train flags, one string")
     parser.add_argument("--root", default="runs/paper_tables", help="one log folder per run below it")
     parser.add_argument("--output", default=None, help="markdown file (default: ROOT/table<N>.md)")
-    parser.add_argument("--jobs", type=int, default=None, help="runs at a time (local, default 1) / array parallelism (submitit, default: the whole grid)")
+    parser.add_argument(
+        "--jobs",
+        type=int,
+        default=None,
+        help="runs at a time (local, default 1) / array parallelism (submitit, default: the whole grid)",
+    )
     parser.add_argument("--launcher", choices=("local", "submitit"), default="local")
     parser.add_argument("--cluster", default=None, help="submitit cluster: None picks SLURM when present; 'local', 'debug'")
     parser.add_argument("--slurm-partition", default=None)
@@ -377,9 +405,16 @@ def main(argv: Sequence[str] | None = None) -> str:
         todo = [
             run
             for run in grid
-            if args.rerun or (path := evaluations_file(run, root)) is None or return_at(path, last_step, args.eval_freq) is None
+            if args.rerun
+            or (path := evaluations_file(run, root)) is None
+            or return_at(path, last_step, args.eval_freq) is None
         ]
-        commands = [train_command(run, root, args.steps, args.eval_freq, args.eval_episodes, args.hyperparams, shlex.split(args.zoo_args)) for run in todo]
+        commands = [
+            train_command(
+                run, root, args.steps, args.eval_freq, args.eval_episodes, args.hyperparams, shlex.split(args.zoo_args)
+            )
+            for run in todo
+        ]
         logs = [str(run.folder(root) / "train.log") for run in todo]
         print(f"{len(todo)} of {len(grid)} runs to train ({args.launcher})", file=sys.stderr)
         if args.launcher == "submitit":
@@ -394,11 +429,17 @@ def main(argv: Sequence[str] | None = None) -> str:
         for run, log, outcome in failures:
             print(f"FAILED ({outcome}): {run.name}, see {log}", file=sys.stderr)
     returns = collect(grid, root, args.report_at, args.eval_freq)
-    markdown = "\n".join(format_table(args.table, returns, args.algos, args.envs, args.horizons, step, len(args.seeds)) for step in args.report_at)
+    markdown = "\n".join(
+        format_table(args.table, returns, args.algos, args.envs, args.horizons, step, len(args.seeds))
+        for step in args.report_at
+    )
     output.write_text(markdown)
     print(markdown)
     if failures:
-        print(f"{len(failures)} of {len(todo)} runs failed or did not finish; {output} holds the runs that finished.", file=sys.stderr)
+        print(
+            f"{len(failures)} of {len(todo)} runs failed or did not finish; {output} holds the runs that finished.",
+            file=sys.stderr,
+        )
         raise SystemExit(1)
     return markdown
 

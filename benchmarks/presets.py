@@ -20,7 +20,8 @@ Algorithms: ``SAC`` is ``stable_baselines3.SAC("MlpPolicy", env)`` with every de
 - ``learning``: runs to the last checkpoint, the deterministic policy evaluated at each checkpoint.
 
 Each measurement writes one small JSON record under ``benchmarks/results/presets/runs/<part>/``
-(committed, so that a later session resumes); recorded ones are skipped, so an interrupted benchmark resumes with the same command.
+(committed, so that a later session resumes); recorded ones are skipped, so an interrupted benchmark resumes with the
+same command.
 The tables, from whatever is recorded, go to ``benchmarks/results/presets.md`` after every record.
 Each run is claimed just before it starts, so the same command in a second process runs the other runs
 alongside (on two cores, two learning processes finish the list in about half the time).
@@ -34,7 +35,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
 from claims import claim, release
 from compare_algorithms import mean_sem, run_one
 
@@ -51,7 +51,7 @@ def make_model(algorithm: str, env_id: str, seed: int, **overrides: Any):
     """The named algorithm on ``env_id``, on the CPU; ``overrides`` are extra constructor arguments."""
     from stable_baselines3 import SAC
 
-    from sb3_invariant_mbrl import InvariantSACSVG, SACSVG
+    from sb3_invariant_mbrl import SACSVG, InvariantSACSVG
 
     if algorithm == "SAC":
         return SAC("MlpPolicy", env_id, seed=seed, device="cpu", **overrides)
@@ -122,7 +122,9 @@ def save(path: Path, record: dict[str, Any]) -> None:
 def load_note(records: list[dict[str, Any]]) -> list[str]:
     """How busy the shared machine was when the records were written (1-minute load average, 2 cores)."""
     loads = [r["load_average_1min"] for r in records if "load_average_1min" in r]
-    return [f"- 1-minute load average when the records were written: {min(loads):.2f} to {max(loads):.2f}.", ""] if loads else []
+    return (
+        [f"- 1-minute load average when the records were written: {min(loads):.2f} to {max(loads):.2f}.", ""] if loads else []
+    )
 
 
 def load(part: str) -> list[dict[str, Any]]:
@@ -136,7 +138,9 @@ def timing_lines(records: list[dict[str, Any]], envs: list[str]) -> list[str]:
     """Per env: ms per step, best of the repeats (contention on a shared machine only adds time) and mean."""
     lines = []
     for env_id in envs:
-        per_algorithm = {a: [r["seconds_per_step"] for r in records if r["algorithm"] == a and r["env"] == env_id] for a in COMPARED}
+        per_algorithm = {
+            a: [r["seconds_per_step"] for r in records if r["algorithm"] == a and r["env"] == env_id] for a in COMPARED
+        }
         if not per_algorithm["SAC"]:
             continue
         steps = next(r["steps"] for r in records if r["env"] == env_id)
@@ -144,7 +148,8 @@ def timing_lines(records: list[dict[str, Any]], envs: list[str]) -> list[str]:
         lines += [
             f"#### {env_id}: time per environment step ({steps} timed training steps per repeat, one thread)",
             "",
-            "| algorithm | repeats | ms / env step, best | x SAC, best | ms / env step, mean ± std | x SAC, mean | target (<= 3x, best) |",
+            "| algorithm | repeats | ms / env step, best | x SAC, best | ms / env step, mean ± std | x SAC, mean | target "
+            "(<= 3x, best) |",
             "|---|---|---|---|---|---|---|",
         ]
         for algorithm, values in per_algorithm.items():
@@ -186,7 +191,9 @@ def seed_count(runs: list[dict[str, Any]]) -> str:
     return f"{len(runs)} seed" + ("s" if len(runs) != 1 else "")
 
 
-def return_table(runs: dict[str, list[dict[str, Any]]], checkpoints: list[int], labels: dict[str, str] | None = None) -> list[str]:
+def return_table(
+    runs: dict[str, list[dict[str, Any]]], checkpoints: list[int], labels: dict[str, str] | None = None
+) -> list[str]:
     """
     A markdown table: per algorithm with records, the seeds done, the evaluation return at each checkpoint
     and the time per env step (mean ± std. error over the seeds). ``labels`` renames rows.
@@ -198,14 +205,16 @@ def return_table(runs: dict[str, list[dict[str, Any]]], checkpoints: list[int], 
             cells = [summary([r["returns"][i] for r in rs]) for i in range(len(checkpoints))]
             done = ", ".join(str(r["seed"]) for r in sorted(rs, key=lambda r: r["seed"]))
             name = (labels or {}).get(algorithm, algorithm)
-            lines.append(f"| {name} | {done} | " + " | ".join(cells) + f" | {summary([1000 * r['seconds_per_step'] for r in rs])} |")
+            lines.append(
+                f"| {name} | {done} | " + " | ".join(cells) + f" | {summary([1000 * r['seconds_per_step'] for r in rs])} |"
+            )
     return lines
 
 
 def warning_lines(records: list[dict[str, Any]]) -> list[str]:
     lines = []
     for r in records:
-        lines += [f"#### What `InvariantSACSVG(\"{r['env']}\").learn()` says on this CPU (stopped after {r['steps']} steps)", ""]
+        lines += [f'#### What `InvariantSACSVG("{r["env"]}").learn()` says on this CPU (stopped after {r["steps"]} steps)', ""]
         lines += [f"    {message}" for message in r["messages"]] or ["    (no RunCostWarning)"]
         lines.append("")
     return lines
@@ -219,30 +228,51 @@ def learning_lines(records: list[dict[str, Any]], envs: list[str], seeds: list[i
         if checkpoints is None:
             lines += [f"- {env_id}: no learning run done yet (all {len(COMPARED) * len(seeds)} to do).", ""]
             continue
-        lines += [f"#### {env_id}: evaluation return (mean ± std. error over the seeds done)", "", *return_table(runs, checkpoints), ""]
+        lines += [
+            f"#### {env_id}: evaluation return (mean ± std. error over the seeds done)",
+            "",
+            *return_table(runs, checkpoints),
+            "",
+        ]
         for algorithm in COMPARED[1:]:
             if runs[algorithm] and runs["SAC"]:
                 ours, sac = (float(np.mean([r["returns"][-1] for r in runs[a]])) for a in (algorithm, "SAC"))
                 verdict = "at least" if ours >= sac else "below"
                 complete = min(len(runs[algorithm]), len(runs["SAC"])) >= len(seeds)
-                target = ("target met" if ours >= sac else "target missed") if complete else f"not decided: the target asks for {len(seeds)} seeds each"
+                target = (
+                    ("target met" if ours >= sac else "target missed")
+                    if complete
+                    else f"not decided: the target asks for {len(seeds)} seeds each"
+                )
                 lines.append(
-                    f"- {algorithm}: mean return {ours:.0f} at {checkpoints[-1] // 1000}k ({seed_count(runs[algorithm])}), {verdict} "
+                    f"- {algorithm}: mean return {ours:.0f} at {checkpoints[-1] // 1000}k ({seed_count(runs[algorithm])}), "
+                    f"{verdict} "
                     f"SAC's {sac:.0f} ({seed_count(runs['SAC'])}); {target}."
                 )
         missing = [f"{a} seed {s}" for a in COMPARED for s in seeds if not any(r["seed"] == s for r in runs[a])]
-        lines += [f"- Not run yet on {env_id}: {', '.join(missing)}." if missing else f"- All {len(COMPARED) * len(seeds)} runs done on {env_id}.", ""]
+        lines += [
+            f"- Not run yet on {env_id}: {', '.join(missing)}."
+            if missing
+            else f"- All {len(COMPARED) * len(seeds)} runs done on {env_id}.",
+            "",
+        ]
     return lines
 
 
 def write_tables(envs: list[str], seeds: list[int], output: Path) -> str:
     parts = {part: load(part) for part in ("timing", "headline", "warning", "learning")}
-    text = "\n".join([
-        *timing_lines(parts["timing"], list(dict.fromkeys([*ENVS, *envs]))), *load_note(parts["timing"]),  # every env timed
-        *headline_lines(parts["headline"]), *load_note(parts["headline"]),
-        *warning_lines(parts["warning"]), *load_note(parts["warning"]),
-        *learning_lines(parts["learning"], envs, seeds), *load_note(parts["learning"]),
-    ])  # fmt: skip
+    text = "\n".join(
+        [
+            *timing_lines(parts["timing"], list(dict.fromkeys([*ENVS, *envs]))),
+            *load_note(parts["timing"]),  # every env timed
+            *headline_lines(parts["headline"]),
+            *load_note(parts["headline"]),
+            *warning_lines(parts["warning"]),
+            *load_note(parts["warning"]),
+            *learning_lines(parts["learning"], envs, seeds),
+            *load_note(parts["learning"]),
+        ]
+    )
     output.parent.mkdir(parents=True, exist_ok=True)
     output.write_text(text + "\n")
     return text
@@ -285,17 +315,34 @@ def main() -> None:
         for repeat in range(args.repeats):
             for env_id in args.envs:
                 for algorithm in args.algorithms:
-                    jobs.append((RUNS / "timing" / f"{algorithm}__{env_id}__r{repeat}.json", (timing_record, algorithm, env_id, repeat, args.steps)))
+                    jobs.append(
+                        (
+                            RUNS / "timing" / f"{algorithm}__{env_id}__r{repeat}.json",
+                            (timing_record, algorithm, env_id, repeat, args.steps),
+                        )
+                    )
     elif args.part == "headline":
         for algorithm in ALGORITHMS[1:]:
-            jobs.append((RUNS / "headline" / f"{algorithm}__{args.headline_env}.json", (headline_record, algorithm, args.headline_env, args.headline_steps)))
+            jobs.append(
+                (
+                    RUNS / "headline" / f"{algorithm}__{args.headline_env}.json",
+                    (headline_record, algorithm, args.headline_env, args.headline_steps),
+                )
+            )
     elif args.part == "warning":
-        jobs.append((RUNS / "warning" / f"InvariantSACSVG-paper__{args.headline_env}.json", (warning_record, args.headline_env)))
+        jobs.append(
+            (RUNS / "warning" / f"InvariantSACSVG-paper__{args.headline_env}.json", (warning_record, args.headline_env))
+        )
     elif args.part == "learning":
         for env_id in args.envs:
             for seed in args.seeds:
                 for algorithm in args.algorithms:
-                    jobs.append((RUNS / "learning" / f"{algorithm}__{env_id}__{seed}.json", (learning_record, algorithm, env_id, seed, args.checkpoints, args.eval_episodes)))
+                    jobs.append(
+                        (
+                            RUNS / "learning" / f"{algorithm}__{env_id}__{seed}.json",
+                            (learning_record, algorithm, env_id, seed, args.checkpoints, args.eval_episodes),
+                        )
+                    )
     run_jobs(jobs, args.part, lambda: write_tables(args.envs, args.seeds, args.output))
 
 
@@ -317,7 +364,9 @@ def run_jobs(jobs: list[tuple[Path, Any]], part: str, write: Any) -> None:
             save(path, record)
         finally:
             release(path)
-        rate = f": {1000 * record['seconds_per_step']:.1f} ms/step" if isinstance(record.get("seconds_per_step"), float) else ""
+        rate = (
+            f": {1000 * record['seconds_per_step']:.1f} ms/step" if isinstance(record.get("seconds_per_step"), float) else ""
+        )
         returns = f", returns {[round(r) for r in record['returns']]}" if "returns" in record else ""
         print(f"[{index}/{len(jobs)}] {path.stem}{rate}{returns} ({time.perf_counter() - start:.0f} s)", flush=True)
         write()

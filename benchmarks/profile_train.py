@@ -13,10 +13,9 @@ import argparse
 from pathlib import Path
 
 import torch as th
-from torch.profiler import ProfilerActivity, profile
-
 from compare_algorithms import make_model
 from timing import UPDATE_SIZES, fixed_windows_trainer
+from torch.profiler import ProfilerActivity, profile
 
 RESULTS = Path(__file__).parent / "results"
 
@@ -26,7 +25,10 @@ def top_operators(prof: profile, rows: int) -> str:
     events = sorted(prof.key_averages(), key=lambda event: -event.self_cpu_time_total)
     total = sum(event.self_cpu_time_total for event in events)
     lines = ["| operator | self CPU % | self CPU | calls |", "|---|---|---|---|"]
-    lines += [f"| `{e.key}` | {100 * e.self_cpu_time_total / total:.2f}% | {e.self_cpu_time_total / 1000:.1f} ms | {e.count} |" for e in events[:rows]]
+    lines += [
+        f"| `{e.key}` | {100 * e.self_cpu_time_total / total:.2f}% | {e.self_cpu_time_total / 1000:.1f} ms | {e.count} |"
+        for e in events[:rows]
+    ]
     return "\n".join([*lines, "", f"(self CPU time total: {total / 1e6:.3f} s)"])
 
 
@@ -68,10 +70,20 @@ def main() -> None:
     th.set_num_threads(1)
     sections = []
     for algorithm in ("SACSVG-H3", "InvariantSACSVG-H3"):
-        sections.append((f"{algorithm}, CPU-sized, {args.steps} env steps of train()", profile_training(algorithm, args.env, args.steps, args.rows)))
+        sections.append(
+            (
+                f"{algorithm}, CPU-sized, {args.steps} env steps of train()",
+                profile_training(algorithm, args.env, args.steps, args.rows),
+            )
+        )
         print(sections[-1][0], sections[-1][1], sep="\n", flush=True)
     for trainer in ("mle", "invariant"):
-        sections.append((f"{trainer} trainer, reference size, {args.updates} updates", profile_update(trainer, args.env, args.updates, args.rows)))
+        sections.append(
+            (
+                f"{trainer} trainer, reference size, {args.updates} updates",
+                profile_update(trainer, args.env, args.updates, args.rows),
+            )
+        )
         print(sections[-1][0], sections[-1][1], sep="\n", flush=True)
     text = "\n\n".join(f"##### {title}\n\n{table}" for title, table in sections)
     args.output.write_text(text + "\n")

@@ -12,7 +12,8 @@ in turn inside each repeat (interleaved, one thread, one process), so that machi
 the tables give medians over repeats, and every ratio is a ratio of medians of the same run.
 
 It also measures, in the same run, the float32 matmul peak (the best ``512x1024 @ 1024x512`` product) and times
-one ``update()`` of the MLE and the invariant trainer alone (best of ``--updates`` per repeat, like the peak), at the CPU-sized and at the reference model size;
+one ``update()`` of the MLE and the invariant trainer alone (best of ``--updates`` per repeat, like the peak), at the CPU-sized
+and at the reference model size;
 the FLOPs of an update (forward and backward) are counted with ``torch.utils.flop_counter.FlopCounterMode``,
 which gives the achieved fraction of the peak. ``--device cuda`` synchronises the device around every timed
 phase. ``--compile-model`` adds rows with ``compile_model=True`` (SACSVG-H3, InvariantSACSVG-H3 and both trainers alone;
@@ -29,9 +30,8 @@ from pathlib import Path
 from typing import Any
 
 import torch as th
-from torch.utils.flop_counter import FlopCounterMode
-
 from compare_algorithms import ALGORITHMS, make_model
+from torch.utils.flop_counter import FlopCounterMode
 
 from sb3_invariant_mbrl.algorithms.presets import CPU
 from sb3_invariant_mbrl.buffers import TransitionWindows
@@ -55,7 +55,10 @@ COMPILED_TRAINERS: dict[str, tuple[str, dict[str, Any]]] = {
     "mle, compiled": ("mle", dict(compile_model=True)),
     "invariant, compiled (batched pass)": ("invariant", dict(compile_model=True)),
 }
-SIZE_LABELS = {"CPU-sized": "CPU-sized (width 64, 1 GRU layer, batch 256)", "reference": "reference (width 512, 2 GRU layers, batch 512)"}
+SIZE_LABELS = {
+    "CPU-sized": "CPU-sized (width 64, 1 GRU layer, batch 256)",
+    "reference": "reference (width 512, 2 GRU layers, batch 512)",
+}
 #: The matmul whose best time defines the peak.
 PEAK_SHAPE = (512, 1024, 512)
 
@@ -83,7 +86,9 @@ def matmul_peak(device: str, repeats: int = 50) -> float:
     return 2 * m * k * n / best
 
 
-def seconds_per_step(algorithm: str, env_id: str, steps: int, seed: int, device: str, extra: dict[str, Any]) -> tuple[float, float | None]:
+def seconds_per_step(
+    algorithm: str, env_id: str, steps: int, seed: int, device: str, extra: dict[str, Any]
+) -> tuple[float, float | None]:
     """Seconds per training env step with value expansion on, and seconds per model update (None without a world model)."""
     model = make_model(algorithm, env_id, seed, device=device, **extra)
     model.learn(model.learning_starts)  # random warm-up, not timed
@@ -106,23 +111,34 @@ def seconds_per_step(algorithm: str, env_id: str, steps: int, seed: int, device:
     return per_step, timer.seconds["model"] / model_updates
 
 
-def fixed_windows_trainer(trainer_name: str, obs_dim: int, action_dim: int, sizes: dict, horizon: int = 3, device: str = "cpu", **kwargs: Any) -> tuple[ModelTrainer, Callable[[int], TransitionWindows]]:
-    """A set-up trainer and a sampler that returns the same random windows every call (the cost does not depend on the data)."""
+def fixed_windows_trainer(
+    trainer_name: str, obs_dim: int, action_dim: int, sizes: dict, horizon: int = 3, device: str = "cpu", **kwargs: Any
+) -> tuple[ModelTrainer, Callable[[int], TransitionWindows]]:
+    """
+    A set-up trainer and a sampler that returns the same random windows every call (the cost does not depend on the data).
+    """
     th.manual_seed(0)
     trainer = make_trainer(trainer_name, **sizes, **kwargs)
     trainer.setup(obs_dim, action_dim, device)
     batch = sizes["batch_size"]
     windows = TransitionWindows(
-        th.randn(horizon + 1, batch, obs_dim, device=device), th.rand(horizon, batch, action_dim, device=device) * 2 - 1,
-        th.zeros(horizon, batch, device=device), th.zeros(horizon, batch, device=device),
-    )  # fmt: skip
+        th.randn(horizon + 1, batch, obs_dim, device=device),
+        th.rand(horizon, batch, action_dim, device=device) * 2 - 1,
+        th.zeros(horizon, batch, device=device),
+        th.zeros(horizon, batch, device=device),
+    )
     return trainer, lambda n: windows
 
 
 def update_cost(trainer: str, obs_dim: int, action_dim: int, sizes: dict, updates: int, device: str) -> tuple[float, float]:
-    """Seconds per ``update()`` of a trainer of :data:`TRAINERS` (best of ``updates``), and the FLOPs of one update (forward and backward, counted)."""
+    """
+    Seconds per ``update()`` of a trainer of :data:`TRAINERS` (best of ``updates``), and the FLOPs of one update (forward
+    and backward, counted).
+    """
     name, kwargs = TRAINERS[trainer]
-    counted, count_sample = fixed_windows_trainer(name, obs_dim, action_dim, sizes, device=device, **{**kwargs, "compile_model": False})
+    counted, count_sample = fixed_windows_trainer(
+        name, obs_dim, action_dim, sizes, device=device, **{**kwargs, "compile_model": False}
+    )
     counted.update(count_sample)
     counter = FlopCounterMode(display=False)
     with counter:  # counted on the eager twin: compiled code does the same arithmetic but hides its operators
@@ -147,7 +163,9 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--updates", type=int, default=10, help="model updates timed per trainer, size and repeat")
     parser.add_argument("--device", default="cpu", help="cpu or cuda")
-    parser.add_argument("--compile-model", action="store_true", help="also time the model-based algorithms with compile_model=True")
+    parser.add_argument(
+        "--compile-model", action="store_true", help="also time the model-based algorithms with compile_model=True"
+    )
     parser.add_argument("--output", type=Path, default=RESULTS / "timing.md")
     args = parser.parse_args()
     if th.device(args.device).type == "cuda" and not th.cuda.is_available():
@@ -180,7 +198,9 @@ def main() -> None:
                 per_update[name].append(update_seconds)
             print(f"repeat {repeat} {name}: {1000 * step_seconds:.2f} ms/step", flush=True)
         for size, trainer in lone:
-            seconds, flops[size, trainer] = update_cost(trainer, obs_dim, action_dim, UPDATE_SIZES[size], args.updates, args.device)
+            seconds, flops[size, trainer] = update_cost(
+                trainer, obs_dim, action_dim, UPDATE_SIZES[size], args.updates, args.device
+            )
             lone[size, trainer].append(seconds)
             print(f"repeat {repeat} {trainer} update, {size}: {1000 * seconds:.2f} ms", flush=True)
 
@@ -190,7 +210,8 @@ def main() -> None:
     lines = [
         f"#### Time per environment step on {args.env}, value expansion on in every timed step",
         "",
-        f"({args.steps} timed training steps after the random warm-up and {WARMUP_TRAINING_STEPS} untimed ones, median of {args.repeats} interleaved repeats, "
+        f"({args.steps} timed training steps after the random warm-up and {WARMUP_TRAINING_STEPS} untimed ones, median of "
+        f"{args.repeats} interleaved repeats, "
         f"one process, one thread, device {args.device})",
         "",
         "| algorithm | ms / env step | x SAC | ms / model update |",
@@ -199,18 +220,31 @@ def main() -> None:
     sac = median(per_step["SAC"])
     for name in runs:
         step, update = median(per_step[name]), median(per_update[name]) if per_update[name] else None
-        lines.append(f"| {name} | {1000 * step:.2f} | {step / sac:.2f}x | {'-' if update is None else f'{1000 * update:.2f}'} |")
-        rows.append(dict(kind="env_step", name=name, ms=1000 * step, ratio=step / sac, ms_model_update=None if update is None else 1000 * update))
+        lines.append(
+            f"| {name} | {1000 * step:.2f} | {step / sac:.2f}x | {'-' if update is None else f'{1000 * update:.2f}'} |"
+        )
+        rows.append(
+            dict(
+                kind="env_step",
+                name=name,
+                ms=1000 * step,
+                ratio=step / sac,
+                ms_model_update=None if update is None else 1000 * update,
+            )
+        )
     lines += [
         "",
-        f"#### One model update alone on {args.env}'s sizes (windows of 3 transitions; per repeat the best of {args.updates} updates, then the median over {args.repeats} repeats)",
+        f"#### One model update alone on {args.env}'s sizes (windows of 3 transitions; per repeat the best of {args.updates} "
+        f"updates, then the median over {args.repeats} repeats)",
         "",
-        f"Matmul peak measured in this run: {peak / 1e9:.1f} GFLOP/s (best {PEAK_SHAPE[0]}x{PEAK_SHAPE[1]} @ {PEAK_SHAPE[1]}x{PEAK_SHAPE[2]} float32 product, median over repeats).",
+        f"Matmul peak measured in this run: {peak / 1e9:.1f} GFLOP/s (best {PEAK_SHAPE[0]}x{PEAK_SHAPE[1]} @ "
+        f"{PEAK_SHAPE[1]}x{PEAK_SHAPE[2]} float32 product, median over repeats).",
         "",
-        "An invariant ``update()`` steps both models (``update_models=\"both\"``), so it is also compared per model",
+        'An invariant ``update()`` steps both models (``update_models="both"``), so it is also compared per model',
         "gradient step (half an update); the FLOP ratio is the ratio the arithmetic alone sets at equal efficiency.",
         "",
-        "| model size | trainer | ms / update | GFLOP / update | GFLOP/s | of peak | time x MLE, per update | per model step | FLOP x MLE |",
+        "| model size | trainer | ms / update | GFLOP / update | GFLOP/s | of peak | time x MLE, per update | per model step "
+        "| FLOP x MLE |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
     for size in UPDATE_SIZES:
@@ -220,11 +254,21 @@ def main() -> None:
             rate = flops[size, trainer] / seconds
             steps = 1 if trainer.startswith("mle") else 2
             lines.append(
-                f"| {SIZE_LABELS[size]} | {trainer} | {1000 * seconds:.2f} | {flops[size, trainer] / 1e9:.3f} | {rate / 1e9:.1f} | {rate / peak:.0%} "
+                f"| {SIZE_LABELS[size]} | {trainer} | {1000 * seconds:.2f} | {flops[size, trainer] / 1e9:.3f} | "
+                f"{rate / 1e9:.1f} | {rate / peak:.0%} "
                 f"| {seconds / mle:.2f}x | {seconds / steps / mle:.2f}x | {flops[size, trainer] / flops[size, 'mle']:.2f}x |"
             )
-            rows.append(dict(kind="model_update", name=f"{trainer}, {size}", ms=1000 * seconds, ratio=seconds / mle, ratio_per_model_step=seconds / steps / mle,
-                             gflop=flops[size, trainer] / 1e9, fraction_of_peak=rate / peak))  # fmt: skip
+            rows.append(
+                dict(
+                    kind="model_update",
+                    name=f"{trainer}, {size}",
+                    ms=1000 * seconds,
+                    ratio=seconds / mle,
+                    ratio_per_model_step=seconds / steps / mle,
+                    gflop=flops[size, trainer] / 1e9,
+                    fraction_of_peak=rate / peak,
+                )
+            )
     rows.append(dict(kind="matmul_peak", name="float32 512x1024@1024x512", gflop_per_s=peak / 1e9))
     ratio = {name: median(per_step[name]) / sac for name in runs}
     in_training = median(per_update["InvariantSACSVG-H3"]) / median(per_update["SACSVG-H3"])
@@ -232,19 +276,35 @@ def main() -> None:
         "",
         "Against the targets of issue 14 (ratios of medians of this run):",
         "",
-        f"- InvariantSACSVG-H3's trainer vs the MLE trainer per model update: {median(lone['CPU-sized', 'invariant']) / median(lone['CPU-sized', 'mle']):.2f}x "
-        f"alone at the CPU size (target <= 1.5x; {median(lone['CPU-sized', 'invariant']) / 2 / median(lone['CPU-sized', 'mle']):.2f}x per model step), "
-        f"{in_training:.2f}x inside training, {median(lone['reference', 'invariant']) / median(lone['reference', 'mle']):.2f}x at the reference size "
-        f"(target <= 1.2x; {median(lone['reference', 'invariant']) / 2 / median(lone['reference', 'mle']):.2f}x per model step).",
-        f"- SACSVG-H3: {ratio['SACSVG-H3']:.2f}x SAC per env step (target <= 1.5x); InvariantSACSVG-H3: {ratio['InvariantSACSVG-H3']:.2f}x (target <= 2.0x).",
-        f"- Fraction of the matmul peak of one MLE update: {flops['reference', 'mle'] / median(lone['reference', 'mle']) / peak:.0%} at the reference size (target >= 75%), "
+        "- InvariantSACSVG-H3's trainer vs the MLE trainer per model update: "
+        f"{median(lone['CPU-sized', 'invariant']) / median(lone['CPU-sized', 'mle']):.2f}x "
+        "alone at the CPU size (target <= 1.5x; "
+        f"{median(lone['CPU-sized', 'invariant']) / 2 / median(lone['CPU-sized', 'mle']):.2f}x per model step), "
+        f"{in_training:.2f}x inside training, "
+        f"{median(lone['reference', 'invariant']) / median(lone['reference', 'mle']):.2f}x at the reference size "
+        f"(target <= 1.2x; {median(lone['reference', 'invariant']) / 2 / median(lone['reference', 'mle']):.2f}x per model "
+        "step).",
+        f"- SACSVG-H3: {ratio['SACSVG-H3']:.2f}x SAC per env step (target <= 1.5x); InvariantSACSVG-H3: "
+        f"{ratio['InvariantSACSVG-H3']:.2f}x (target <= 2.0x).",
+        "- Fraction of the matmul peak of one MLE update: "
+        f"{flops['reference', 'mle'] / median(lone['reference', 'mle']) / peak:.0%} at the reference size (target >= 75%), "
         f"{flops['CPU-sized', 'mle'] / median(lone['CPU-sized', 'mle']) / peak:.0%} at the CPU size (target >= 40%).",
         f"- SACSVG with horizon 0: {ratio['SACSVG-H0']:.2f}x SAC per env step (target <= 1.05x).",
     ]
     text = "\n".join(lines)
     print(text)
     args.output.write_text(text + "\n")
-    fields = ["kind", "name", "ms", "ratio", "ratio_per_model_step", "ms_model_update", "gflop", "fraction_of_peak", "gflop_per_s"]
+    fields = [
+        "kind",
+        "name",
+        "ms",
+        "ratio",
+        "ratio_per_model_step",
+        "ms_model_update",
+        "gflop",
+        "fraction_of_peak",
+        "gflop_per_s",
+    ]
     with args.output.with_suffix(".csv").open("w", newline="") as handle:
         writer = csv.DictWriter(handle, fieldnames=fields)
         writer.writeheader()

@@ -30,7 +30,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
 from compare_algorithms import run_one
 from presets import RUNS as PRESET_RUNS
 from presets import add_learning_arguments, load_note, one_thread, return_table, run_jobs, seed_count
@@ -40,7 +39,9 @@ RUNS = RESULTS / "tqc_svg" / "runs"
 LEARNING = ["TQC", "TQCSVG-H3", "SACSVG-H3"]
 TIMING = ["TQC", "TQCSVG-H0"]
 #: TQC's own defaults, given to TQCSVG(horizon=0) so that the timing compares the same algorithm.
-TQC_DEFAULTS: dict[str, Any] = dict(learning_rate=3e-4, batch_size=256, ent_coef="auto", learning_starts=100, policy_kwargs=dict(net_arch=[256, 256]))
+TQC_DEFAULTS: dict[str, Any] = dict(
+    learning_rate=3e-4, batch_size=256, ent_coef="auto", learning_starts=100, policy_kwargs=dict(net_arch=[256, 256])
+)
 #: TQCSVG(horizon=0)'s time per step, as a multiple of TQC's, that the issue asks for.
 COST_TARGET = 1.05
 
@@ -104,14 +105,22 @@ def learning_lines(env_id: str, seeds: list[int]) -> list[str]:
     checkpoints = next((r["checkpoints"] for rs in runs.values() for r in rs), None)
     if checkpoints is None:
         return [f"- {env_id}: no learning run done yet (all {len(LEARNING) * len(seeds)} to do).", ""]
-    cited = {a: f"{a} (records of `benchmarks/presets.py learning`, SACSVG-cpu: the same call)" for a, rs in runs.items() if any(r["cited"] for r in rs)}
+    cited = {
+        a: f"{a} (records of `benchmarks/presets.py learning`, SACSVG-cpu: the same call)"
+        for a, rs in runs.items()
+        if any(r["cited"] for r in rs)
+    }
     lines = [f"#### {env_id}: evaluation return (mean ± std. error over the seeds done; 5 episodes per evaluation)", ""]
     lines += [*return_table(runs, checkpoints, cited), ""]
     if runs["TQCSVG-H3"] and runs["TQC"]:
         ours, theirs = (float(np.mean([r["returns"][-1] for r in runs[a]])) for a in ("TQCSVG-H3", "TQC"))
         complete = all(len(runs[a]) == len(seeds) for a in ("TQCSVG-H3", "TQC"))
         ahead = ours >= theirs
-        verdict = ("met" if ahead else "not met") if complete else f"not settled ({'ahead' if ahead else 'behind'} on the seeds done)"
+        verdict = (
+            ("met" if ahead else "not met")
+            if complete
+            else f"not settled ({'ahead' if ahead else 'behind'} on the seeds done)"
+        )
         lines.append(
             f"- Target (TQCSVG-H3's mean return at {checkpoints[-1] // 1000}k >= TQC's, {len(seeds)} seeds each): {verdict}; "
             f"TQCSVG-H3 {ours:.0f} ({seed_count(runs['TQCSVG-H3'])}) against TQC {theirs:.0f} ({seed_count(runs['TQC'])})."
@@ -126,7 +135,8 @@ def timing_lines(records: list[dict[str, Any]]) -> list[str]:
     for r in records:
         per = {a: r["seconds_per_step"][a] for a in TIMING}
         lines += [
-            f"#### {r['env']}: time per environment step, TQC against TQCSVG(horizon=0) ({r['repeats']} interleaved repeats in one "
+            f"#### {r['env']}: time per environment step, TQC against TQCSVG(horizon=0) ({r['repeats']} interleaved repeats "
+            "in one "
             f"process, {r['steps']} timed training steps each, one thread)",
             "",
             "| algorithm | ms / env step, best | ms / env step, mean ± std | x TQC, best | x TQC, mean |",
@@ -138,7 +148,12 @@ def timing_lines(records: list[dict[str, Any]]) -> list[str]:
                 f"{min(values) / min(per['TQC']):.3f}x | {np.mean(values) / np.mean(per['TQC']):.3f}x |"
             )
         ratio = min(per["TQCSVG-H0"]) / min(per["TQC"])
-        lines += ["", f"- Target (TQCSVG(horizon=0) <= {COST_TARGET}x TQC per step, best of the repeats): {'met' if ratio <= COST_TARGET else 'missed'} ({ratio:.3f}x).", ""]
+        lines += [
+            "",
+            f"- Target (TQCSVG(horizon=0) <= {COST_TARGET}x TQC per step, best of the repeats): "
+            f"{'met' if ratio <= COST_TARGET else 'missed'} ({ratio:.3f}x).",
+            "",
+        ]
     return lines + load_note(records)
 
 
@@ -162,10 +177,20 @@ def planned_jobs(args: argparse.Namespace) -> list[tuple[Path, Any]]:
                 for algorithm in args.algorithms:
                     cited = cited_path(algorithm, env_id, seed)
                     if cited is None or not cited.exists():
-                        jobs.append((learning_path(algorithm, env_id, seed), (run_one, algorithm, env_id, seed, args.checkpoints, args.eval_episodes, make_model)))
+                        jobs.append(
+                            (
+                                learning_path(algorithm, env_id, seed),
+                                (run_one, algorithm, env_id, seed, args.checkpoints, args.eval_episodes, make_model),
+                            )
+                        )
     elif args.part == "timing":
         for env_id in args.envs:
-            jobs.append((RUNS / "timing" / f"{env_id}__{args.repeats}x{args.steps}.json", (timing_record, env_id, args.repeats, args.steps)))
+            jobs.append(
+                (
+                    RUNS / "timing" / f"{env_id}__{args.repeats}x{args.steps}.json",
+                    (timing_record, env_id, args.repeats, args.steps),
+                )
+            )
     return jobs
 
 

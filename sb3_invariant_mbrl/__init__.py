@@ -15,7 +15,7 @@ if TYPE_CHECKING:  # what type checkers and IDEs see
     from sb3_invariant_mbrl.algorithms.entropy import TargetEntropySchedule
     from sb3_invariant_mbrl.algorithms.invariant_sac_svg import InvariantSACSVG
     from sb3_invariant_mbrl.algorithms.sac_svg import SACSVG
-    from sb3_invariant_mbrl.algorithms.tqc_svg import InvariantTQCSVG, TQCSVG
+    from sb3_invariant_mbrl.algorithms.tqc_svg import TQCSVG, InvariantTQCSVG
     from sb3_invariant_mbrl.callbacks import ModelTestErrorCallback
     from sb3_invariant_mbrl.trainers import InvariantModelTrainer, MLEModelTrainer, ModelTrainer, register_trainer
 

@@ -205,7 +205,9 @@ def chronological_rows(buffer: ReplayBuffer, start: int, stop: int) -> np.ndarra
     return (_oldest_row(buffer) + np.arange(start, max(stop, start))) % buffer.buffer_size
 
 
-def all_window_starts(buffer: ReplayBuffer, length: int, time_range: tuple[int, int] | None = None) -> tuple[np.ndarray, np.ndarray]:
+def all_window_starts(
+    buffer: ReplayBuffer, length: int, time_range: tuple[int, int] | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """
     Every valid window of ``length`` transitions lying wholly in ``time_range`` (chronological rows, the whole
     buffer by default), in time order and, at equal time, env order; for scoring on a fixed set of windows.

@@ -44,7 +44,8 @@ class ModelTestErrorCallback(BaseCallback):
 
     Works with any algorithm that has ``model_trainer`` and ``obs_normalizer`` attributes, such as
     ``SACSVG`` with ``horizon >= 1``; with ``horizon=0`` (plain SAC, no world model) it warns once and logs
-    nothing, so that one yml entry serves every horizon. From an rl-zoo yml: ``callback: sb3_invariant_mbrl.callbacks.ModelTestErrorCallback``
+    nothing, so that one yml entry serves every horizon. From an rl-zoo yml: ``callback:
+    sb3_invariant_mbrl.callbacks.ModelTestErrorCallback``
     (with keyword arguments, e.g. ``- sb3_invariant_mbrl.callbacks.ModelTestErrorCallback: {eval_freq: 1000}``).
 
     :param eval_freq: Evaluate every ``eval_freq`` calls of the callback (one call per ``env.step()``, i.e.
@@ -60,7 +61,12 @@ class ModelTestErrorCallback(BaseCallback):
     """
 
     def __init__(
-        self, eval_freq: int = 1000, horizon: int | None = None, max_windows: int = 1000, log_sensitivity: bool = False, verbose: int = 0
+        self,
+        eval_freq: int = 1000,
+        horizon: int | None = None,
+        max_windows: int = 1000,
+        log_sensitivity: bool = False,
+        verbose: int = 0,
     ) -> None:
         super().__init__(verbose=verbose)
         if eval_freq < 1:
@@ -82,7 +88,11 @@ class ModelTestErrorCallback(BaseCallback):
         self._inactive = trainer is None and getattr(self.model, "horizon", None) == 0
         if self._inactive:
             base_name = getattr(self.model, "base_name", "SAC")
-            warnings.warn(f"{type(self).__name__}: horizon=0 is plain {base_name} with no world model; no model error is logged.", UserWarning, stacklevel=2)
+            warnings.warn(
+                f"{type(self).__name__}: horizon=0 is plain {base_name} with no world model; no model error is logged.",
+                UserWarning,
+                stacklevel=2,
+            )
             return
         if trainer is None or getattr(self.model, "obs_normalizer", None) is None:
             raise ValueError(
@@ -133,14 +143,19 @@ class ModelTestErrorCallback(BaseCallback):
         for key, value in getattr(self.model.model_trainer, "diagnostics", {}).items():
             self.logger.record(f"model_error/{key}", float(value))
         for name, model in self._frozen.items():
-            error = buffer_prediction_error(model, self.model.replay_buffer, starts, envs, self.horizon, self._frozen_normalizer)
+            error = buffer_prediction_error(
+                model, self.model.replay_buffer, starts, envs, self.horizon, self._frozen_normalizer
+            )
             for k in range(1, self.horizon + 1):
                 self.logger.record(f"model_error/{name}/h{k}", float(error.normalized[k - 1]))
                 self.logger.record(f"model_error_raw/{name}/h{k}", float(error.raw[k - 1]))
             if self.log_sensitivity:
                 self._log_sensitivity(name, model, starts, envs)
             if self.verbose >= 1:
-                print(f"model test error of {name} at {self.num_timesteps} steps: h1={error.normalized[0]:.4g}, h{self.horizon}={error.normalized[-1]:.4g}")
+                print(
+                    f"model test error of {name} at {self.num_timesteps} steps: h1={error.normalized[0]:.4g}, "
+                    f"h{self.horizon}={error.normalized[-1]:.4g}"
+                )
         # SB3 dumps only every log_interval episodes and a later record overwrites this one: dump it now
         self.logger.record("time/total_timesteps", self.num_timesteps, exclude="tensorboard")
         self.logger.dump(self.num_timesteps)
@@ -150,4 +165,6 @@ class ModelTestErrorCallback(BaseCallback):
         matrix = input_sensitivity(model, windows, self._frozen_normalizer, of="change")
         self.last_sensitivity[name] = matrix
         image = sensitivity_image(matrix, model.obs_dim, title=f"{name} at {self.num_timesteps} steps")
-        self.logger.record(f"model_error/{name}/input_sensitivity", Image(image, "HWC"), exclude=("stdout", "log", "json", "csv"))
+        self.logger.record(
+            f"model_error/{name}/input_sensitivity", Image(image, "HWC"), exclude=("stdout", "log", "json", "csv")
+        )

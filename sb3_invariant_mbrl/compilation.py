@@ -56,7 +56,12 @@ class CompiledFunction:
     def _fall_back(self, error: BaseException) -> None:
         self.compiled = None
         message = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
-        warnings.warn(f"compile_model: torch.compile is unavailable for the {self.name} ({type(error).__name__}: {message[:200]}); running it eagerly.", RuntimeWarning, stacklevel=3)
+        warnings.warn(
+            f"compile_model: torch.compile is unavailable for the {self.name} ({type(error).__name__}: {message[:200]}); "
+            "running it eagerly.",
+            RuntimeWarning,
+            stacklevel=3,
+        )
 
     def __call__(self, *args: Any, **kwargs: Any) -> Any:
         if self.compiled is None:

@@ -42,7 +42,9 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     th.set_num_threads(min(2, th.get_num_threads()))
 
-    model = SACSVG(args.env, model_trainer=args.trainer, seed=args.seed, tensorboard_log=str(args.output_dir), verbose=0, **CPU_CONFIG)
+    model = SACSVG(
+        args.env, model_trainer=args.trainer, seed=args.seed, tensorboard_log=str(args.output_dir), verbose=0, **CPU_CONFIG
+    )
     eval_env = model.get_env()
     before, before_std = evaluate_policy(model, eval_env, n_eval_episodes=args.eval_episodes, deterministic=True)
     print(f"{args.env}: evaluation return before training: {before:.1f} +/- {before_std:.1f}")

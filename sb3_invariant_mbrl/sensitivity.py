@@ -55,7 +55,9 @@ def color_limits(*matrices: np.ndarray, decades: float = 3.0) -> tuple[float, fl
     return top * 10.0**-decades, top
 
 
-def draw_sensitivity(axis: Any, matrix: np.ndarray, obs_dim: int, title: str = "", limits: tuple[float, float] | None = None) -> Any:
+def draw_sensitivity(
+    axis: Any, matrix: np.ndarray, obs_dim: int, title: str = "", limits: tuple[float, float] | None = None
+) -> Any:
     """
     Draw ``matrix`` on a matplotlib axis as a heat map on a log colour scale (predicted variable down, input
     across), with a line between the state inputs and the actions. Returns the image, for a colour bar.
@@ -63,7 +65,9 @@ def draw_sensitivity(axis: Any, matrix: np.ndarray, obs_dim: int, title: str = "
     from matplotlib.colors import LogNorm
 
     low, high = limits or color_limits(matrix)
-    image = axis.imshow(np.clip(matrix, low, high), norm=LogNorm(vmin=low, vmax=high), cmap="viridis", aspect="auto", interpolation="nearest")
+    image = axis.imshow(
+        np.clip(matrix, low, high), norm=LogNorm(vmin=low, vmax=high), cmap="viridis", aspect="auto", interpolation="nearest"
+    )
     if matrix.shape[1] > obs_dim:
         axis.axvline(obs_dim - 0.5, color="white", linewidth=1.0)
     axis.set_xlabel(f"input j (state 0..{obs_dim - 1}, then actions)")
@@ -74,7 +78,10 @@ def draw_sensitivity(axis: Any, matrix: np.ndarray, obs_dim: int, title: str = "
 
 
 def sensitivity_image(matrix: np.ndarray, obs_dim: int, title: str = "") -> np.ndarray:
-    """The heat map of :func:`draw_sensitivity` with its colour bar, rendered to an ``(H, W, 3)`` uint8 array (a TensorBoard image)."""
+    """
+    The heat map of :func:`draw_sensitivity` with its colour bar, rendered to an ``(H, W, 3)`` uint8 array (a TensorBoard
+    image).
+    """
     import matplotlib
 
     matplotlib.use("Agg")

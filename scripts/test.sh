@@ -6,4 +6,7 @@ EXTRAS=tests bash scripts/install.sh
 PY=python
 [ -n "${VIRTUAL_ENV:-}" ] || PY=.venv/bin/python
 export OMP_NUM_THREADS="${OMP_NUM_THREADS:-1}"
+# lint and format first (pyproject.toml), so that CI fails on a lint error before the tests run
+"$PY" -m ruff check .
+"$PY" -m ruff format --check .
 exec "$PY" -m pytest -x -q tests "$@"

@@ -9,7 +9,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.torch_layers import FlattenExtractor
 from stable_baselines3.common.vec_env import VecNormalize
 
-from sb3_invariant_mbrl import MLEModelTrainer, SACSVG, TargetEntropySchedule
+from sb3_invariant_mbrl import SACSVG, MLEModelTrainer, TargetEntropySchedule
 from tests.conftest import tiny_sac_svg_kwargs
 
 TINY_DYNAMICS = dict(encoder_hidden=(8,), latent_dim=8, gru_hidden=8, gru_layers=1)
@@ -49,7 +49,9 @@ def test_buffer_size_is_checked_per_env_column():
     with pytest.raises(ValueError, match=r"keeps 2 steps per env \(n_envs=2\).*Use buffer_size >= 6"):
         SACSVG(env=env, **tiny_sac_svg_kwargs(buffer_size=5, horizon=3))
     assert SACSVG(env=env, **tiny_sac_svg_kwargs(buffer_size=6, horizon=3)).replay_buffer.buffer_size == 3
-    assert SACSVG("Pendulum-v1", **tiny_sac_svg_kwargs(buffer_size=2, horizon=0)).model_trainer is None  # plain SAC has no window
+    assert (
+        SACSVG("Pendulum-v1", **tiny_sac_svg_kwargs(buffer_size=2, horizon=0)).model_trainer is None
+    )  # plain SAC has no window
 
 
 @pytest.mark.parametrize(
@@ -93,7 +95,10 @@ def test_vec_normalize_of_observations_is_refused_at_construction_and_set_env():
         model.set_env(vec_normalize())
     assert model.get_env() is env  # refused before it was taken
     # plain SAC with SB3's own extractor is SB3's SAC, VecNormalize included
-    SACSVG(env=vec_normalize(), **tiny_sac_svg_kwargs(horizon=0, policy_kwargs=dict(net_arch=[8], features_extractor_class=FlattenExtractor)))
+    SACSVG(
+        env=vec_normalize(),
+        **tiny_sac_svg_kwargs(horizon=0, policy_kwargs=dict(net_arch=[8], features_extractor_class=FlattenExtractor)),
+    )
 
 
 def test_vec_normalize_of_rewards_only_trains_every_part_on_one_reward_scale():
@@ -125,7 +130,9 @@ def test_target_entropy_after_load_is_the_schedule_where_training_stopped(tmp_pa
     loaded = SACSVG.load(tmp_path / "model.zip")
     expected = TargetEntropySchedule(**SCHEDULE).at(300, 0.0)
     assert loaded.target_entropy == pytest.approx(expected) == pytest.approx(-0.6)
-    assert SACSVG("Pendulum-v1", **tiny_sac_svg_kwargs(target_entropy=SCHEDULE)).target_entropy == 0.0  # a new model starts at init
+    assert (
+        SACSVG("Pendulum-v1", **tiny_sac_svg_kwargs(target_entropy=SCHEDULE)).target_entropy == 0.0
+    )  # a new model starts at init
 
 
 def test_load_honours_target_entropy_and_model_trainer_overrides(tmp_path):

@@ -1,4 +1,7 @@
-"""The long benchmarks' run claims (benchmarks/claims.py: two processes given the same command never run the same run) and verdict lines."""
+"""
+The long benchmarks' run claims (benchmarks/claims.py: two processes given the same command never run the same run) and verdict
+lines.
+"""
 
 import importlib.util
 import subprocess
@@ -82,11 +85,22 @@ def test_compare_algorithms_skips_a_run_another_process_holds_and_releases_its_o
 def test_presets_learning_verdict_waits_for_every_seed_and_then_says_met_or_missed():
     def records(finals: dict[str, list[float]]) -> list[dict]:
         # negated at 15k, so that a verdict read at the wrong checkpoint flips
-        return [dict(algorithm=a, env="Pendulum-v1", seed=s, checkpoints=[15000, 30000], returns=[-v, v], seconds_per_step=0.01) for a, vs in finals.items() for s, v in enumerate(vs)]
+        return [
+            dict(algorithm=a, env="Pendulum-v1", seed=s, checkpoints=[15000, 30000], returns=[-v, v], seconds_per_step=0.01)
+            for a, vs in finals.items()
+            for s, v in enumerate(vs)
+        ]
 
     sac, low, high = [100.0, 110.0, 120.0], [50.0, 60.0, 70.0], [200.0, 210.0, 220.0]
-    partial = presets.learning_lines(records({"SAC": sac, presets.COMPARED[1]: high[:2], presets.COMPARED[2]: low}), ["Pendulum-v1"], [0, 1, 2])
+    partial = presets.learning_lines(
+        records({"SAC": sac, presets.COMPARED[1]: high[:2], presets.COMPARED[2]: low}), ["Pendulum-v1"], [0, 1, 2]
+    )
     assert any("at least SAC's 110 (3 seeds); not decided" in line for line in partial)
     assert any("below SAC's 110 (3 seeds); target missed." in line for line in partial)
-    done = presets.learning_lines(records({"SAC": sac, presets.COMPARED[1]: high, presets.COMPARED[2]: low}), ["Pendulum-v1"], [0, 1, 2])
-    assert any(f"- {presets.COMPARED[1]}: mean return 210 at 30k (3 seeds), at least SAC's 110 (3 seeds); target met." == line for line in done)
+    done = presets.learning_lines(
+        records({"SAC": sac, presets.COMPARED[1]: high, presets.COMPARED[2]: low}), ["Pendulum-v1"], [0, 1, 2]
+    )
+    assert any(
+        f"- {presets.COMPARED[1]}: mean return 210 at 30k (3 seeds), at least SAC's 110 (3 seeds); target met." == line
+        for line in done
+    )

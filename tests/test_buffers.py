@@ -5,13 +5,21 @@ import pytest
 from gymnasium import spaces
 from stable_baselines3.common.buffers import ReplayBuffer
 
-from sb3_invariant_mbrl.buffers import chronological_size, gather_windows, sample_window_starts, sample_windows, window_start_is_valid
+from sb3_invariant_mbrl.buffers import (
+    chronological_size,
+    gather_windows,
+    sample_window_starts,
+    sample_windows,
+    window_start_is_valid,
+)
 
 OBS_SPACE = spaces.Box(-np.inf, np.inf, shape=(2,), dtype=np.float32)
 ACTION_SPACE = spaces.Box(-1, 1, shape=(1,), dtype=np.float32)
 
 
-def filled_buffer(buffer_size: int, n_envs: int, n_steps: int, episode_len: dict[int, int], truncate: set[int] = frozenset()) -> ReplayBuffer:
+def filled_buffer(
+    buffer_size: int, n_envs: int, n_steps: int, episode_len: dict[int, int], truncate: set[int] = frozenset()
+) -> ReplayBuffer:
     """
     A buffer whose observation encodes (global step, env): obs = [step, env]. Env ``e`` ends an episode
     every ``episode_len[e]`` steps; steps in ``truncate`` end by time limit instead of termination.
@@ -82,7 +90,9 @@ def test_too_small_buffer_and_too_short_episodes_give_clear_errors():
 
 
 def test_optimize_memory_usage_buffer_is_rejected():
-    buffer = ReplayBuffer(10, OBS_SPACE, ACTION_SPACE, device="cpu", optimize_memory_usage=True, handle_timeout_termination=False)
+    buffer = ReplayBuffer(
+        10, OBS_SPACE, ACTION_SPACE, device="cpu", optimize_memory_usage=True, handle_timeout_termination=False
+    )
     with pytest.raises(ValueError, match="optimize_memory_usage=True"):
         sample_windows(buffer, batch_size=1, length=1)
 
@@ -135,7 +145,9 @@ def test_sampler_draws_are_those_main_drew_before_the_loop_went():
     import importlib.util
     from pathlib import Path
 
-    spec = importlib.util.spec_from_file_location("mle_checksum", Path(__file__).resolve().parents[1] / "benchmarks" / "mle_checksum.py")
+    spec = importlib.util.spec_from_file_location(
+        "mle_checksum", Path(__file__).resolve().parents[1] / "benchmarks" / "mle_checksum.py"
+    )
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     assert module.sampler_digest() == "cdb89428be9b8d8454e9c9c672852c8d3c70687326f5ec933c39724e71b9b0ba"

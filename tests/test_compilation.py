@@ -16,7 +16,15 @@ SIZES = dict(encoder_hidden=(8,), latent_dim=8, gru_hidden=8, gru_layers=1)
 
 def windows_feed(count: int):
     generator = th.Generator().manual_seed(0)
-    windows = [TransitionWindows(th.randn(3, 8, 3, generator=generator), th.rand(2, 8, 1, generator=generator) * 2 - 1, th.zeros(2, 8), th.zeros(2, 8)) for _ in range(count)]
+    windows = [
+        TransitionWindows(
+            th.randn(3, 8, 3, generator=generator),
+            th.rand(2, 8, 1, generator=generator) * 2 - 1,
+            th.zeros(2, 8),
+            th.zeros(2, 8),
+        )
+        for _ in range(count)
+    ]
     return lambda: iter(windows)
 
 
@@ -46,8 +54,11 @@ def test_compiled_mle_update_matches_the_eager_one():
         feed = windows_feed(3)()
         with warnings.catch_warnings():
             warnings.simplefilter("error", RuntimeWarning)  # a fallback would warn: it must not happen here
-            losses[name] = [trainer.update(lambda n: next(feed))["model_loss"] for _ in range(3)]
-    assert isinstance(compiled._compiled["model loss"], CompiledFunction) and compiled._compiled["model loss"].compiled is not None
+            losses[name] = [trainer.update(lambda n, feed=feed: next(feed))["model_loss"] for _ in range(3)]
+    assert (
+        isinstance(compiled._compiled["model loss"], CompiledFunction)
+        and compiled._compiled["model loss"].compiled is not None
+    )
     assert losses["compiled"] == pytest.approx(losses["eager"], rel=1e-5)
     for p, q in zip(eager.model.parameters(), compiled.model.parameters()):
         th.testing.assert_close(p, q, rtol=1e-5, atol=1e-6)
@@ -59,17 +70,24 @@ def test_unavailable_compilation_warns_once_and_runs_eagerly(monkeypatch, tiny_k
         raise RuntimeError("Dynamo is not supported here\nmore lines")
 
     monkeypatch.setattr(th, "compile", refuse)
-    with pytest.warns(RuntimeWarning, match=r"torch.compile is unavailable for the critic loss \(RuntimeError: Dynamo is not supported here\)") as record:
+    with pytest.warns(
+        RuntimeWarning,
+        match=r"torch.compile is unavailable for the critic loss \(RuntimeError: Dynamo is not supported here\)",
+    ) as record:
         model = SACSVG("Pendulum-v1", compile_model=True, **tiny_kwargs(learning_starts=50, value_expansion_starts=50))
     assert all("\n" not in str(w.message) for w in record)
     assert all(isinstance(getattr(model, name), CompiledFunction) for name in COMPILED_METHODS)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         model.learn(80)
-    eager = SACSVG("Pendulum-v1", **tiny_kwargs(learning_starts=50, value_expansion_starts=50)).learn(80)  # seeds the global RNGs anew
+    eager = SACSVG("Pendulum-v1", **tiny_kwargs(learning_starts=50, value_expansion_starts=50)).learn(
+        80
+    )  # seeds the global RNGs anew
     # the fallback is the eager code: the same numbers (the trainer's compiled loss fell back too)
     for p, q in zip(model.policy.parameters(), eager.policy.parameters()):
         assert th.equal(p, q)
     model.save(tmp_path / "compiled.zip")  # the compiled wrappers are not saved
     loaded = SACSVG.load(tmp_path / "compiled.zip")
-    assert loaded.compile_model and all(name not in vars(loaded) or isinstance(vars(loaded)[name], CompiledFunction) for name in COMPILED_METHODS)
+    assert loaded.compile_model and all(
+        name not in vars(loaded) or isinstance(vars(loaded)[name], CompiledFunction) for name in COMPILED_METHODS
+    )

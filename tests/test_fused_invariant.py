@@ -16,23 +16,32 @@ OBS_DIM, ACTION_DIM, BATCH, HORIZON = 5, 2, 16, 3
 
 def random_windows(generator: th.Generator) -> TransitionWindows:
     return TransitionWindows(
-        th.randn(HORIZON + 1, BATCH, OBS_DIM, generator=generator), th.rand(HORIZON, BATCH, ACTION_DIM, generator=generator) * 2 - 1,
-        th.zeros(HORIZON, BATCH), th.zeros(HORIZON, BATCH),
-    )  # fmt: skip
+        th.randn(HORIZON + 1, BATCH, OBS_DIM, generator=generator),
+        th.rand(HORIZON, BATCH, ACTION_DIM, generator=generator) * 2 - 1,
+        th.zeros(HORIZON, BATCH),
+        th.zeros(HORIZON, BATCH),
+    )
 
 
 def max_difference(module_1: th.nn.Module, module_2: th.nn.Module) -> float:
     return max((p - q).abs().max().item() for p, q in zip(module_1.parameters(), module_2.parameters()))
 
 
-@pytest.mark.parametrize("sizes", [SIZES, dict(encoder_hidden=(16, 8), latent_dim=8, gru_hidden=12, gru_layers=2, decoder_hidden=(8,))])
+@pytest.mark.parametrize(
+    "sizes", [SIZES, dict(encoder_hidden=(16, 8), latent_dim=8, gru_hidden=12, gru_layers=2, decoder_hidden=(8,))]
+)
 @pytest.mark.parametrize("detach_feedback", [True, False])
 def test_stacked_rollout_and_gradients_equal_each_models_own(sizes, detach_feedback):
     th.manual_seed(0)
     models = [RecurrentDynamics(OBS_DIM, ACTION_DIM, **sizes) for _ in range(2)]
     x0, actions = th.randn(2, BATCH, OBS_DIM), th.randn(2, HORIZON, BATCH, ACTION_DIM)
     stacked = StackedDynamics(models).rollout(x0, actions, detach_feedback=detach_feedback)
-    own = th.stack([model.rollout(x0[k], HORIZON, actions=actions[k], detach_feedback=detach_feedback).states[1:] for k, model in enumerate(models)])
+    own = th.stack(
+        [
+            model.rollout(x0[k], HORIZON, actions=actions[k], detach_feedback=detach_feedback).states[1:]
+            for k, model in enumerate(models)
+        ]
+    )
     th.testing.assert_close(stacked, own, rtol=1e-5, atol=1e-6)
     weights = th.randn_like(own)
     stacked_grads = th.autograd.grad((stacked * weights).sum(), [p for model in models for p in model.parameters()])
@@ -66,9 +75,16 @@ def test_fused_update_matches_two_one_model_steps_from_the_same_weights(critic_u
     """
     th.manual_seed(0)
     trainer = InvariantModelTrainer(
-        dynamics_kwargs=SIZES, critic_hidden=(16,), critic_output_dim=8, batch_size=BATCH, critic_update=critic_update,
-        variables=variables, temperature=0.5, diagnostics_every=1, fused=True,
-    )  # fmt: skip
+        dynamics_kwargs=SIZES,
+        critic_hidden=(16,),
+        critic_output_dim=8,
+        batch_size=BATCH,
+        critic_update=critic_update,
+        variables=variables,
+        temperature=0.5,
+        diagnostics_every=1,
+        fused=True,
+    )
     trainer.setup(OBS_DIM, ACTION_DIM)
     generator = th.Generator().manual_seed(1)
     windows = [random_windows(generator), random_windows(generator)]
@@ -84,7 +100,9 @@ def test_fused_update_matches_two_one_model_steps_from_the_same_weights(critic_u
     assert max_difference(trainer.model_f, step_f.model_f) < 1e-6 and max_difference(trainer.model_f, trainer.model_h) > 1e-3
     assert max_difference(trainer.model_h, step_h.model_h) < 1e-6
     assert metrics["model_loss_h"] == pytest.approx(metrics_h["model_loss_h"], rel=1e-5)
-    assert metrics["invariance_loss"] == pytest.approx((metrics_f["invariance_loss"] + metrics_h["invariance_loss"]) / 2, rel=1e-4, abs=1e-9)
+    assert metrics["invariance_loss"] == pytest.approx(
+        (metrics_f["invariance_loss"] + metrics_h["invariance_loss"]) / 2, rel=1e-4, abs=1e-9
+    )
     for key in ("invariance_grad_ratio", "critic_similarity_spread"):
         assert trainer.diagnostics[key] == pytest.approx(step_f.diagnostics[key], rel=1e-4, abs=1e-9)
     if critic_update == "frozen":
@@ -143,15 +161,21 @@ def test_fused_auto_batches_on_a_gpu_or_when_compiled_and_bad_values_are_refused
 
 def test_fused_update_skips_only_the_model_whose_loss_is_not_finite():
     th.manual_seed(0)
-    trainer = InvariantModelTrainer(dynamics_kwargs=SIZES, critic_hidden=(16,), critic_output_dim=8, batch_size=BATCH, fused=True)
+    trainer = InvariantModelTrainer(
+        dynamics_kwargs=SIZES, critic_hidden=(16,), critic_output_dim=8, batch_size=BATCH, fused=True
+    )
     trainer.setup(OBS_DIM, ACTION_DIM)
     generator = th.Generator().manual_seed(1)
     windows = [random_windows(generator), random_windows(generator)]
     windows[1].observations[-1, 0, 0] = float("nan")  # a NaN target in h's minibatch only
-    f_before, h_before, critic_before = (copy.deepcopy(module) for module in (trainer.model_f, trainer.model_h, trainer.critic))
+    f_before, h_before, critic_before = (
+        copy.deepcopy(module) for module in (trainer.model_f, trainer.model_h, trainer.critic)
+    )
     feed = iter(windows)
     with pytest.warns(RuntimeWarning, match="non-finite model loss"):
         trainer.update(lambda n: next(feed))
     assert trainer.skipped_updates == 1
-    assert max_difference(trainer.model_f, f_before) > 1e-4 and max_difference(trainer.critic, critic_before) > 0  # f's step taken
+    assert (
+        max_difference(trainer.model_f, f_before) > 1e-4 and max_difference(trainer.critic, critic_before) > 0
+    )  # f's step taken
     assert max_difference(trainer.model_h, h_before) == 0.0  # h's skipped, weights untouched

@@ -21,7 +21,11 @@ def test_report_rewrites_the_stages_it_has_records_for_and_keeps_the_others(tmp_
     monkeypatch.setattr(invariance, "stage_tables", lambda stage, records: [f"## Stage `{stage}`", "", "new select table", ""])
     invariance.report()
     text = (tmp_path / "invariance.md").read_text()
-    expected = len(invariance.STAGES["select"]["trainers"]) * len(invariance.STAGES["select"]["sizes"]) * len(invariance.STAGES["select"]["seeds"])
+    expected = (
+        len(invariance.STAGES["select"]["trainers"])
+        * len(invariance.STAGES["select"]["sizes"])
+        * len(invariance.STAGES["select"]["seeds"])
+    )
     assert "## Stage `alive`\n\n15 of 15 runs recorded.\n\nold alive table\n" in text
     assert f"## Stage `select`\n\n2 of {expected} runs recorded.\n\nnew select table\n" in text
     assert "old select table" not in text and "unknown" not in text

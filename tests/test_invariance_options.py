@@ -5,13 +5,18 @@ import warnings
 import numpy as np
 import pytest
 import torch as th
+from test_invariant import OBS_DIM, linear_system, make_invariant, parameters_of, same
 
 from sb3_invariant_mbrl.trainers import TRAINERS, InvariantModelTrainer, LiteralInvariantModelTrainer
 from sb3_invariant_mbrl.trainers.critics import CRITIC_UPDATES
 from sb3_invariant_mbrl.trainers.invariant import LITERAL_OPTIONS, LIVING_OPTIONS
-from sb3_invariant_mbrl.trainers.losses import all_variables_critic_input, contrastive_loss, invariance_loss, multistep_mse, variable_critic_input
-from test_invariant import OBS_DIM, linear_system, make_invariant, parameters_of, same
-
+from sb3_invariant_mbrl.trainers.losses import (
+    all_variables_critic_input,
+    contrastive_loss,
+    invariance_loss,
+    multistep_mse,
+    variable_critic_input,
+)
 
 #: A living configuration for the option tests (the defaults keep the pseudocode's inert term, by evidence).
 RELIC = dict(critic_update="relic", temperature=0.1, target_grad_ratio=0.1, variables="all")
@@ -44,7 +49,12 @@ def test_living_options_keep_the_term_alive_after_hundreds_of_updates(options):
 
 def test_default_term_is_the_pseudocodes_and_is_flagged_inert():
     trainer = make_invariant(literal=False, inert_patience=5)
-    assert (trainer.critic_update, trainer.temperature, trainer.target_grad_ratio, trainer.variables) == ("literal", 1.0, None, "random")
+    assert (trainer.critic_update, trainer.temperature, trainer.target_grad_ratio, trainer.variables) == (
+        "literal",
+        1.0,
+        None,
+        "random",
+    )
     assert trainer.update_models == "both"  # the one change to the pseudocode: equal update counts
     with pytest.warns(RuntimeWarning, match="inert"):
         th.manual_seed(0)
@@ -94,7 +104,11 @@ def test_grad_ratio_measured_on_the_stepped_model_matches_an_independent_computa
     with th.no_grad():
         other_predicted = other.rollout(x0, windows.length, actions=actions).states[1:]
     network = trainer.critic
-    inv = invariance_loss(network(all_variables_critic_input(predicted)), network(all_variables_critic_input(other_predicted)), trainer.temperature)
+    inv = invariance_loss(
+        network(all_variables_critic_input(predicted)),
+        network(all_variables_critic_input(other_predicted)),
+        trainer.temperature,
+    )
     params = list(model.parameters())
     norm = lambda loss: th.sqrt(sum((g**2).sum() for g in th.autograd.grad(loss, params, retain_graph=True)))  # noqa: E731
     expected = float(norm(inv) / norm(multistep_mse(predicted, targets)))
@@ -240,8 +254,16 @@ def test_both_schedule_reports_each_models_loss_on_its_own_minibatch_before_its_
     metrics = trainer.update(recording)
     for name, windows in zip(("f", "h"), batches):  # f steps on the first minibatch, h on the second
         with th.no_grad():
-            predicted = before[name].rollout(windows.observations[0], windows.length, actions=windows.actions, detach_feedback=trainer.detach_feedback).states[1:]
-        assert metrics[f"model_loss_{name}"] == pytest.approx(multistep_mse(predicted, windows.observations[1:]).item(), rel=1e-5)
+            predicted = (
+                before[name]
+                .rollout(
+                    windows.observations[0], windows.length, actions=windows.actions, detach_feedback=trainer.detach_feedback
+                )
+                .states[1:]
+            )
+        assert metrics[f"model_loss_{name}"] == pytest.approx(
+            multistep_mse(predicted, windows.observations[1:]).item(), rel=1e-5
+        )
 
 
 def test_literal_trainer_fixes_the_pseudocode_options():
@@ -269,9 +291,19 @@ def test_living_trainer_name_fixes_the_living_options_and_saves_under_its_name(t
 
 @pytest.mark.parametrize(
     "bad",
-    [dict(critic_update="nope"), dict(variables="some"), dict(variables=0), dict(variables=True), dict(update_models="one"), dict(temperature=0.0),
-     dict(target_grad_ratio=-1.0), dict(critic_momentum=1.0), dict(warmup_updates=-1), dict(diagnostics_every=0)],
-)  # fmt: skip
+    [
+        dict(critic_update="nope"),
+        dict(variables="some"),
+        dict(variables=0),
+        dict(variables=True),
+        dict(update_models="one"),
+        dict(temperature=0.0),
+        dict(target_grad_ratio=-1.0),
+        dict(critic_momentum=1.0),
+        dict(warmup_updates=-1),
+        dict(diagnostics_every=0),
+    ],
+)
 def test_bad_options_raise(bad):
     with pytest.raises(ValueError):
         InvariantModelTrainer(**bad)
@@ -297,7 +329,7 @@ def adam_steps(optimizer: th.optim.Optimizer, module: th.nn.Module) -> int:
 
 @pytest.mark.parametrize("trainer_kwargs, expected_fraction", [(dict(), 1.0), (dict(update_models="random"), 0.5)])
 def test_actor_model_gets_as_many_updates_as_sacsvgs(tiny_kwargs, trainer_kwargs, expected_fraction):
-    from sb3_invariant_mbrl import InvariantSACSVG, SACSVG
+    from sb3_invariant_mbrl import SACSVG, InvariantSACSVG
 
     kwargs = tiny_kwargs(model_gradient_steps=2, learning_starts=50)
     mle = SACSVG("Pendulum-v1", **kwargs)

@@ -12,7 +12,14 @@ from stable_baselines3.common.logger import configure
 from sb3_invariant_mbrl.algorithms.invariant_sac_svg import InvariantSACSVG
 from sb3_invariant_mbrl.algorithms.sac_svg import SACSVG
 from sb3_invariant_mbrl.buffers import TransitionWindows
-from sb3_invariant_mbrl.trainers import TRAINERS, InvariantModelTrainer, LiteralInvariantModelTrainer, MLEModelTrainer, ModelTrainer, make_trainer
+from sb3_invariant_mbrl.trainers import (
+    TRAINERS,
+    InvariantModelTrainer,
+    LiteralInvariantModelTrainer,
+    MLEModelTrainer,
+    ModelTrainer,
+    make_trainer,
+)
 from sb3_invariant_mbrl.trainers.losses import invariance_loss, multistep_mse, variable_critic_input
 from sb3_invariant_mbrl.world_model.dynamics import RecurrentDynamics
 
@@ -144,7 +151,9 @@ def test_update_steps_the_chosen_model_and_critic_only(chosen):
     assert not same(critic_before, trainer.critic)
     assert metrics["model_loss"] == metrics[f"model_loss_{chosen}"]
     diagnostics = {"invariance_grad_ratio", "invariance_raw_grad_ratio", "invariance_weight", "critic_similarity_spread"}
-    assert set(metrics) == {"model_loss", "model_loss_f", "model_loss_h", "invariance_loss", "model_disagreement"} | diagnostics
+    assert (
+        set(metrics) == {"model_loss", "model_loss_f", "model_loss_h", "invariance_loss", "model_disagreement"} | diagnostics
+    )
     assert all(np.isfinite(v) for v in metrics.values()) and metrics["model_disagreement"] > 0
 
 

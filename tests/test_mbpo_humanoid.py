@@ -44,7 +44,9 @@ def test_the_truncated_observation_is_qpos_without_x_y_then_qvel_read_from_the_m
         np.testing.assert_array_equal(observation, np.concatenate([data.qpos[2:], data.qvel]))
         observation, *_ = env.step(env.action_space.sample())
     entries = mbpo_observation_entries(env)
-    assert [(e.source, e.source_index) for e in entries] == [("qpos", i) for i in range(2, 24)] + [("qvel", i) for i in range(23)]
+    assert [(e.source, e.source_index) for e in entries] == [("qpos", i) for i in range(2, 24)] + [
+        ("qvel", i) for i in range(23)
+    ]
     assert [e.name for e in entries[:5]] == ["root_z", "root_qw", "root_qx", "root_qy", "root_qz"]
     hinges = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, j) for j in range(1, model.njnt)]
     assert len(hinges) == 17 and [e.name for e in entries[5:22]] == hinges == [e.name for e in entries[28:45]]

@@ -57,7 +57,9 @@ def paired_rollout(env_id: str, n_steps: int, seed: int, **make_kwargs) -> tuple
         buffer.add(vec_obs, next_vec_obs, scaled[None], reward, done, infos)
         vec_obs = new_vec_obs
         obs, reward, terminated, truncated, _ = env.step(action)
-        for key, value in zip(("observations", "actions", "rewards", "terminations", "truncations"), (obs, action, reward, terminated, truncated)):
+        for key, value in zip(
+            ("observations", "actions", "rewards", "terminations", "truncations"), (obs, action, reward, terminated, truncated)
+        ):
             episode[key].append(value)
         if terminated or truncated:
             episodes.append({key: np.array(value) for key, value in episode.items()})
@@ -78,13 +80,17 @@ def write_dataset(dataset_id: str, episodes: list[dict], env_id: str | None = No
 def assert_same_buffer(read: ReplayBuffer, expected: ReplayBuffer) -> None:
     assert read.pos == expected.pos and read.n_envs == expected.n_envs == 1
     for field in BUFFER_FIELDS:
-        np.testing.assert_array_equal(getattr(read, field)[: read.pos], getattr(expected, field)[: expected.pos], err_msg=field)
+        np.testing.assert_array_equal(
+            getattr(read, field)[: read.pos], getattr(expected, field)[: expected.pos], err_msg=field
+        )
     # actions went through unscale (to the env's units) and scale again: equal up to float32 rounding
     np.testing.assert_allclose(read.actions[: read.pos], expected.actions[: expected.pos], atol=1e-6)
 
 
 def assert_same_rows(rows: list[dict], expected: list[dict]) -> None:
-    assert [{k: v for k, v in row.items() if "error" not in k} for row in rows] == [{k: v for k, v in row.items() if "error" not in k} for row in expected]
+    assert [{k: v for k, v in row.items() if "error" not in k} for row in rows] == [
+        {k: v for k, v in row.items() if "error" not in k} for row in expected
+    ]
     for field in ("error", "raw_error"):
         np.testing.assert_allclose([row[field] for row in rows], [row[field] for row in expected], rtol=1e-4)
 
@@ -108,7 +114,15 @@ def test_a_minari_dataset_reads_as_the_sb3_buffer_of_the_same_transitions(env_id
         assert_same_buffer(buffer, sb3_buffer)
         assert (summarize(buffer).terminations, summarize(buffer).truncations) == (terminations, truncations)
 
-    kwargs = dict(trainers=["mle", "invariant"], sizes=[120], seeds=[0], horizons=list(range(1, horizon + 1)), test_size=100, config=TINY_FIT, progress=False)
+    kwargs = dict(
+        trainers=["mle", "invariant"],
+        sizes=[120],
+        seeds=[0],
+        horizons=list(range(1, horizon + 1)),
+        test_size=100,
+        config=TINY_FIT,
+        progress=False,
+    )
     assert_same_rows(evaluate_trainers(buffer, **kwargs), evaluate_trainers(sb3_buffer, **kwargs))
 
 
@@ -117,13 +131,15 @@ def test_terminations_and_truncations_map_onto_sb3s_dones_and_timeouts():
     episodes = []
     for k, (terminated, truncated) in enumerate(flags):
         steps = 3
-        episodes.append({
-            "observations": np.arange(steps + 1, dtype=np.float32)[:, None] + 10 * k,
-            "actions": np.zeros((steps, 1), dtype=np.float32),
-            "rewards": np.zeros(steps),
-            "terminations": np.array([False] * (steps - 1) + [terminated]),
-            "truncations": np.array([False] * (steps - 1) + [truncated]),
-        })  # fmt: skip
+        episodes.append(
+            {
+                "observations": np.arange(steps + 1, dtype=np.float32)[:, None] + 10 * k,
+                "actions": np.zeros((steps, 1), dtype=np.float32),
+                "rewards": np.zeros(steps),
+                "terminations": np.array([False] * (steps - 1) + [terminated]),
+                "truncations": np.array([False] * (steps - 1) + [truncated]),
+            }
+        )
     buffer = episodes_to_buffer(episodes, spaces.Box(-np.inf, np.inf, (1,)), spaces.Box(-1, 1, (1,)))
     assert buffer.dones[:12, 0].tolist() == [0, 0, 1] * 4
     # SB3's VecEnv: TimeLimit.truncated = truncated and not terminated; an end flagged neither is a truncation
@@ -180,12 +196,35 @@ def test_collect_format_minari_writes_a_dataset_that_evaluates_like_the_sb3_buff
     outputs = {}
     for name, source in (("sb3", str(tmp_path / "pendulum.pkl")), ("minari", "sb3/pendulum/random-v0")):
         outputs[name] = tmp_path / f"{name}.csv"
-        argv = ["evaluate", source, "--sizes", "150", "300", "--test-size", "100", "--horizons", "1", "3", "--seeds", "0",
-                "--updates", "10", "--hidden", "16", "--batch-size", "16", "--no-progress", "--output", str(outputs[name])]  # fmt: skip
+        argv = [
+            "evaluate",
+            source,
+            "--sizes",
+            "150",
+            "300",
+            "--test-size",
+            "100",
+            "--horizons",
+            "1",
+            "3",
+            "--seeds",
+            "0",
+            "--updates",
+            "10",
+            "--hidden",
+            "16",
+            "--batch-size",
+            "16",
+            "--no-progress",
+            "--output",
+            str(outputs[name]),
+        ]
         assert main(argv) == 0
     rows = {name: list(csv.DictReader(path.open())) for name, path in outputs.items()}
     assert len(rows["sb3"]) == 2 * 2 * 2
-    as_numbers = {name: [{k: (float(v) if "error" in k else v) for k, v in row.items()} for row in table] for name, table in rows.items()}
+    as_numbers = {
+        name: [{k: (float(v) if "error" in k else v) for k, v in row.items()} for row in table] for name, table in rows.items()
+    }
     assert_same_rows(as_numbers["minari"], as_numbers["sb3"])
 
 
@@ -205,7 +244,9 @@ def _evaluate(source: str) -> list[str]:
 
 
 def test_a_dataset_not_in_local_storage_says_how_to_download_it(capsys):
-    _fails_with(_evaluate("mujoco/pendulum/expert-v0"), capsys, "not in local storage", "`minari download mujoco/pendulum/expert-v0`")
+    _fails_with(
+        _evaluate("mujoco/pendulum/expert-v0"), capsys, "not in local storage", "`minari download mujoco/pendulum/expert-v0`"
+    )
 
 
 @pytest.mark.parametrize(
@@ -217,11 +258,22 @@ def test_a_dataset_not_in_local_storage_says_how_to_download_it(capsys):
 )
 def test_a_dataset_the_world_model_cannot_use_gets_a_one_line_error(observation_space, message, capsys):
     observations = [observation_space.sample() for _ in range(3)]
-    stacked = {key: np.stack([o[key] for o in observations]) for key in observation_space} if isinstance(observation_space, spaces.Dict) else np.stack(observations)
-    episode = {"observations": stacked, "actions": np.zeros((2, 1), dtype=np.float32), "rewards": np.zeros(2),
-               "terminations": np.array([False, True]), "truncations": np.array([False, False])}  # fmt: skip
+    stacked = (
+        {key: np.stack([o[key] for o in observations]) for key in observation_space}
+        if isinstance(observation_space, spaces.Dict)
+        else np.stack(observations)
+    )
+    episode = {
+        "observations": stacked,
+        "actions": np.zeros((2, 1), dtype=np.float32),
+        "rewards": np.zeros(2),
+        "terminations": np.array([False, True]),
+        "truncations": np.array([False, False]),
+    }
     action_space = spaces.Box(-1, 1, (1,))
-    write_dataset("test/bad-v0", [episode], observation_space=observation_space, action_space=action_space, jpeg_encoding=False)
+    write_dataset(
+        "test/bad-v0", [episode], observation_space=observation_space, action_space=action_space, jpeg_encoding=False
+    )
     _fails_with(_evaluate("test/bad-v0"), capsys, message)
 
 
@@ -250,7 +302,9 @@ def test_without_minari_the_minari_options_say_how_to_install_it(tmp_path, monke
     monkeypatch.setitem(sys.modules, "minari", None)  # `import minari` now raises ImportError
     hint = "pip install 'sb3_invariant_mbrl[minari]'"
     _fails_with(_evaluate("mujoco/pendulum/expert-v0"), capsys, hint)
-    _fails_with(["collect", "--env", "Pendulum-v1", "--steps", "100", "--format", "minari", "--output", "sb3/p-v0"], capsys, hint)
+    _fails_with(
+        ["collect", "--env", "Pendulum-v1", "--steps", "100", "--format", "minari", "--output", "sb3/p-v0"], capsys, hint
+    )
     assert load_offline_data(tmp_path / "buffer.pkl").pos == buffer.pos  # SB3 buffers need no minari
     with pytest.raises(ReplayBufferError, match="minari"):
         load_offline_data(tmp_path)  # a directory is read as a Minari dataset

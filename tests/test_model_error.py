@@ -33,7 +33,9 @@ OBS_SPACE = spaces.Box(-np.inf, np.inf, shape=(2,), dtype=np.float32)
 ACTION_SPACE = spaces.Box(-1, 1, shape=(1,), dtype=np.float32)
 
 
-def step_buffer(buffer_size: int, n_envs: int, n_steps: int, terminate: set[int] = frozenset(), truncate: set[int] = frozenset()) -> ReplayBuffer:
+def step_buffer(
+    buffer_size: int, n_envs: int, n_steps: int, terminate: set[int] = frozenset(), truncate: set[int] = frozenset()
+) -> ReplayBuffer:
     """A buffer whose observation is ``[global step, env]``; episodes end at the given steps (in every env)."""
     buffer = ReplayBuffer(buffer_size, OBS_SPACE, ACTION_SPACE, device="cpu", n_envs=n_envs)
     for step in range(n_steps):
@@ -217,7 +219,12 @@ def test_a_file_that_is_not_a_usable_buffer_gets_a_clear_error(tmp_path, content
     elif content == "dict_buffer":
         save_to_pkl(path, DictReplayBuffer(10, spaces.Dict({"x": OBS_SPACE}), ACTION_SPACE, device="cpu"))
     elif content == "optimized":
-        save_to_pkl(path, ReplayBuffer(10, OBS_SPACE, ACTION_SPACE, device="cpu", optimize_memory_usage=True, handle_timeout_termination=False))
+        save_to_pkl(
+            path,
+            ReplayBuffer(
+                10, OBS_SPACE, ACTION_SPACE, device="cpu", optimize_memory_usage=True, handle_timeout_termination=False
+            ),
+        )
     elif content == "empty":
         save_to_pkl(path, ReplayBuffer(10, OBS_SPACE, ACTION_SPACE, device="cpu"))
     with pytest.raises(ReplayBufferError, match=message):
@@ -226,7 +233,12 @@ def test_a_file_that_is_not_a_usable_buffer_gets_a_clear_error(tmp_path, content
 
 def test_a_buffer_too_small_for_the_sizes_asked_gets_a_clear_error_from_the_cli(tmp_path, capsys):
     path = saved(step_buffer(50, 1, 50), tmp_path / "small.pkl")
-    assert main(["evaluate", str(path), "--sizes", "40", "--test-size", "20", "--no-progress", "--output", str(tmp_path / "e.csv")]) == 2
+    assert (
+        main(
+            ["evaluate", str(path), "--sizes", "40", "--test-size", "20", "--no-progress", "--output", str(tmp_path / "e.csv")]
+        )
+        == 2
+    )
     assert "holds 50 transitions" in capsys.readouterr().err
 
 
@@ -237,8 +249,32 @@ def test_evaluate_writes_one_row_per_trainer_seed_size_and_horizon_and_a_figure(
     path = saved(linear_system_buffer(), tmp_path / "linear.pkl")
     out = tmp_path / "errors.csv"
     trainers = ["mle", "invariant", "sb3_invariant_mbrl.trainers.mle:MLEModelTrainer"]
-    argv = ["evaluate", str(path), "--trainers", *trainers, "--sizes", "200", "600", "--test-size", "400", "--horizons", "1", "3",
-            "--seeds", "0", "1", "--updates", "15", "--hidden", "16", "--batch-size", "16", "--output", str(out), "--no-progress"]  # fmt: skip
+    argv = [
+        "evaluate",
+        str(path),
+        "--trainers",
+        *trainers,
+        "--sizes",
+        "200",
+        "600",
+        "--test-size",
+        "400",
+        "--horizons",
+        "1",
+        "3",
+        "--seeds",
+        "0",
+        "1",
+        "--updates",
+        "15",
+        "--hidden",
+        "16",
+        "--batch-size",
+        "16",
+        "--output",
+        str(out),
+        "--no-progress",
+    ]
     assert main(argv) == 0
     with out.open() as file:
         rows = list(csv.DictReader(file))
@@ -269,13 +305,18 @@ def test_mask_indices_are_read_from_humanoid_v4s_mujoco_model():
 
 def test_a_masked_input_reaches_the_prediction_only_through_the_skip_connection():
     th.manual_seed(0)
-    dynamics = mask_dynamics_inputs(RecurrentDynamics(4, 1, encoder_hidden=(8,), latent_dim=8, gru_hidden=8, gru_layers=1), [1, 3])
+    dynamics = mask_dynamics_inputs(
+        RecurrentDynamics(4, 1, encoder_hidden=(8,), latent_dim=8, gru_hidden=8, gru_layers=1), [1, 3]
+    )
     x0, actions = th.randn(5, 4), th.randn(1, 5, 1)
     shifted = x0 + th.tensor([0.0, 2.0, 0.0, -1.0])
     change = dynamics.rollout(shifted, 1, actions=actions).states[1] - dynamics.rollout(x0, 1, actions=actions).states[1]
     th.testing.assert_close(change, shifted - x0)
     visible = x0 + th.tensor([1.0, 0.0, 0.0, 0.0])
-    assert not th.allclose(dynamics.rollout(visible, 1, actions=actions).states[1] - dynamics.rollout(x0, 1, actions=actions).states[1], visible - x0)
+    assert not th.allclose(
+        dynamics.rollout(visible, 1, actions=actions).states[1] - dynamics.rollout(x0, 1, actions=actions).states[1],
+        visible - x0,
+    )
 
 
 # ---------------------------------------------------------------- the notebook
@@ -292,7 +333,9 @@ def test_the_model_error_notebook_executes(tmp_path):
     assert all(cell.get("outputs", []) == [] for cell in notebook.cells), "the notebook is stored with outputs cleared"
     os.environ["MODEL_ERROR_WORKDIR"] = str(tmp_path)
     try:
-        nbclient.NotebookClient(notebook, timeout=120, kernel_name="python3", resources={"metadata": {"path": str(tmp_path)}}).execute()
+        nbclient.NotebookClient(
+            notebook, timeout=120, kernel_name="python3", resources={"metadata": {"path": str(tmp_path)}}
+        ).execute()
     finally:
         del os.environ["MODEL_ERROR_WORKDIR"]
     assert (tmp_path / "model_error.csv").exists() and (tmp_path / "mask.png").exists()
@@ -302,7 +345,11 @@ def test_callback_logs_the_invariant_trainers_diagnostics_at_each_evaluation(tmp
     event_accumulator = pytest.importorskip("tensorboard.backend.event_processing.event_accumulator")
     from sb3_invariant_mbrl import InvariantSACSVG
 
-    model = InvariantSACSVG("Pendulum-v1", model_trainer_kwargs=dict(critic_hidden=(16,), diagnostics_every=1), **tiny_kwargs(tensorboard_log=str(tmp_path)))
+    model = InvariantSACSVG(
+        "Pendulum-v1",
+        model_trainer_kwargs=dict(critic_hidden=(16,), diagnostics_every=1),
+        **tiny_kwargs(tensorboard_log=str(tmp_path)),
+    )
     trainer, history = model.model_trainer, []
     update = trainer.update
 

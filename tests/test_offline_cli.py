@@ -13,8 +13,8 @@ from torch import nn
 
 from sb3_invariant_mbrl.buffers import sample_windows
 from sb3_invariant_mbrl.offline.cli import main
-from sb3_invariant_mbrl.offline.evaluate import FitConfig, evaluate_trainers, fit_normalizer, window_sampler
 from sb3_invariant_mbrl.offline.errors import OfflineInputError
+from sb3_invariant_mbrl.offline.evaluate import FitConfig, evaluate_trainers, fit_normalizer, window_sampler
 from sb3_invariant_mbrl.trainers.mle import MLEModelTrainer
 
 ACTION_SPACE = spaces.Box(-1, 1, shape=(1,), dtype=np.float32)
@@ -41,7 +41,19 @@ def buffer_file(tmp_path):
 
 
 def fit_options(tmp_path) -> list[str]:
-    return ["--updates", "2", "--hidden", "8", "--batch-size", "4", "--seeds", "0", "--no-progress", "--output", str(tmp_path / "out.csv")]
+    return [
+        "--updates",
+        "2",
+        "--hidden",
+        "8",
+        "--batch-size",
+        "4",
+        "--seeds",
+        "0",
+        "--no-progress",
+        "--output",
+        str(tmp_path / "out.csv"),
+    ]
 
 
 def run(argv: list[str], capsys) -> tuple[int, str]:
@@ -73,7 +85,18 @@ def assert_one_line_error(code: int, err: str, message: str) -> None:
     ],
 )
 def test_unknown_or_malformed_trainers(tmp_path, buffer_file, capsys, trainer, message):
-    argv = ["evaluate", str(buffer_file), "--trainers", "mle", trainer, "--sizes", "100", "--test-size", "50", *fit_options(tmp_path)]
+    argv = [
+        "evaluate",
+        str(buffer_file),
+        "--trainers",
+        "mle",
+        trainer,
+        "--sizes",
+        "100",
+        "--test-size",
+        "50",
+        *fit_options(tmp_path),
+    ]
     assert_one_line_error(*run(argv, capsys), message)
 
 
@@ -98,7 +121,10 @@ def test_bad_fit_options(tmp_path, buffer_file, capsys, option, value, message):
 
 def test_cuda_device_without_cuda(tmp_path, buffer_file, capsys, monkeypatch):
     monkeypatch.setattr(th.cuda, "is_available", lambda: False)
-    for command in (["evaluate", str(buffer_file), "--sizes", "100", *fit_options(tmp_path)], ["collect", "--env", "Pendulum-v1", "--steps", "10", "--output", "x"]):
+    for command in (
+        ["evaluate", str(buffer_file), "--sizes", "100", *fit_options(tmp_path)],
+        ["collect", "--env", "Pendulum-v1", "--steps", "10", "--output", "x"],
+    ):
         assert_one_line_error(*run([*command, "--device", "cuda"], capsys), "CUDA is not available here")
 
 
@@ -108,9 +134,11 @@ def test_training_rows_without_a_valid_window(tmp_path, capsys):
     path = tmp_path / "short.pkl"
     save_to_pkl(path, episode_buffer(ends, 200, n_envs=2))
     argv = ["evaluate", str(path), "--sizes", "80", "--test-size", "100", "--horizons", "3", *fit_options(tmp_path)]
-    assert_one_line_error(*run(argv, capsys), "The training rows 0:40 (80 transitions over 2 envs) hold no window of 3 transitions")
+    assert_one_line_error(
+        *run(argv, capsys), "The training rows 0:40 (80 transitions over 2 envs) hold no window of 3 transitions"
+    )
     # The same buffer trains where its episodes are long enough (1-step windows fit anywhere).
-    assert run([*argv[:-len(fit_options(tmp_path))], "--horizons", "1", *fit_options(tmp_path)], capsys)[0] == 0
+    assert run([*argv[: -len(fit_options(tmp_path))], "--horizons", "1", *fit_options(tmp_path)], capsys)[0] == 0
 
 
 def test_training_rows_with_few_valid_windows_are_sampled_from_the_valid_ones():
@@ -135,11 +163,15 @@ def test_mask_with_an_unknown_target_joint_or_env(tmp_path, capsys):
     assert_one_line_error(*run(["mask", str(humanoid), "--env", "NoSuch-v0", *options], capsys), "NoSuch")
     pendulum = tmp_path / "pendulum.pkl"
     save_to_pkl(pendulum, episode_buffer(set(), 60, obs_dim=3))
-    assert_one_line_error(*run(["mask", str(pendulum), "--env", "Pendulum-v1", *options], capsys), "Pendulum-v1 is not a MuJoCo env")
+    assert_one_line_error(
+        *run(["mask", str(pendulum), "--env", "Pendulum-v1", *options], capsys), "Pendulum-v1 is not a MuJoCo env"
+    )
 
 
 def test_collect_with_an_unknown_env(tmp_path, capsys):
-    assert_one_line_error(*run(["collect", "--env", "NoSuch-v0", "--steps", "10", "--output", str(tmp_path / "b")], capsys), "NoSuch")
+    assert_one_line_error(
+        *run(["collect", "--env", "NoSuch-v0", "--steps", "10", "--output", str(tmp_path / "b")], capsys), "NoSuch"
+    )
 
 
 def test_an_unwritable_output_is_reported_before_the_buffer_is_read(tmp_path, capsys):
@@ -192,10 +224,26 @@ def test_updates_per_model_with_a_trainer_whose_models_are_not_recurrent_dynamic
     from sb3_invariant_mbrl.offline.replay import load_replay_buffer
 
     config = FitConfig(updates=7, batch_size=4, hidden=8)
-    rows = evaluate_trainers(load_replay_buffer(buffer_file), [name], [100], seeds=[0, 1], horizons=[1, 2], test_size=50, config=config, progress=False)
+    rows = evaluate_trainers(
+        load_replay_buffer(buffer_file),
+        [name],
+        [100],
+        seeds=[0, 1],
+        horizons=[1, 2],
+        test_size=50,
+        config=config,
+        progress=False,
+    )
     assert NonRecurrentTrainer.calls == 14 and len(rows) == 4
     with pytest.raises(OfflineInputError, match="returns none"):
-        evaluate_trainers(load_replay_buffer(buffer_file), [name], [100], test_size=50, config=FitConfig(updates=1, updates_per_model=True), progress=False)
+        evaluate_trainers(
+            load_replay_buffer(buffer_file),
+            [name],
+            [100],
+            test_size=50,
+            config=FitConfig(updates=1, updates_per_model=True),
+            progress=False,
+        )
 
 
 def test_the_module_entry_point_prints_one_line_and_no_traceback(tmp_path):

@@ -56,8 +56,10 @@ def test_fig4_verdict_needs_mask_below_and_mask_2_above_no_mask_at_every_horizon
         rng = np.random.default_rng(1)
         return [
             dict(scheme=scheme, seed=seed, updates=100, horizon=h, error=base + 0.01 * rng.random())
-            for seed in range(5) for h in (3, 5) for scheme, base in (("No_Mask", 1.0), ("Mask", mask), ("Mask_2", mask_2))
-        ]  # fmt: skip
+            for seed in range(5)
+            for h in (3, 5)
+            for scheme, base in (("No_Mask", 1.0), ("Mask", mask), ("Mask_2", mask_2))
+        ]
 
     assert "**reproduced**" in "\n".join(report.fig4_lines(rows(0.9, 1.1)))
     assert "**not reproduced**" in "\n".join(report.fig4_lines(rows(1.0, 1.1)))
@@ -66,7 +68,9 @@ def test_fig4_verdict_needs_mask_below_and_mask_2_above_no_mask_at_every_horizon
 
 def test_fig5_ratio_figure_pairs_each_fit_with_mles_on_the_same_seed_size_slice_and_horizon(tmp_path):
     rows = fig5_rows({5000: 0.7, 10000: 0.8, 80000: 1.0}, noise=0.0)
-    rows.append(dict(trainer="invariant", seed=99, size=5000, test="shifted", horizon=1, error=5.0))  # no MLE partner: left out
+    rows.append(
+        dict(trainer="invariant", seed=99, size=5000, test="shifted", horizon=1, error=5.0)
+    )  # no MLE partner: left out
     ratios = report.ratio_rows(rows)
     assert len(ratios) == 5 * len(SIZES) * len(HORIZONS)
     for row in ratios:
@@ -101,7 +105,10 @@ def test_knee_summary_reads_the_mask_and_parent_joints_of_each_stored_fit(tmp_pa
 
 
 def curve_records(finals: dict[tuple[str, str], list[float]]) -> list[dict]:
-    """Compare-algorithms records whose return at 50k is given (negated at 25k, so that reading the wrong checkpoint flips the order)."""
+    """
+    Compare-algorithms records whose return at 50k is given (negated at 25k, so that reading the wrong checkpoint flips the
+    order).
+    """
     return [
         dict(env=env_id, algorithm=algorithm, seed=seed, checkpoints=[25000, 50000], returns=[-final, final])
         for (env_id, algorithm), values in finals.items()
@@ -110,7 +117,11 @@ def curve_records(finals: dict[tuple[str, str], list[float]]) -> list[dict]:
 
 
 def test_curves_target_needs_both_agents_above_sacs_mean_at_50k_on_every_env():
-    above = {("Hopper-v4", "SAC"): [100.0, 110.0, 120.0], ("Hopper-v4", "SACSVG-H3"): [150.0, 100.0, 140.0], ("Hopper-v4", "InvariantSACSVG-H3"): [111.0, 112.0, 113.0]}
+    above = {
+        ("Hopper-v4", "SAC"): [100.0, 110.0, 120.0],
+        ("Hopper-v4", "SACSVG-H3"): [150.0, 100.0, 140.0],
+        ("Hopper-v4", "InvariantSACSVG-H3"): [111.0, 112.0, 113.0],
+    }
     lines = report.curves_lines(curve_records(above))
     assert lines[-2] == "Target: **met**."
     row = next(line for line in lines if "| SACSVG-H3 |" in line)
@@ -120,12 +131,21 @@ def test_curves_target_needs_both_agents_above_sacs_mean_at_50k_on_every_env():
 
 
 def test_curves_target_with_a_seed_or_the_50k_checkpoint_missing_decides_nothing():
-    finals = {("HalfCheetah-v4", "SAC"): [1.0, 2.0, 3.0], ("HalfCheetah-v4", "SACSVG-H3"): [5.0, 6.0, 7.0], ("HalfCheetah-v4", "InvariantSACSVG-H3"): [5.0, 6.0]}
+    finals = {
+        ("HalfCheetah-v4", "SAC"): [1.0, 2.0, 3.0],
+        ("HalfCheetah-v4", "SACSVG-H3"): [5.0, 6.0, 7.0],
+        ("HalfCheetah-v4", "InvariantSACSVG-H3"): [5.0, 6.0],
+    }
     assert report.curves_lines(curve_records(finals))[-2] == "Target: **not decided**."
     assert report.curves_lines([])[-2] == "Target: **not decided**."
     one_miss = {**finals, ("Hopper-v4", "SAC"): [9.0, 9.0, 9.0], ("Hopper-v4", "SACSVG-H3"): [1.0, 2.0, 3.0]}
-    assert report.curves_lines(curve_records(one_miss))[-2] == "Target: **missed (1 of 2 below SAC; the rest not decided yet)**."
-    short = [dict(r, checkpoints=[10000, 25000]) for r in curve_records({**finals, ("HalfCheetah-v4", "InvariantSACSVG-H3"): [5.0, 6.0, 7.0]})]
+    assert (
+        report.curves_lines(curve_records(one_miss))[-2] == "Target: **missed (1 of 2 below SAC; the rest not decided yet)**."
+    )
+    short = [
+        dict(r, checkpoints=[10000, 25000])
+        for r in curve_records({**finals, ("HalfCheetah-v4", "InvariantSACSVG-H3"): [5.0, 6.0, 7.0]})
+    ]
     assert report.curves_lines(short)[-2] == "Target: **not decided**."
 
 
@@ -141,7 +161,9 @@ def test_welch_interval_matches_scipys_welch_test():
 def test_learning_curve_figure_draws_an_env_where_an_algorithm_has_no_run_yet(tmp_path, monkeypatch):
     from sb3_invariant_mbrl.offline import report as offline_report
 
-    records = curve_records({("HalfCheetah-v4", "SAC"): [1.0, 2.0], ("HalfCheetah-v4", "SACSVG-H3"): [3.0, 4.0], ("Hopper-v4", "SACSVG-H3"): [5.0]})
+    records = curve_records(
+        {("HalfCheetah-v4", "SAC"): [1.0, 2.0], ("HalfCheetah-v4", "SACSVG-H3"): [3.0, 4.0], ("Hopper-v4", "SACSVG-H3"): [5.0]}
+    )
     drawn = {}
     monkeypatch.setattr(offline_report, "_save", lambda figure, path: drawn.setdefault("figure", figure) and Path(path))
     report.plot_curves(records, tmp_path / "curves_figure.png")
@@ -164,5 +186,7 @@ def test_report_rebuilds_the_curve_tables_from_the_records_and_never_shows_stale
     text = report.write_report(tmp_path, tmp_path / "report.md").read_text()
     rebuilt = (tmp_path / "curves.md").read_text()
     assert "stale" not in rebuilt and "stale" not in text
-    assert "| SAC | 3 | -110.0 ± 5.8 | 110.0 ± 5.8 |" in rebuilt and "| SACSVG-H3 | 3 | -130.0 ± 15.3 | 130.0 ± 15.3 |" in rebuilt
+    assert (
+        "| SAC | 3 | -110.0 ± 5.8 | 110.0 ± 5.8 |" in rebuilt and "| SACSVG-H3 | 3 | -130.0 ± 15.3 | 130.0 ± 15.3 |" in rebuilt
+    )
     assert rebuilt.strip() in text and (tmp_path / "curves_figure.png").exists()

@@ -23,7 +23,9 @@ def write_evaluations(folder: Path, value: float, step: int = 1000) -> None:
     """What rl-zoo3 leaves in a run's -f folder: <algo>/<env>_1/evaluations.npz."""
     run = folder / "sac_svg" / "Pendulum-v1_1"
     run.mkdir(parents=True, exist_ok=True)
-    np.savez(run / "evaluations.npz", timesteps=np.array([step]), results=np.array([[value, value]]), ep_lengths=np.ones((1, 2)))
+    np.savez(
+        run / "evaluations.npz", timesteps=np.array([step]), results=np.array([[value, value]]), ep_lengths=np.ones((1, 2))
+    )
 
 
 def run_folder(command: list[str]) -> Path:
@@ -70,7 +72,9 @@ def test_submitit_runs_the_whole_grid_at_once_and_keeps_what_finished(tables, tm
     assert "FAILED (3): sac_svg/h3/Pendulum-v1/seed1" in err
     assert "FAILED (TimeoutError: Job 17 (task: 2) timed out after 4320 min): sac_svg/h3/Pendulum-v1/seed2" in err
     assert "2 of 3 runs failed or did not finish" in err
-    row = next(line for line in (tmp_path / "table2.md").read_text().splitlines() if line.startswith("| SAC-SVG H-3 (this run)"))
+    row = next(
+        line for line in (tmp_path / "table2.md").read_text().splitlines() if line.startswith("| SAC-SVG H-3 (this run)")
+    )
     assert row == "| SAC-SVG H-3 (this run) | -100 (n=1) |"  # the one run that finished
     # --jobs caps the parallelism; the finished run is not submitted again
     with pytest.raises(SystemExit):
@@ -86,7 +90,8 @@ def test_submitit_local_executor_reports_a_crashed_job_and_writes_the_table(tabl
         "folder, value = pathlib.Path(sys.argv[1]) / 'sac_svg' / 'Pendulum-v1_1', float(sys.argv[2])\n"
         "if value > 0: sys.exit(3)\n"
         "folder.mkdir(parents=True)\n"
-        "np.savez(folder / 'evaluations.npz', timesteps=np.array([1000]), results=np.array([[value]]), ep_lengths=np.ones((1, 1)))\n"
+        "np.savez(folder / 'evaluations.npz', timesteps=np.array([1000]), results=np.array([[value]]), "
+        "ep_lengths=np.ones((1, 1)))\n"
     )
     values = {0: "-50", 1: "1"}  # seed 0 trains, seed 1 exits 3, seed 2's job cannot even open its log
 
@@ -98,7 +103,21 @@ def test_submitit_local_executor_reports_a_crashed_job_and_writes_the_table(tabl
     blocked.parent.mkdir(parents=True)
     blocked.write_text("a file where the run's folder should be")
     with pytest.raises(SystemExit) as exit_:
-        tables.main([*GRID, "--launcher", "submitit", "--cluster", "local", "--root", str(tmp_path), "--timeout-min", "5", "--cpus-per-task", "1"])
+        tables.main(
+            [
+                *GRID,
+                "--launcher",
+                "submitit",
+                "--cluster",
+                "local",
+                "--root",
+                str(tmp_path),
+                "--timeout-min",
+                "5",
+                "--cpus-per-task",
+                "1",
+            ]
+        )
     assert exit_.value.code == 1
     err = capsys.readouterr().err
     assert "FAILED (3): sac_svg/h3/Pendulum-v1/seed1" in err
@@ -108,14 +127,32 @@ def test_submitit_local_executor_reports_a_crashed_job_and_writes_the_table(tabl
 
 def test_a_grid_that_would_not_train_is_refused(tables, tmp_path, monkeypatch):
     monkeypatch.setattr(tables, "launch_local", lambda *args: pytest.fail("launched"))
-    command = ["--envs", "Pendulum-v1", "--algos", "sac_svg", "--horizons", "3", "--seeds", "0", "--steps", "300", "--root", str(tmp_path)]
+    command = [
+        "--envs",
+        "Pendulum-v1",
+        "--algos",
+        "sac_svg",
+        "--horizons",
+        "3",
+        "--seeds",
+        "0",
+        "--steps",
+        "300",
+        "--root",
+        str(tmp_path),
+    ]
     with pytest.raises(SystemExit, match="--steps 300 does not pass learning_starts 500 of sac_svg on Pendulum-v1"):
         tables.main(command)
     launched = []
     monkeypatch.setattr(tables, "launch_local", lambda commands, logs, jobs: launched.extend(commands) or [0] * len(commands))
     tables.main([*command, "--hyperparams", "learning_starts:100", "value_expansion_starts:200"])
     (launched_command,) = launched
-    assert launched_command[launched_command.index("--hyperparams") :][:4] == ["--hyperparams", "horizon:3", "learning_starts:100", "value_expansion_starts:200"]
+    assert launched_command[launched_command.index("--hyperparams") :][:4] == [
+        "--hyperparams",
+        "horizon:3",
+        "learning_starts:100",
+        "value_expansion_starts:200",
+    ]
 
 
 def test_a_local_run_that_cannot_start_does_not_lose_the_others(tables, tmp_path, monkeypatch, capsys):

@@ -64,7 +64,9 @@ def test_sensitivity_of_the_change_drops_the_delta_models_identity():
 def test_parents_command_finds_the_inputs_each_variable_depends_on_and_resumes(tmp_path, capsys, monkeypatch):
     source, output = tmp_path / "known.pkl", tmp_path / "out" / "parents.npz"
     save_to_pkl(source, known_dynamics_buffer())
-    code, out, err = run_cli(["parents", str(source), "--trainers", "mle", "--seeds", "0", "--output", str(output), *FIT], capsys)
+    code, out, err = run_cli(
+        ["parents", str(source), "--trainers", "mle", "--seeds", "0", "--output", str(output), *FIT], capsys
+    )
     assert code == 0, err
     runs = parents.load_runs(output)
     assert list(runs) == ["mle__seed0"] and runs["mle__seed0"].shape == (3, 4)
@@ -78,7 +80,9 @@ def test_parents_command_finds_the_inputs_each_variable_depends_on_and_resumes(t
     fits = []
     fit = parents.fit_trainer
     monkeypatch.setattr(parents, "fit_trainer", lambda *args, **kwargs: fits.append(args[3]) or fit(*args, **kwargs))
-    code, _, err = run_cli(["parents", str(source), "--trainers", "mle", "--seeds", "0", "1", "--output", str(output), "--resume", *FIT], capsys)
+    code, _, err = run_cli(
+        ["parents", str(source), "--trainers", "mle", "--seeds", "0", "1", "--output", str(output), "--resume", *FIT], capsys
+    )
     assert code == 0, err
     resumed = parents.load_runs(output)
     assert fits == [1] and sorted(resumed) == ["mle__seed0", "mle__seed1"]
@@ -111,8 +115,27 @@ def test_parents_command_draws_the_humanoid_knee_figure(tmp_path, capsys):
         buffer.add(obs, obs + 0.01, rng.uniform(-0.4, 0.4, (1, 17)), np.zeros(1), np.zeros(1), [{}])
     source = tmp_path / "humanoid.pkl"
     save_to_pkl(source, buffer)
-    args = ["parents", str(source), "--env", "Humanoid-v4", "--output", str(tmp_path / "p.npz"), "--updates", "2", "--hidden", "8",
-            "--batch-size", "8", "--seeds", "0", "--test-size", "20", "--max-test-windows", "10", "--no-progress"]  # fmt: skip
+    args = [
+        "parents",
+        str(source),
+        "--env",
+        "Humanoid-v4",
+        "--output",
+        str(tmp_path / "p.npz"),
+        "--updates",
+        "2",
+        "--hidden",
+        "8",
+        "--batch-size",
+        "8",
+        "--seeds",
+        "0",
+        "--test-size",
+        "20",
+        "--max-test-windows",
+        "10",
+        "--no-progress",
+    ]
     code, out, err = run_cli(args, capsys)
     assert code == 0, err
     assert (tmp_path / "p_left_knee.png").exists() and (tmp_path / "p.png").exists()
@@ -153,7 +176,11 @@ def test_callback_logs_the_frozen_models_sensitivity_image_at_each_evaluation(tm
     log = callback._log_test_error
 
     def recording_log():
-        frozen_before_scoring[callback.num_timesteps] = (callback._frozen["model"], callback._frozen_normalizer, callback._held_out_windows())
+        frozen_before_scoring[callback.num_timesteps] = (
+            callback._frozen["model"],
+            callback._frozen_normalizer,
+            callback._held_out_windows(),
+        )
         log()
 
     callback._log_test_error = recording_log
@@ -169,7 +196,12 @@ def test_callback_logs_the_frozen_models_sensitivity_image_at_each_evaluation(tm
 
     expected = input_sensitivity(copy, gather_windows(model.replay_buffer, starts, envs, 1), normalizer, of="change")
     np.testing.assert_allclose(callback.last_sensitivity["model"], expected, rtol=1e-5)
-    live = input_sensitivity(model.model_trainer.rollout_model, gather_windows(model.replay_buffer, starts, envs, 1), model.obs_normalizer, of="change")
+    live = input_sensitivity(
+        model.model_trainer.rollout_model,
+        gather_windows(model.replay_buffer, starts, envs, 1),
+        model.obs_normalizer,
+        of="change",
+    )
     assert not np.allclose(live, expected, rtol=1e-3)
 
 
@@ -185,8 +217,22 @@ def test_one_trainer_under_two_labels_gets_each_labels_options(tmp_path, capsys,
         return trainer, normalizer
 
     monkeypatch.setattr(parents, "fit_trainer", recording_fit)
-    args = ["parents", str(source), "--trainers", "per_dim=invariant_living", "per_state=invariant_living", "--trainer-kwargs",
-            '{"per_state": {"invariance": "per_state"}}', "--output", str(output), "--seeds", "0", *FIT[:1], "3", *FIT[2:]]  # fmt: skip
+    args = [
+        "parents",
+        str(source),
+        "--trainers",
+        "per_dim=invariant_living",
+        "per_state=invariant_living",
+        "--trainer-kwargs",
+        '{"per_state": {"invariance": "per_state"}}',
+        "--output",
+        str(output),
+        "--seeds",
+        "0",
+        *FIT[:1],
+        "3",
+        *FIT[2:],
+    ]
     code, _, err = run_cli(args, capsys)
     assert code == 0, err
     assert built == {"per_variable": "LivingInvariantModelTrainer", "per_state": "LivingInvariantModelTrainer"}

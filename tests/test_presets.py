@@ -10,7 +10,7 @@ import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 from torch import nn
 
-from sb3_invariant_mbrl import InvariantSACSVG, SACSVG
+from sb3_invariant_mbrl import SACSVG, InvariantSACSVG
 from sb3_invariant_mbrl.algorithms import cost_estimate
 from sb3_invariant_mbrl.algorithms.cost_estimate import RunCostWarning, with_cost_estimate
 from sb3_invariant_mbrl.algorithms.presets import SAC_SVG_PRESETS, TRAINER_PRESETS
@@ -49,16 +49,36 @@ def built_sizes(model: SACSVG) -> dict:
 # The values the docstring and the README promise, spelled out (a table edited by mistake fails here).
 DOCUMENTED = {
     "paper": dict(
-        learning_rate=1e-4, batch_size=1024, ent_coef="auto_0.1", net_arch=[512] * 4, critic_arch=[512] * 4,
-        model_batch_size=512, model_gradient_steps=4, value_expansion_starts=10_000, encoder=[512, 512, 512],
-        gru=(512, 2), decoder=[], reward=[512, 512], termination=[512, 512],
+        learning_rate=1e-4,
+        batch_size=1024,
+        ent_coef="auto_0.1",
+        net_arch=[512] * 4,
+        critic_arch=[512] * 4,
+        model_batch_size=512,
+        model_gradient_steps=4,
+        value_expansion_starts=10_000,
+        encoder=[512, 512, 512],
+        gru=(512, 2),
+        decoder=[],
+        reward=[512, 512],
+        termination=[512, 512],
     ),
     "cpu": dict(
-        learning_rate=3e-4, batch_size=256, ent_coef="auto", net_arch=[128, 128], critic_arch=[128, 128],
-        model_batch_size=256, model_gradient_steps=1, value_expansion_starts=2000, encoder=[64, 64],
-        gru=(64, 1), decoder=[], reward=[64, 64], termination=[64],
+        learning_rate=3e-4,
+        batch_size=256,
+        ent_coef="auto",
+        net_arch=[128, 128],
+        critic_arch=[128, 128],
+        model_batch_size=256,
+        model_gradient_steps=1,
+        value_expansion_starts=2000,
+        encoder=[64, 64],
+        gru=(64, 1),
+        decoder=[],
+        reward=[64, 64],
+        termination=[64],
     ),
-}  # fmt: skip
+}
 
 
 @pytest.mark.parametrize("preset", ["paper", "cpu"])
@@ -79,16 +99,25 @@ def test_paper_preset_is_the_default_and_matches_the_signature_defaults():
             # None: resolved at construction (so that "given" can be told apart), to the paper's value
             assert default == value or (default is None and getattr(model, key) == value), key
     # the paper's model is RecurrentDynamics' own defaults, so dynamics_kwargs={} means the same model
-    dynamics_defaults = {k: p.default for k, p in inspect.signature(RecurrentDynamics.__init__).parameters.items() if k in SAC_SVG_PRESETS["paper"]["dynamics_kwargs"]}
+    dynamics_defaults = {
+        k: p.default
+        for k, p in inspect.signature(RecurrentDynamics.__init__).parameters.items()
+        if k in SAC_SVG_PRESETS["paper"]["dynamics_kwargs"]
+    }
     assert dynamics_defaults == SAC_SVG_PRESETS["paper"]["dynamics_kwargs"]
 
 
 def test_explicit_arguments_win_and_dicts_merge_key_by_key():
     model = SACSVG(
-        "MlpPolicy", "Pendulum-v1", 5e-4,  # a positional argument is explicit too
-        preset="cpu", batch_size=1024,  # explicit, although equal to the paper's (and the signature's) default
-        policy_kwargs=dict(activation_fn=nn.Tanh), dynamics_kwargs=dict(gru_hidden=16), **SMALL,
-    )  # fmt: skip
+        "MlpPolicy",
+        "Pendulum-v1",
+        5e-4,  # a positional argument is explicit too
+        preset="cpu",
+        batch_size=1024,  # explicit, although equal to the paper's (and the signature's) default
+        policy_kwargs=dict(activation_fn=nn.Tanh),
+        dynamics_kwargs=dict(gru_hidden=16),
+        **SMALL,
+    )
     sizes = built_sizes(model)
     assert (model.learning_rate, sizes["batch_size"]) == (5e-4, 1024)
     assert sizes["net_arch"] == [128, 128] and model.policy.activation_fn is nn.Tanh
@@ -105,7 +134,10 @@ def test_invariant_preset_sizes_its_critic_for_the_trainer_in_use():
     assert widths(InvariantSACSVG("Pendulum-v1", **SMALL).model_trainer.critic) == [512, 128]
     assert widths(SACSVG("Pendulum-v1", preset="cpu", model_trainer="invariant", **SMALL).model_trainer.critic) == [64, 32]
     # the MLE trainer has no critic: the invariant trainer's keys must not reach it
-    assert type(InvariantSACSVG("Pendulum-v1", preset="cpu", model_trainer="mle", **SMALL).model_trainer).__name__ == "MLEModelTrainer"
+    assert (
+        type(InvariantSACSVG("Pendulum-v1", preset="cpu", model_trainer="mle", **SMALL).model_trainer).__name__
+        == "MLEModelTrainer"
+    )
 
 
 def test_unknown_preset_is_a_clear_error():
@@ -175,7 +207,9 @@ def test_quiet_when_silenced_for_the_cpu_preset_or_under_the_threshold(monkeypat
 def test_no_estimate_on_a_gpu():
     model = SACSVG("Pendulum-v1", **tiny_sac_svg_kwargs())
     callback = StopAt(10)
-    assert isinstance(with_cost_estimate(model, callback), BaseCallback) and with_cost_estimate(model, callback) is not callback
+    assert (
+        isinstance(with_cost_estimate(model, callback), BaseCallback) and with_cost_estimate(model, callback) is not callback
+    )
     model.device = th.device("cuda")
     assert with_cost_estimate(model, callback) is callback and with_cost_estimate(model, None) is None
 
@@ -190,10 +224,18 @@ def test_zoo_params_preset_replaces_the_yml_sizes_and_keeps_the_rest(algo, tmp_p
 
     register()
     manager = ExperimentManager(
-        argparse.Namespace(), algo, "HalfCheetah-v4", str(tmp_path), n_timesteps=1, eval_freq=-1, verbose=0,
+        argparse.Namespace(),
+        algo,
+        "HalfCheetah-v4",
+        str(tmp_path),
+        n_timesteps=1,
+        eval_freq=-1,
+        verbose=0,
         hyperparams={"preset": "cpu", "model_gradient_steps": 2, "buffer_size": 1000},
-        config=str(default_conf_file(algo)), seed=0, device="cpu",
-    )  # fmt: skip
+        config=str(default_conf_file(algo)),
+        seed=0,
+        device="cpu",
+    )
     model, saved = manager.setup_experiment()
     try:
         assert built_sizes(model) == {**DOCUMENTED["cpu"], "model_gradient_steps": 2}  # the yml's 2 x 512 decoder too
@@ -228,23 +270,44 @@ def test_benchmark_tables_from_partial_records():
         for a, values in {"SAC": [0.020, 0.030], "SACSVG-cpu": [0.050, 0.090], "InvariantSACSVG-cpu": [0.070, 0.061]}.items()
         for r, s in enumerate(values)
     ]
-    rows = {line.split(" | ")[0].strip("| "): line for line in bench.timing_lines(timing, ["Humanoid-v4"]) if line.startswith("| ")}
+    rows = {
+        line.split(" | ")[0].strip("| "): line for line in bench.timing_lines(timing, ["Humanoid-v4"]) if line.startswith("| ")
+    }
     assert "| 50.0 | 2.50x |" in rows["SACSVG-cpu"] and rows["SACSVG-cpu"].endswith("| met |")  # best of repeats: 50 / 20
     assert "| 61.0 | 3.05x |" in rows["InvariantSACSVG-cpu"] and rows["InvariantSACSVG-cpu"].endswith("| missed |")
     learning = [
-        dict(algorithm="SAC", env="HalfCheetah-v4", seed=0, checkpoints=[10_000, 20_000], returns=[1.0, 100.0], seconds_per_step=0.01),
-        dict(algorithm="SACSVG-cpu", env="HalfCheetah-v4", seed=0, checkpoints=[10_000, 20_000], returns=[5.0, 90.0], seconds_per_step=0.02),
+        dict(
+            algorithm="SAC",
+            env="HalfCheetah-v4",
+            seed=0,
+            checkpoints=[10_000, 20_000],
+            returns=[1.0, 100.0],
+            seconds_per_step=0.01,
+        ),
+        dict(
+            algorithm="SACSVG-cpu",
+            env="HalfCheetah-v4",
+            seed=0,
+            checkpoints=[10_000, 20_000],
+            returns=[5.0, 90.0],
+            seconds_per_step=0.02,
+        ),
     ]
     text = "\n".join(bench.learning_lines(learning, ["HalfCheetah-v4", "Humanoid-v4"], [0, 1]))
     assert "SACSVG-cpu: mean return 90 at 20k (1 seed), below SAC's 100 (1 seed)" in text
-    assert "Not run yet on HalfCheetah-v4: SAC seed 1, SACSVG-cpu seed 1, InvariantSACSVG-cpu seed 0, InvariantSACSVG-cpu seed 1." in text
+    assert (
+        "Not run yet on HalfCheetah-v4: SAC seed 1, SACSVG-cpu seed 1, InvariantSACSVG-cpu seed 0, InvariantSACSVG-cpu seed 1."
+        in text
+    )
     assert "Humanoid-v4: no learning run done yet (all 6 to do)." in text
 
 
 def test_a_trainer_instance_keeps_its_sizes_under_any_preset():
     from sb3_invariant_mbrl.trainers import MLEModelTrainer
 
-    trainer = MLEModelTrainer(dynamics_kwargs=dict(encoder_hidden=(8,), latent_dim=8, gru_hidden=8, gru_layers=1), batch_size=16)
+    trainer = MLEModelTrainer(
+        dynamics_kwargs=dict(encoder_hidden=(8,), latent_dim=8, gru_hidden=8, gru_layers=1), batch_size=16
+    )
     for preset in ("paper", "cpu"):
         model = SACSVG("Pendulum-v1", preset=preset, model_trainer=copy.deepcopy(trainer), **SMALL)
         assert model.model_trainer.batch_size == 16 and model.model_trainer.rollout_model.gru_hidden == 8

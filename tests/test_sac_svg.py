@@ -85,10 +85,18 @@ def test_bad_input_gets_a_clear_error(make, kwargs, message):
 def test_model_trainer_can_be_a_name_a_class_or_an_instance():
     from sb3_invariant_mbrl import MLEModelTrainer
 
-    by_class = SACSVG("Pendulum-v1", **tiny_sac_svg_kwargs(model_trainer=MLEModelTrainer, model_trainer_kwargs={"detach_feedback": False}))
+    by_class = SACSVG(
+        "Pendulum-v1", **tiny_sac_svg_kwargs(model_trainer=MLEModelTrainer, model_trainer_kwargs={"detach_feedback": False})
+    )
     assert by_class.model_trainer.detach_feedback is False
-    instance = MLEModelTrainer(dynamics_kwargs=dict(gru_hidden=8, latent_dim=8, encoder_hidden=(8,), gru_layers=1), batch_size=8)
-    without_trainer_settings = {k: v for k, v in tiny_sac_svg_kwargs(model_trainer=instance).items() if k not in ("dynamics_kwargs", "model_batch_size")}
+    instance = MLEModelTrainer(
+        dynamics_kwargs=dict(gru_hidden=8, latent_dim=8, encoder_hidden=(8,), gru_layers=1), batch_size=8
+    )
+    without_trainer_settings = {
+        k: v
+        for k, v in tiny_sac_svg_kwargs(model_trainer=instance).items()
+        if k not in ("dynamics_kwargs", "model_batch_size")
+    }
     by_instance = SACSVG("Pendulum-v1", **without_trainer_settings)
     assert by_instance.model_trainer.model.gru_hidden == 8 and not instance.is_setup
     # the instance's own settings are what the algorithm reports (and its learning rate drives the heads)
@@ -142,7 +150,14 @@ def test_horizon_0_has_no_world_model_and_gives_sb3_sac_losses_on_the_same_batch
 def test_training_logs_model_reward_and_termination_losses_next_to_sac_figures():
     model = trained(250)
     values = logged(model)
-    for key in ("train/model_loss", "train/reward_loss", "train/termination_loss", "train/actor_loss", "train/critic_loss", "train/ent_coef"):
+    for key in (
+        "train/model_loss",
+        "train/reward_loss",
+        "train/termination_loss",
+        "train/actor_loss",
+        "train/critic_loss",
+        "train/ent_coef",
+    ):
         assert key in values and np.isfinite(values[key]), key
     assert values["train/value_expansion"] == 1.0
 

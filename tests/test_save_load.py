@@ -27,8 +27,18 @@ def test_save_load_round_trip_gives_identical_predictions_and_training_continues
     loaded.load_replay_buffer(tmp_path / "buffer.pkl")
 
     observations = np.random.default_rng(0).uniform(-1, 1, size=(8, 3)).astype(np.float32)
-    np.testing.assert_array_equal(model.predict(observations, deterministic=True)[0], loaded.predict(observations, deterministic=True)[0])
-    for name in ("obs_normalizer", "reward_model", "termination_model", "head_optimizer", "model_trainer", "policy", "actor.optimizer"):
+    np.testing.assert_array_equal(
+        model.predict(observations, deterministic=True)[0], loaded.predict(observations, deterministic=True)[0]
+    )
+    for name in (
+        "obs_normalizer",
+        "reward_model",
+        "termination_model",
+        "head_optimizer",
+        "model_trainer",
+        "policy",
+        "actor.optimizer",
+    ):
         ours = model.get_parameters()[name] if name in model.get_parameters() else None
         assert ours is not None, name
         assert state_equal(ours, loaded.get_parameters()[name]), name
@@ -43,7 +53,9 @@ def test_save_load_round_trip_gives_identical_predictions_and_training_continues
 
     loaded.learn(100, reset_num_timesteps=False)
     assert loaded.num_timesteps == 350
-    assert not state_equal(model.model_trainer.state_dict(), loaded.model_trainer.state_dict()), "the loaded model kept training"
+    assert not state_equal(model.model_trainer.state_dict(), loaded.model_trainer.state_dict()), (
+        "the loaded model kept training"
+    )
 
 
 def test_horizon_0_model_saves_and_loads_without_world_model(tmp_path):

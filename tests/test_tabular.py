@@ -233,7 +233,20 @@ def test_algorithm1_is_near_optimal():
 
 
 def test_cli_end_to_end(tmp_path, capsys):
-    argv = ["--seeds", "2", "--max-samples", "2000", "--points", "6", "--table-sizes", "100", "2000", "--output-dir", str(tmp_path), "--no-progress"]
+    argv = [
+        "--seeds",
+        "2",
+        "--max-samples",
+        "2000",
+        "--points",
+        "6",
+        "--table-sizes",
+        "100",
+        "2000",
+        "--output-dir",
+        str(tmp_path),
+        "--no-progress",
+    ]
     assert main(argv) == 0
     printed = capsys.readouterr().out
     assert "| samples per env | MAE MLE | MAE invariant | value gap MLE | value gap invariant |" in printed
@@ -267,7 +280,11 @@ def test_module_entry_point_without_torch(tmp_path):
     env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", PYTHONPATH=str(package.parent))
     out = subprocess.run(
         [sys.executable, "-c", script, str(tmp_path / "out"), str(package)],
-        cwd=tmp_path, env=env, check=True, capture_output=True, text=True,
+        cwd=tmp_path,
+        env=env,
+        check=True,
+        capture_output=True,
+        text=True,
     ).stdout
     assert "MAE invariant" in out and (tmp_path / "out" / "estimates_figure.png").exists()
 
@@ -286,7 +303,10 @@ def test_module_entry_point_without_torch(tmp_path):
         (["--seeds", "0"], "argument --seeds: expected an integer >= 1, got 0"),
         (["--points", "0"], "argument --points: expected an integer >= 1"),
         (["--table-sizes", "0"], "argument --table-sizes: expected an integer >= 1, got 0"),
-        (["--max-samples", "2000", "--table-sizes", "100", "5000"], "table sizes must be one or more sizes in [1, max_samples=2000], got [100, 5000]"),
+        (
+            ["--max-samples", "2000", "--table-sizes", "100", "5000"],
+            "table sizes must be one or more sizes in [1, max_samples=2000], got [100, 5000]",
+        ),
         (["--max-samples", "100000000"], f"argument --max-samples: at most {cli.MAX_SAMPLES} samples per environment"),
         (["--max-samples", "1e6"], "expected an integer, got '1e6'"),
     ],
@@ -312,15 +332,25 @@ def test_cli_prints_the_table_before_saving(tmp_path, capsys, monkeypatch):
         raise PermissionError("disk full")
 
     monkeypatch.setattr(cli, "save_results", fail)
-    code = main(["--seeds", "1", "--max-samples", "300", "--points", "3", "--no-plan", "--no-progress", "--output-dir", str(tmp_path)])
+    code = main(
+        ["--seeds", "1", "--max-samples", "300", "--points", "3", "--no-plan", "--no-progress", "--output-dir", str(tmp_path)]
+    )
     out, err = capsys.readouterr()
     assert code == 1 and "| samples per env | MAE MLE | MAE invariant |" in out
     assert err.startswith(f"error: could not write the outputs to {tmp_path} (disk full)") and err.count("\n") == 1
 
 
 def test_config_rejects_what_the_cli_rejects():
-    for bad in (dict(alpha=1.5), dict(alpha=float("nan")), dict(icp_samples=1), dict(seeds=0), dict(gamma=1.0),
-                dict(max_samples=500, table_sizes=(100, 1000)), dict(table_sizes=()), dict(unseen="zero")):  # fmt: skip
+    for bad in (
+        dict(alpha=1.5),
+        dict(alpha=float("nan")),
+        dict(icp_samples=1),
+        dict(seeds=0),
+        dict(gamma=1.0),
+        dict(max_samples=500, table_sizes=(100, 1000)),
+        dict(table_sizes=()),
+        dict(unseen="zero"),
+    ):
         with pytest.raises(ValueError):
             ExperimentConfig(**bad)
 

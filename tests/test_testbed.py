@@ -87,9 +87,32 @@ def test_nonparent_reliance_hand_values():
 
 def test_shift_command_writes_errors_and_reliance_and_resumes(tmp_path, capsys):
     output = tmp_path / "shift.csv"
-    args = ["shift", "SpuriousCorrelation-v0", "--sizes", "300", "--seeds", "0", "1", "--trainers", "mle", "invariant_literal",
-            "--updates", "4", "--hidden", "8", "--batch-size", "16", "--horizons", "1", "2", "--test-size", "200",
-            "--output", str(output), "--no-progress"]  # fmt: skip
+    args = [
+        "shift",
+        "SpuriousCorrelation-v0",
+        "--sizes",
+        "300",
+        "--seeds",
+        "0",
+        "1",
+        "--trainers",
+        "mle",
+        "invariant_literal",
+        "--updates",
+        "4",
+        "--hidden",
+        "8",
+        "--batch-size",
+        "16",
+        "--horizons",
+        "1",
+        "2",
+        "--test-size",
+        "200",
+        "--output",
+        str(output),
+        "--no-progress",
+    ]
     assert main(args) == 0
     rows = read_csv(output)
     assert len(rows) == 2 * 2 * 2 * 2  # trainers x seeds x tests x horizons

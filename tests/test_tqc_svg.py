@@ -17,7 +17,7 @@ from stable_baselines3.common.torch_layers import FlattenExtractor
 from stable_baselines3.common.vec_env import VecNormalize
 from torch import nn
 
-from sb3_invariant_mbrl import InvariantTQCSVG, ModelTestErrorCallback, SACSVG, TQCSVG
+from sb3_invariant_mbrl import SACSVG, TQCSVG, InvariantTQCSVG, ModelTestErrorCallback
 from sb3_invariant_mbrl.algorithms.policies import NormalizedFlattenExtractor
 from sb3_invariant_mbrl.algorithms.value_expansion import sac_actor_loss
 from tests.conftest import tiny_sac_svg_kwargs
@@ -54,9 +54,16 @@ def test_horizon_0_gives_sb3_contrib_tqc_losses_and_parameters_on_the_same_batch
     svg._sync_input_statistics()
 
     tqc = TQC(
-        "MlpPolicy", "Pendulum-v1", learning_rate=svg.learning_rate, batch_size=svg.batch_size, ent_coef="auto_0.1",
-        top_quantiles_to_drop_per_net=1, policy_kwargs=policy_kwargs, seed=1, device="cpu",
-    )  # fmt: skip
+        "MlpPolicy",
+        "Pendulum-v1",
+        learning_rate=svg.learning_rate,
+        batch_size=svg.batch_size,
+        ent_coef="auto_0.1",
+        top_quantiles_to_drop_per_net=1,
+        policy_kwargs=policy_kwargs,
+        seed=1,
+        device="cpu",
+    )
     tqc.policy.load_state_dict(svg.policy.state_dict())
     tqc.replay_buffer = svg.replay_buffer
     ours, theirs = train_on_seeded_batches(svg), train_on_seeded_batches(tqc)
@@ -117,10 +124,18 @@ class CountSteps(BaseCallback):
         (lambda: "Pendulum-v1", {"model_trainer": "nope"}, "Unknown model_trainer"),
         (lambda: "Pendulum-v1", {"optimize_memory_usage": True}, "optimize_memory_usage=True drops next_observations"),
         (lambda: "Pendulum-v1", {"n_steps": 3}, "n_steps=3 gives n-step returns"),
-        (lambda: "Pendulum-v1", {"top_quantiles_to_drop_per_net": -1}, "top_quantiles_to_drop_per_net must be an integer >= 0"),
+        (
+            lambda: "Pendulum-v1",
+            {"top_quantiles_to_drop_per_net": -1},
+            "top_quantiles_to_drop_per_net must be an integer >= 0",
+        ),
         (lambda: "Pendulum-v1", {"top_quantiles_to_drop_per_net": 5}, "drops every one of the critic's 5 quantiles"),
         (lambda: "Pendulum-v1", {"buffer_size": 2}, "fewer than the 3 transitions.*horizon=0 for plain TQC"),
-        (lambda: VecNormalize(make_vec_env("Pendulum-v1")), {}, r"VecNormalize\(norm_obs=True\) is not supported: TQCSVG normalizes"),
+        (
+            lambda: VecNormalize(make_vec_env("Pendulum-v1")),
+            {},
+            r"VecNormalize\(norm_obs=True\) is not supported: TQCSVG normalizes",
+        ),
     ],
 )
 def test_bad_input_gets_a_clear_error(make, kwargs, message):
@@ -142,7 +157,15 @@ def test_presets_are_sacsvgs_with_tqc_quantile_critics(preset):
     assert (tqc.critic.n_quantiles, tqc.critic.n_critics) == (25, 2)
     assert widths(tqc.critic.q_networks[0])[:-1] == widths(sac.critic.qf0)[:-1]
     assert widths(tqc.actor.latent_pi) == widths(sac.actor.latent_pi) == ([128, 128] if preset == "cpu" else [512] * 4)
-    for attribute in ("learning_rate", "batch_size", "ent_coef", "model_batch_size", "model_gradient_steps", "value_expansion_starts", "dynamics_kwargs"):
+    for attribute in (
+        "learning_rate",
+        "batch_size",
+        "ent_coef",
+        "model_batch_size",
+        "model_gradient_steps",
+        "value_expansion_starts",
+        "dynamics_kwargs",
+    ):
         assert getattr(tqc, attribute) == getattr(sac, attribute), attribute
     assert widths(tqc.model_trainer.rollout_model) == widths(sac.model_trainer.rollout_model)
 
@@ -188,11 +211,21 @@ def test_save_and_load_keep_the_trainer_state_and_the_predictions(tmp_path):
     assert type(loaded) is InvariantTQCSVG and type(loaded.model_trainer).__name__ == "InvariantModelTrainer"
     assert (loaded.top_quantiles_to_drop_per_net, loaded.critic.n_quantiles, loaded.horizon) == (1, 5, 3)
     saved, restored = model.get_parameters(), loaded.get_parameters()
-    for part in ("model_trainer", "reward_model", "termination_model", "head_optimizer", "obs_normalizer", "policy", "critic.optimizer"):
+    for part in (
+        "model_trainer",
+        "reward_model",
+        "termination_model",
+        "head_optimizer",
+        "obs_normalizer",
+        "policy",
+        "critic.optimizer",
+    ):
         assert part in saved and state_equal(saved[part], restored[part]), part
     assert saved["model_trainer"]["optimizer"]["state"], "the trainer's Adam state is part of what is saved"
     observations = np.stack([gym.make("Pendulum-v1").reset(seed=s)[0] for s in range(4)])
-    np.testing.assert_array_equal(model.predict(observations, deterministic=True)[0], loaded.predict(observations, deterministic=True)[0])
+    np.testing.assert_array_equal(
+        model.predict(observations, deterministic=True)[0], loaded.predict(observations, deterministic=True)[0]
+    )
     loaded.set_env(make_vec_env("Pendulum-v1", n_envs=1, seed=1))
     loaded.learn(150, reset_num_timesteps=False)  # training goes on from the loaded state
     assert loaded.num_timesteps == 350 and np.isfinite(logged(loaded)["train/model_loss"])
@@ -213,7 +246,9 @@ def test_invariant_variant_fits_two_models_with_the_invariance_term():
 def test_zoo_trains_tqc_svg_with_the_cpu_preset_and_our_class_loads_it(tmp_path):
     command = [sys.executable, "-m", "sb3_invariant_mbrl.zoo", "train", "--algo", "tqc_svg", "--env", "Pendulum-v1", *TINY]
     command += ["-f", "tmp", "--verbose", "0", "-params", "preset:cpu", "learning_starts:100", "value_expansion_starts:200"]
-    result = subprocess.run(command, cwd=tmp_path, env={**os.environ, "OMP_NUM_THREADS": "1"}, capture_output=True, text=True, timeout=240)
+    result = subprocess.run(
+        command, cwd=tmp_path, env={**os.environ, "OMP_NUM_THREADS": "1"}, capture_output=True, text=True, timeout=240
+    )
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
     run = tmp_path / "tmp" / "tqc_svg" / "Pendulum-v1_1"
     model = TQCSVG.load(run / "Pendulum-v1.zip", device="cpu")

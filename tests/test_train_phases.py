@@ -77,13 +77,17 @@ def fixed_batch() -> ReplayBufferSamples:
     )
 
 
-def prepared_model(constant_critics: bool = False, constant_heads: bool = False, **overrides) -> tuple[SACSVG, ReplayBufferSamples]:
+def prepared_model(
+    constant_critics: bool = False, constant_heads: bool = False, **overrides
+) -> tuple[SACSVG, ReplayBufferSamples]:
     """
     A tiny SACSVG on the countdown env with a fixed batch. Q1 and Q2 (of the online and of the target critic)
     are offset by the biases ``CRITIC`` and ``TARGET`` so that min and max differ on every input; the
     constants make them (and the heads) input-independent.
     """
-    kwargs = dict(learning_rate=0.0, gamma=GAMMA, tau=TAU, model_gradient_steps=0, learning_starts=10, value_expansion_starts=10**6)
+    kwargs = dict(
+        learning_rate=0.0, gamma=GAMMA, tau=TAU, model_gradient_steps=0, learning_starts=10, value_expansion_starts=10**6
+    )
     model = SACSVG(CountdownEnv(), **tiny_sac_svg_kwargs(**{**kwargs, **overrides}))
     model.learn(20)  # fills the buffer and the running normalizer a little; no gradient step
     for critic, values in ((model.critic, CRITIC), (model.critic_target, TARGET)):
@@ -164,7 +168,9 @@ def test_reward_termination_and_target_phases_match_hand_computation():
 def test_value_expansion_over_several_model_steps_matches_hand_computation():
     # alpha = 0 and input-independent networks: J depends on the constants only, whatever the rollout
     horizon = 3
-    model, _ = prepared_model(constant_critics=True, constant_heads=True, horizon=horizon, value_expansion_starts=0, ent_coef=0.0)
+    model, _ = prepared_model(
+        constant_critics=True, constant_heads=True, horizon=horizon, value_expansion_starts=0, ent_coef=0.0
+    )
     logged = train_once(model)
     assert logged["train/value_expansion"] == 1.0
     continuation = 1 / (1 + np.exp(TERMINATION_LOGIT))  # P(not terminated) = sigmoid(-logit)
@@ -192,7 +198,9 @@ def test_a_terminating_env_gives_termination_labels_and_terminal_values_that_sto
     env_steps = CountdownEnv.EPISODE
     model = SACSVG(
         CountdownEnv(),
-        **tiny_sac_svg_kwargs(gamma=0.5, learning_rate=3e-3, model_learning_rate=3e-3, learning_starts=50, value_expansion_starts=200),
+        **tiny_sac_svg_kwargs(
+            gamma=0.5, learning_rate=3e-3, model_learning_rate=3e-3, learning_starts=50, value_expansion_starts=200
+        ),
     )
     model.learn(400)
     buffer = model.replay_buffer

@@ -34,11 +34,15 @@ def test_mle_trainer_fits_a_known_linear_system_to_a_small_error():
     trainer = MLEModelTrainer(dynamics_kwargs=TINY_DYNAMICS, batch_size=64)
     trainer.setup(obs_dim=3, action_dim=2)
     test = sample(512)
-    initial = multistep_mse(trainer.model.rollout(test.observations[0], 3, actions=test.actions).states[1:], test.observations[1:]).item()
+    initial = multistep_mse(
+        trainer.model.rollout(test.observations[0], 3, actions=test.actions).states[1:], test.observations[1:]
+    ).item()
     for _ in range(600):
         trainer.update(sample)
     with th.no_grad():
-        final = multistep_mse(trainer.model.rollout(test.observations[0], 3, actions=test.actions).states[1:], test.observations[1:]).item()
+        final = multistep_mse(
+            trainer.model.rollout(test.observations[0], 3, actions=test.actions).states[1:], test.observations[1:]
+        ).item()
     # the targets have variance ~1; a model that ignores its input would stay near `initial`
     assert final < 0.02 < initial
     assert final < 0.02 * initial
@@ -102,7 +106,11 @@ def test_make_trainer_rejects_a_set_up_instance_and_unknown_types():
 def reference_statistics(batches: list[np.ndarray], min_std: float = 0.1, max_std: float = 10.0) -> tuple[th.Tensor, ...]:
     """The running statistics as the normalizer computed them before it moved its sums to the host: float64
     torch sums updated batch by batch, mean and std recomputed after each."""
-    count, total, total_sq = th.zeros((), dtype=th.float64), th.zeros(batches[0].shape[1], dtype=th.float64), th.zeros(batches[0].shape[1], dtype=th.float64)
+    count, total, total_sq = (
+        th.zeros((), dtype=th.float64),
+        th.zeros(batches[0].shape[1], dtype=th.float64),
+        th.zeros(batches[0].shape[1], dtype=th.float64),
+    )
     for batch in batches:
         values = th.as_tensor(batch).to(th.float64)
         count, total, total_sq = count + values.shape[0], total + values.sum(dim=0), total_sq + (values**2).sum(dim=0)

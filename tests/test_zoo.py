@@ -89,7 +89,11 @@ def test_default_conf_file_only_when_missing():
     args = with_default_conf_file(["--algo", "sac_svg", "--env", "Pendulum-v1"])
     assert args[-2:] == ["--conf-file", str(default_conf_file("sac_svg"))]
     assert Path(args[-1]).name == "sac_svg.yml"
-    for given in (["--algo", "sac_svg", "-conf", "my.yml"], ["--algo=invariant_sac_svg", "--conf-file=my.yml"], ["--algo", "sac"]):
+    for given in (
+        ["--algo", "sac_svg", "-conf", "my.yml"],
+        ["--algo=invariant_sac_svg", "--conf-file=my.yml"],
+        ["--algo", "sac"],
+    ):
         assert with_default_conf_file(given) == given
 
 
@@ -99,11 +103,22 @@ def test_every_yml_entry_loads_and_builds(algo, env_id, tmp_path):
     from rl_zoo3.exp_manager import ExperimentManager
 
     register()
-    accepted = set(inspect.signature(SACSVG.__init__).parameters) | set(inspect.signature(algorithm_class(algo).__init__).parameters)
+    accepted = set(inspect.signature(SACSVG.__init__).parameters) | set(
+        inspect.signature(algorithm_class(algo).__init__).parameters
+    )
     manager = ExperimentManager(
-        argparse.Namespace(), algo, env_id, str(tmp_path), n_timesteps=1, eval_freq=-1, verbose=0,
-        hyperparams={"buffer_size": 1000}, config=str(default_conf_file(algo)), seed=0, device="cpu",
-    )  # fmt: skip
+        argparse.Namespace(),
+        algo,
+        env_id,
+        str(tmp_path),
+        n_timesteps=1,
+        eval_freq=-1,
+        verbose=0,
+        hyperparams={"buffer_size": 1000},
+        config=str(default_conf_file(algo)),
+        seed=0,
+        device="cpu",
+    )
     hyperparams, _saved = manager.read_hyperparameters()
     processed, _wrapper, callbacks, _vec_wrapper = manager._preprocess_hyperparams(dict(hyperparams))
     assert set(processed) <= accepted, set(processed) - accepted
@@ -147,13 +162,31 @@ def test_enjoy_runs_without_a_full_replay_buffer(trained, monkeypatch, capsys):
         return loaded[-1]
 
     monkeypatch.setattr(SACSVG, "load", classmethod(spy))
-    main(["enjoy", "--algo", "sac_svg", "--env", "Pendulum-v1", "-f", str(trained), "--no-render", "-n", "250", "--device", "cpu"])
+    main(
+        [
+            "enjoy",
+            "--algo",
+            "sac_svg",
+            "--env",
+            "Pendulum-v1",
+            "-f",
+            str(trained),
+            "--no-render",
+            "-n",
+            "250",
+            "--device",
+            "cpu",
+        ]
+    )
     assert "Mean reward" in capsys.readouterr().out  # one whole 200-step episode was played
     (model,) = loaded
     assert model.replay_buffer.buffer_size == 1
     assert model.replay_buffer.observations.nbytes < 1000
     # without the CLI's help, loading allocates the trained buffer size
-    assert original(SACSVG, trained / "sac_svg" / "Pendulum-v1_1" / "Pendulum-v1.zip", device="cpu").replay_buffer.buffer_size == 100_000
+    assert (
+        original(SACSVG, trained / "sac_svg" / "Pendulum-v1_1" / "Pendulum-v1.zip", device="cpu").replay_buffer.buffer_size
+        == 100_000
+    )
 
 
 def test_optimize_two_trials_in_memory(tmp_path):
@@ -182,7 +215,19 @@ def test_table_markdown_on_fake_evaluations(tmp_path):
         _fake_evaluations(tmp_path, tables.Run("sac_svg", "HalfCheetah-v4", 3, seed), value)
     for seed, value in enumerate([500.0, 700.0]):  # the third seed is missing
         _fake_evaluations(tmp_path, tables.Run("invariant_sac_svg", "HalfCheetah-v4", 3, seed), value)
-    common = ["--collect-only", "--root", str(tmp_path), "--envs", "HalfCheetah-v4", "--horizons", "3", "--seeds", "0", "1", "2"]
+    common = [
+        "--collect-only",
+        "--root",
+        str(tmp_path),
+        "--envs",
+        "HalfCheetah-v4",
+        "--horizons",
+        "3",
+        "--seeds",
+        "0",
+        "1",
+        "2",
+    ]
 
     markdown = tables.main([*common, "--table", "2"])
     lines = markdown.splitlines()
@@ -201,16 +246,34 @@ def test_table_markdown_on_fake_evaluations(tmp_path):
     at_100k = tables.main([*common, "--report-at", "100000", "--algos", "sac_svg"]).splitlines()
     assert "| SAC-SVG H-3 (this run) | 0 ± 0 |" in at_100k and not any("(paper)" in line for line in at_100k)
     # no evaluation within --eval-freq of the step: no number
-    assert tables.return_at(tables.evaluations_file(tables.Run("sac_svg", "HalfCheetah-v4", 3, 0), tmp_path), 150_000, 5000) is None
+    assert (
+        tables.return_at(tables.evaluations_file(tables.Run("sac_svg", "HalfCheetah-v4", 3, 0), tmp_path), 150_000, 5000)
+        is None
+    )
 
 
 def test_table_runner_smoke_on_pendulum(tmp_path):
     command = [sys.executable, str(REPO / "benchmarks" / "paper_tables.py"), "--envs", "Pendulum-v1", "--algos", "sac_svg"]
-    command += ["--horizons", "3", "--seeds", "0", "--steps", "300", "--eval-freq", "150", "--eval-episodes", "1", "--root", "runs"]
+    command += [
+        "--horizons",
+        "3",
+        "--seeds",
+        "0",
+        "--steps",
+        "300",
+        "--eval-freq",
+        "150",
+        "--eval-episodes",
+        "1",
+        "--root",
+        "runs",
+    ]
     command += ["--hyperparams", "learning_starts:100", "value_expansion_starts:200"]
     result = subprocess.run(command, cwd=tmp_path, env=ENV, capture_output=True, text=True, timeout=240)
     assert result.returncode == 0, result.stderr[-3000:]
     assert "1 of 1 runs to train" in result.stderr and "FAILED" not in result.stderr
     row = next(line for line in result.stdout.splitlines() if line.startswith("| SAC-SVG H-3 (this run)"))
     assert float(row.split("|")[2]) < 0  # one seed: a number, no error bar
-    assert (tmp_path / "runs" / "sac_svg" / "h3" / "Pendulum-v1" / "seed0" / "sac_svg" / "Pendulum-v1_1" / "Pendulum-v1.zip").is_file()
+    assert (
+        tmp_path / "runs" / "sac_svg" / "h3" / "Pendulum-v1" / "seed0" / "sac_svg" / "Pendulum-v1_1" / "Pendulum-v1.zip"
+    ).is_file()

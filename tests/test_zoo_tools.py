@@ -18,14 +18,28 @@ ALGO = "invariant_sac_svg"
 # the Pendulum-v1 entry of zoo_hyperparams/invariant_sac_svg.yml
 YML_TRAINER_KWARGS = {"invariance_weight": 1.0, "critic_hidden": [64], "critic_output_dim": 32}
 TRIAL_PARAMS = {
-    "horizon": 4, "learning_rate": 3e-4, "model_learning_rate": 1e-3, "batch_size_pow": 7, "model_batch_size_pow": 6,
-    "model_gradient_steps": 2, "tau": 0.005, "one_minus_gamma": 0.01, "invariance_weight": 2.0,
-}  # fmt: skip
+    "horizon": 4,
+    "learning_rate": 3e-4,
+    "model_learning_rate": 1e-3,
+    "batch_size_pow": 7,
+    "model_batch_size_pow": 6,
+    "model_gradient_steps": 2,
+    "tau": 0.005,
+    "one_minus_gamma": 0.01,
+    "invariance_weight": 2.0,
+}
 
 
 def test_merge_nested_keeps_what_the_override_does_not_set():
-    base = {"model_trainer_kwargs": {"invariance_weight": 1.0, "critic_hidden": [64], "inner": {"a": 1, "b": 2}}, "dynamics_kwargs": {"latent_dim": 64}}
-    override = {"model_trainer_kwargs": {"invariance_weight": 0.5, "inner": {"b": 3}}, "learning_rate": 1e-3, "policy_kwargs": {"net_arch": [8]}}
+    base = {
+        "model_trainer_kwargs": {"invariance_weight": 1.0, "critic_hidden": [64], "inner": {"a": 1, "b": 2}},
+        "dynamics_kwargs": {"latent_dim": 64},
+    }
+    override = {
+        "model_trainer_kwargs": {"invariance_weight": 0.5, "inner": {"b": 3}},
+        "learning_rate": 1e-3,
+        "policy_kwargs": {"net_arch": [8]},
+    }
     assert merge_nested(base, override) == {
         "model_trainer_kwargs": {"invariance_weight": 0.5, "critic_hidden": [64], "inner": {"a": 1, "b": 3}},
         "learning_rate": 1e-3,
@@ -58,7 +72,9 @@ def test_a_nested_params_override_is_merged_into_the_yml_dict(tmp_path):
 def study(tmp_path):
     """A journal-file study whose trial 0 has TRIAL_PARAMS (rl-zoo3 reads `.log` storages as journals)."""
     storage = str(tmp_path / "study.log")
-    created = optuna.create_study(storage=optuna.storages.JournalStorage(optuna.storages.journal.JournalFileBackend(storage)), study_name="s")
+    created = optuna.create_study(
+        storage=optuna.storages.JournalStorage(optuna.storages.journal.JournalFileBackend(storage)), study_name="s"
+    )
     created.enqueue_trial(TRIAL_PARAMS)
     created.optimize(lambda trial: (SAMPLERS[ALGO](trial, 1, 1, {}), 0.0)[1], n_trials=1)
     return storage
@@ -70,7 +86,9 @@ def test_trial_0_is_loaded_and_its_trainer_kwargs_merged(tmp_path, study):
     with merging_nested_hyperparameters((ALGO,)):
         loaded, _ = manager(tmp_path, storage=study, study_name="s", trial_id=0).read_hyperparameters()
         # -params still wins over the trial, and both are merged into the yml's dict
-        both, _ = manager(tmp_path, storage=study, study_name="s", trial_id=0, hyperparams={"model_trainer_kwargs": {"critic_hidden": [16]}}).read_hyperparameters()
+        both, _ = manager(
+            tmp_path, storage=study, study_name="s", trial_id=0, hyperparams={"model_trainer_kwargs": {"critic_hidden": [16]}}
+        ).read_hyperparameters()
         with pytest.raises(SystemExit, match="--trial-id 3: the study 's' has no such trial"):
             manager(tmp_path, storage=study, study_name="s", trial_id=3).read_hyperparameters()
     assert (loaded["horizon"], loaded["batch_size"], loaded["model_gradient_steps"]) == (4, 128, 2)
@@ -90,7 +108,9 @@ def test_an_optimize_sample_is_merged_into_the_yml_dict(tmp_path, monkeypatch):
         built.update(kwargs)
         raise Stop
 
-    experiment = manager(tmp_path, optimize_hyperparameters=True, hyperparams={"model_trainer_kwargs": {"critic_output_dim": 8}})
+    experiment = manager(
+        tmp_path, optimize_hyperparameters=True, hyperparams={"model_trainer_kwargs": {"critic_output_dim": 8}}
+    )
     with merging_nested_hyperparameters((ALGO,)):
         assert experiment.setup_experiment() is None
         monkeypatch.setitem(ALGOS, ALGO, capture)
@@ -117,8 +137,24 @@ def test_trial_id_without_a_study_is_refused():
 
 
 def test_train_through_the_cli_records_the_merged_dict(tmp_path):
-    main(["train", "--algo", ALGO, "--env", "Pendulum-v1", "-n", "20", "-f", str(tmp_path), "--eval-freq", "-1", "--verbose", "0"]
-         + ["--num-threads", "1", "-params", "model_trainer_kwargs:dict(invariance_weight=0.5)", "buffer_size:100"])  # fmt: skip
+    main(
+        [
+            "train",
+            "--algo",
+            ALGO,
+            "--env",
+            "Pendulum-v1",
+            "-n",
+            "20",
+            "-f",
+            str(tmp_path),
+            "--eval-freq",
+            "-1",
+            "--verbose",
+            "0",
+        ]
+        + ["--num-threads", "1", "-params", "model_trainer_kwargs:dict(invariance_weight=0.5)", "buffer_size:100"]
+    )
     model = SACSVG.load(tmp_path / ALGO / "Pendulum-v1_1" / "Pendulum-v1.zip", device="cpu")
     assert model.model_trainer_kwargs == {**YML_TRAINER_KWARGS, "invariance_weight": 0.5}
     assert model.model_trainer.critic_output_dim == 32 and model.model_trainer.invariance_weight == 0.5
@@ -129,11 +165,28 @@ def test_train_through_the_cli_records_the_merged_dict(tmp_path):
 
 @pytest.fixture(scope="module")
 def run_folder(tmp_path_factory):
-    """Two runs (seeds 0, 1) of sac_svg on InvertedPendulum-v5 through the CLI: 300 random-action steps, an evaluation every 100."""
+    """
+    Two runs (seeds 0, 1) of sac_svg on InvertedPendulum-v5 through the CLI: 300 random-action steps, an evaluation every
+    100.
+    """
     folder = tmp_path_factory.mktemp("zoo_tools") / "logs"
     for seed in ("0", "1"):
-        main(["train", "--algo", "sac_svg", "--env", "InvertedPendulum-v5", "-n", "300", "--eval-freq", "100", "--eval-episodes", "2"]
-             + ["-f", str(folder), "--seed", seed, "--verbose", "0", "--num-threads", "1", "-params", "buffer_size:1000"])  # fmt: skip
+        main(
+            [
+                "train",
+                "--algo",
+                "sac_svg",
+                "--env",
+                "InvertedPendulum-v5",
+                "-n",
+                "300",
+                "--eval-freq",
+                "100",
+                "--eval-episodes",
+                "2",
+            ]
+            + ["-f", str(folder), "--seed", seed, "--verbose", "0", "--num-threads", "1", "-params", "buffer_size:1000"]
+        )
     return folder
 
 
@@ -148,8 +201,24 @@ def test_record_video_writes_a_video_of_our_model(run_folder, tmp_path, monkeypa
         pytest.skip(f"MuJoCo cannot render off-screen here ({type(error).__name__}: {error})")
     loaded = []
     original = SACSVG.load.__func__
-    monkeypatch.setattr(SACSVG, "load", classmethod(lambda cls, *args, **kwargs: loaded.append(original(cls, *args, **kwargs)) or loaded[-1]))
-    main(["record-video", "--algo", "sac_svg", "--env", "InvertedPendulum-v5", "-f", str(run_folder), "-n", "25", "-o", str(tmp_path)])
+    monkeypatch.setattr(
+        SACSVG, "load", classmethod(lambda cls, *args, **kwargs: loaded.append(original(cls, *args, **kwargs)) or loaded[-1])
+    )
+    main(
+        [
+            "record-video",
+            "--algo",
+            "sac_svg",
+            "--env",
+            "InvertedPendulum-v5",
+            "-f",
+            str(run_folder),
+            "-n",
+            "25",
+            "-o",
+            str(tmp_path),
+        ]
+    )
     (video,) = tmp_path.glob("*sac_svg-InvertedPendulum-v5-step-0-to-step-25.mp4")
     assert video.stat().st_size > 1000
     (model,) = loaded
@@ -182,7 +251,20 @@ def test_all_plots_then_plot_from_file(run_folder, tmp_path, monkeypatch):
     from matplotlib import pyplot as plt
 
     monkeypatch.setattr(plt, "show", lambda *args, **kwargs: None)
-    main(["all-plots", "-a", "sac_svg", "-e", "InvertedPendulum-v5", "-f", str(run_folder), "-o", str(tmp_path / "results"), "--no-display"])
+    main(
+        [
+            "all-plots",
+            "-a",
+            "sac_svg",
+            "-e",
+            "InvertedPendulum-v5",
+            "-f",
+            str(run_folder),
+            "-o",
+            str(tmp_path / "results"),
+            "--no-display",
+        ]
+    )
     with (tmp_path / "results.pkl").open("rb") as file:
         results = pickle.load(file)
     assert list(results["InvertedPendulum-v5"]) == [f"SAC_SVG-{run_folder}"]

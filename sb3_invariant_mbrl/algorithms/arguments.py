@@ -61,15 +61,20 @@ def check_world_model_arguments(
     :param trainer_arguments: The constructor's ``TRAINER_ARGUMENTS``, ``None`` where not given.
     """
     if not _is_integer(model_gradient_steps) or model_gradient_steps < 0:
-        raise ValueError(f"model_gradient_steps must be an integer >= 0 (model updates per gradient step), got {model_gradient_steps!r}.")
+        raise ValueError(
+            f"model_gradient_steps must be an integer >= 0 (model updates per gradient step), got {model_gradient_steps!r}."
+        )
     if model_horizon is not None and (not _is_integer(model_horizon) or model_horizon < 1):
-        raise ValueError(f"model_horizon must be an integer >= 1 (transitions per training window) or None, got {model_horizon!r}.")
+        raise ValueError(
+            f"model_horizon must be an integer >= 1 (transitions per training window) or None, got {model_horizon!r}."
+        )
     if isinstance(model_trainer, str):
         make_trainer(model_trainer)  # fail now, with the list of names, rather than at setup
     given = {name: value for name, value in trainer_arguments.items() if value is not None}
     if horizon == 0 and model_trainer_kwargs:
         warnings.warn(
-            f"horizon=0 is plain {base_name} with no world model: model_trainer_kwargs {sorted(model_trainer_kwargs)} are not used.",
+            f"horizon=0 is plain {base_name} with no world model: model_trainer_kwargs {sorted(model_trainer_kwargs)} are "
+            "not used.",
             UserWarning,
             stacklevel=3,
         )
@@ -99,7 +104,9 @@ def check_buffer_holds_a_window(buffer_rows: int, n_envs: int, window_length: in
         )
 
 
-def check_no_observation_normalization(normalize_vec: VecNormalize | None, needs_own_normalization: bool, algorithm: str = "SACSVG") -> None:
+def check_no_observation_normalization(
+    normalize_vec: VecNormalize | None, needs_own_normalization: bool, algorithm: str = "SACSVG"
+) -> None:
     """
     Refuse ``VecNormalize(norm_obs=True)``: SACSVG normalizes observations itself, and SB3 would hand the
     actor and critics VecNormalize's observations while the world model and the running statistics see raw ones.
@@ -114,5 +121,5 @@ def check_no_observation_normalization(normalize_vec: VecNormalize | None, needs
     raise ValueError(
         f"VecNormalize(norm_obs=True) is not supported: {algorithm} normalizes observations itself (running mean and "
         "std shared by the world model, the actor and the critics). Use VecNormalize(norm_obs=False) (norm_reward "
-        "is fine) or no VecNormalize; in rl-zoo3, normalize: \"dict(norm_obs=False, norm_reward=True)\"."
+        'is fine) or no VecNormalize; in rl-zoo3, normalize: "dict(norm_obs=False, norm_reward=True)".'
     )

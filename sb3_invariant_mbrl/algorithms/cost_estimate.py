@@ -90,7 +90,8 @@ class RunCostEstimator(BaseCallback):
         name = type(model).__name__
         warnings.warn(
             f"{name}: a training step takes {1000 * self.seconds_per_step:.0f} ms on this CPU "  # type: ignore[operator]
-            f"(measured over {self.measure_steps} steps), so learn({model._total_timesteps - model._num_timesteps_at_start:,}) "
+            f"(measured over {self.measure_steps} steps), so "
+            f"learn({model._total_timesteps - model._num_timesteps_at_start:,}) "
             f"will take about {format_duration(self.projected_seconds)} in all "  # type: ignore[arg-type]
             f"(preset={model.preset!r}, sized for a GPU). On a CPU use {name}(env, preset='cpu'), or run on a GPU "
             f"with {name}(env, device='cuda'); silence this with cost_warning_hours=None.",

@@ -24,7 +24,13 @@ from sb3_invariant_mbrl.trainers import TRAINERS, ModelTrainer
 DICT_SETTINGS = ("policy_kwargs", "dynamics_kwargs", "model_trainer_kwargs")
 
 #: Settings a ``ModelTrainer`` instance keeps for itself: a preset does not fill them when one is passed.
-INSTANCE_SETTINGS = ("dynamics_kwargs", "model_learning_rate", "model_batch_size", "model_max_grad_norm", "model_trainer_kwargs")
+INSTANCE_SETTINGS = (
+    "dynamics_kwargs",
+    "model_learning_rate",
+    "model_batch_size",
+    "model_max_grad_norm",
+    "model_trainer_kwargs",
+)
 
 #: The paper's configuration, the default: the SAC-SVG reference's and the invariance paper's Table 3 sizes
 #: (actor and critic 4 x 512, GRU model of width 512 with 2 layers, 4 model updates per step). Sized for a GPU.
@@ -67,7 +73,8 @@ TQC_QUANTILES: dict[str, Any] = dict(n_quantiles=25, n_critics=2)
 
 #: The presets of TQCSVG and InvariantTQCSVG: SACSVG's, with TQC's quantile critics in ``policy_kwargs``.
 TQC_SVG_PRESETS: dict[str, dict[str, Any]] = {
-    name: {**settings, "policy_kwargs": {**settings["policy_kwargs"], **TQC_QUANTILES}} for name, settings in SAC_SVG_PRESETS.items()
+    name: {**settings, "policy_kwargs": {**settings["policy_kwargs"], **TQC_QUANTILES}}
+    for name, settings in SAC_SVG_PRESETS.items()
 }
 
 #: Per trainer name, per preset: extra ``model_trainer_kwargs`` (the invariant trainer's critic ``g``:

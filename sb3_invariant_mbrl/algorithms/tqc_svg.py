@@ -53,8 +53,19 @@ class TQCSVG(WorldModelMixin, TQC):
     trainer_presets: ClassVar[dict[str, dict[str, dict[str, Any]]]] = TRAINER_PRESETS
     base_name: ClassVar[str] = "TQC"
 
-    def __init__(self, policy: str | type[TQCPolicy] = "MlpPolicy", env: GymEnv | str | None = None, *args: Any, top_quantiles_to_drop_per_net: int = 2, **kwargs: Any):
-        if isinstance(top_quantiles_to_drop_per_net, bool) or not isinstance(top_quantiles_to_drop_per_net, int) or top_quantiles_to_drop_per_net < 0:
+    def __init__(
+        self,
+        policy: str | type[TQCPolicy] = "MlpPolicy",
+        env: GymEnv | str | None = None,
+        *args: Any,
+        top_quantiles_to_drop_per_net: int = 2,
+        **kwargs: Any,
+    ):
+        if (
+            isinstance(top_quantiles_to_drop_per_net, bool)
+            or not isinstance(top_quantiles_to_drop_per_net, int)
+            or top_quantiles_to_drop_per_net < 0
+        ):
             raise ValueError(f"top_quantiles_to_drop_per_net must be an integer >= 0, got {top_quantiles_to_drop_per_net!r}.")
         super().__init__(policy, env, *args, top_quantiles_to_drop_per_net=top_quantiles_to_drop_per_net, **kwargs)
 
@@ -63,7 +74,8 @@ class TQCSVG(WorldModelMixin, TQC):
         if self.critic.n_quantiles <= self.top_quantiles_to_drop_per_net:
             raise ValueError(
                 f"top_quantiles_to_drop_per_net={self.top_quantiles_to_drop_per_net} drops every one of the critic's "
-                f"{self.critic.n_quantiles} quantiles (policy_kwargs n_quantiles): use fewer dropped quantiles or more quantiles."
+                f"{self.critic.n_quantiles} quantiles (policy_kwargs n_quantiles): use fewer dropped quantiles or more "
+                "quantiles."
             )
 
     def _critic_loss(self, replay_data: Any, ent_coef: th.Tensor) -> th.Tensor:

@@ -144,7 +144,9 @@ class WorldModelMixin:
     ):
         policy, env = self._resolve_policy_and_env(policy, env, verbose)
         if env is None and _init_setup_model:
-            raise ValueError(f"{type(self).__name__} needs an environment: pass env=... (an id such as 'Pendulum-v1' or an env).")
+            raise ValueError(
+                f"{type(self).__name__} needs an environment: pass env=... (an id such as 'Pendulum-v1' or an env)."
+            )
         if not isinstance(horizon, (int, np.integer)) or horizon < 0:
             raise ValueError(f"horizon must be an integer >= 0 (0 is plain {self.base_name}), got {horizon!r}.")
         if optimize_memory_usage and horizon > 0:
@@ -158,12 +160,23 @@ class WorldModelMixin:
                 f"rewards; use n_steps=1 (or horizon=0 for plain {self.base_name})."
             )
         trainer_settings = check_world_model_arguments(
-            horizon, model_trainer, model_trainer_kwargs, model_gradient_steps, model_horizon, base_name=self.base_name,
-            dynamics_kwargs=dynamics_kwargs, model_learning_rate=model_learning_rate,
-            model_batch_size=model_batch_size, model_max_grad_norm=model_max_grad_norm,
-        )  # fmt: skip
+            horizon,
+            model_trainer,
+            model_trainer_kwargs,
+            model_gradient_steps,
+            model_horizon,
+            base_name=self.base_name,
+            dynamics_kwargs=dynamics_kwargs,
+            model_learning_rate=model_learning_rate,
+            model_batch_size=model_batch_size,
+            model_max_grad_norm=model_max_grad_norm,
+        )
         self._target_entropy_spec = target_entropy
-        policy_kwargs = {"net_arch": [512] * 4, "features_extractor_class": NormalizedFlattenExtractor, **(policy_kwargs or {})}
+        policy_kwargs = {
+            "net_arch": [512] * 4,
+            "features_extractor_class": NormalizedFlattenExtractor,
+            **(policy_kwargs or {}),
+        }
         super().__init__(
             policy,
             env,  # type: ignore[arg-type]
@@ -214,7 +227,9 @@ class WorldModelMixin:
         self.compile_model = compile_model
         if _init_setup_model:  # not on load(), which may ask for a tiny buffer only to predict (rl-zoo3's enjoy)
             if self.horizon > 0:
-                check_buffer_holds_a_window(max(self.buffer_size // self.n_envs, 1), self.n_envs, self._window_length, self.base_name)
+                check_buffer_holds_a_window(
+                    max(self.buffer_size // self.n_envs, 1), self.n_envs, self._window_length, self.base_name
+                )
             self._setup_model()
 
     # ------------------------------------------------------------------ construction
@@ -260,7 +275,9 @@ class WorldModelMixin:
         self.obs_normalizer = RunningNormalizer(obs_dim, *self.obs_std_bounds).to(self.device)
         self._input_statistics = [m for m in self.policy.modules() if isinstance(m, ObservationStatistics)]
         if not self._input_statistics and self.verbose >= 1:
-            print(f"{type(self).__name__}: the policy has no NormalizedFlattenExtractor; actor and critic see raw observations.")
+            print(
+                f"{type(self).__name__}: the policy has no NormalizedFlattenExtractor; actor and critic see raw observations."
+            )
         self.phase_timer = PhaseTimer()
         self.model_trainer: ModelTrainer | None = None
         self._check_env(self._vec_normalize_env)
@@ -268,7 +285,11 @@ class WorldModelMixin:
             compile_algorithm(self)
         if self.horizon == 0:
             return  # plain SAC (or TQC): no world model at all
-        spec = copy.deepcopy(self.model_trainer_spec) if isinstance(self.model_trainer_spec, ModelTrainer) else self.model_trainer_spec
+        spec = (
+            copy.deepcopy(self.model_trainer_spec)
+            if isinstance(self.model_trainer_spec, ModelTrainer)
+            else self.model_trainer_spec
+        )
         trainer_kwargs = (
             {}
             if isinstance(spec, ModelTrainer)
@@ -292,7 +313,9 @@ class WorldModelMixin:
 
     def _check_env(self, normalize_vec: Any) -> None:
         check_no_observation_normalization(
-            normalize_vec, needs_own_normalization=self.horizon > 0 or bool(self._input_statistics), algorithm=type(self).__name__
+            normalize_vec,
+            needs_own_normalization=self.horizon > 0 or bool(self._input_statistics),
+            algorithm=type(self).__name__,
         )
 
     def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
@@ -408,7 +431,9 @@ class WorldModelMixin:
         if self.model_trainer is not None:
             self.logger.record("train/model_skipped_updates", self.model_trainer.skipped_updates)
 
-    def _finite_step(self, part: str, loss: th.Tensor, optimizer: th.optim.Optimizer, inputs: list[th.Tensor] | None = None) -> bool:
+    def _finite_step(
+        self, part: str, loss: th.Tensor, optimizer: th.optim.Optimizer, inputs: list[th.Tensor] | None = None
+    ) -> bool:
         """
         ``zero_grad``, ``backward`` and ``step``, unless ``loss`` is not finite (e.g. a NaN reward in the batch):
         then the step is skipped with a warning and counted in ``skipped_updates[part]``, weights unchanged.
@@ -417,7 +442,8 @@ class WorldModelMixin:
         if not th.isfinite(loss):
             self.skipped_updates[part] += 1
             warnings.warn(
-                f"{type(self).__name__}: skipped a {part} update because of a non-finite loss ({loss.item()}); weights unchanged. "
+                f"{type(self).__name__}: skipped a {part} update because of a non-finite loss ({loss.item()}); weights "
+                "unchanged. "
                 "Check the env's rewards and observations for NaN or inf.",
                 RuntimeWarning,
                 stacklevel=3,
@@ -432,10 +458,15 @@ class WorldModelMixin:
         raise NotImplementedError
 
     def _actor_q_value(self, observations: th.Tensor, actions: th.Tensor) -> th.Tensor:
-        """``(batch, 1)``: what the actor maximizes at ``(observations, actions)``, exactly as the base algorithm's actor loss."""
+        """
+        ``(batch, 1)``: what the actor maximizes at ``(observations, actions)``, exactly as the base algorithm's actor
+        loss.
+        """
         raise NotImplementedError
 
-    def _value_expansion_loss(self, x0: th.Tensor, actions_pi: th.Tensor, log_prob: th.Tensor, ent_coef: th.Tensor) -> th.Tensor:
+    def _value_expansion_loss(
+        self, x0: th.Tensor, actions_pi: th.Tensor, log_prob: th.Tensor, ent_coef: th.Tensor
+    ) -> th.Tensor:
         """The actor's value expansion through the trainer's rollout model (see ``value_expansion_loss``)."""
         normalizer = self.obs_normalizer
         assert self.model_trainer is not None
@@ -524,7 +555,15 @@ class WorldModelMixin:
             spec = kwargs.pop("model_trainer")
             kwargs["model_trainer_spec"] = copy.deepcopy(spec) if isinstance(spec, ModelTrainer) else spec
         try:
-            return super().load(path, env=env, device=device, custom_objects=custom_objects, print_system_info=print_system_info, force_reset=force_reset, **kwargs)
+            return super().load(
+                path,
+                env=env,
+                device=device,
+                custom_objects=custom_objects,
+                print_system_info=print_system_info,
+                force_reset=force_reset,
+                **kwargs,
+            )
         except KeyError as error:
             # SB3 answers a ValueError of set_parameters (e.g. a trainer whose parts differ) with a KeyError of its
             # DQN compatibility patch; surface the original

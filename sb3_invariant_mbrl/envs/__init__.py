@@ -10,4 +10,11 @@ from sb3_invariant_mbrl.envs.spurious import TESTBED_ENVS, SpuriousCorrelationEn
 register_testbed_envs()
 register_mbpo_envs()
 
-__all__ = ["MBPO_ENV_IDS", "TESTBED_ENVS", "MBPOHumanoidObservation", "SpuriousCorrelationEnv", "register_mbpo_envs", "register_testbed_envs"]
+__all__ = [
+    "MBPO_ENV_IDS",
+    "TESTBED_ENVS",
+    "MBPOHumanoidObservation",
+    "SpuriousCorrelationEnv",
+    "register_mbpo_envs",
+    "register_testbed_envs",
+]

@@ -61,7 +61,9 @@ def mbpo_observation_indices(env: gym.Env) -> np.ndarray:
     unwrapped = env.unwrapped
     model, data = getattr(unwrapped, "model", None), getattr(unwrapped, "data", None)
     if model is None or data is None or not hasattr(unwrapped, "_get_obs"):
-        raise ValueError(f"{env} is not a Gymnasium MuJoCo env; MBPO's truncated observation is defined for Humanoid-v4 and v5.")
+        raise ValueError(
+            f"{env} is not a Gymnasium MuJoCo env; MBPO's truncated observation is defined for Humanoid-v4 and v5."
+        )
     excluded = _excluded_positions(env)
     qpos_start = MBPO_EXCLUDED_QPOS - excluded  # where qpos[2] sits in the observation
     velocity_start = model.nq - excluded
@@ -100,7 +102,9 @@ def mbpo_observation_entries(env: gym.Env) -> list[ObservationEntry]:
             qpos_names[model.jnt_qposadr[joint] + k] = f"{name}_{suffix}" if suffix else name
         for k, suffix in enumerate(_FREE_QVEL if free else ("",)):
             qvel_names[model.jnt_dofadr[joint] + k] = f"{name}_{suffix}" if suffix else name
-    sources = [("qpos", i, qpos_names[i]) for i in range(MBPO_EXCLUDED_QPOS, model.nq)] + [("qvel", i, qvel_names[i]) for i in range(model.nv)]
+    sources = [("qpos", i, qpos_names[i]) for i in range(MBPO_EXCLUDED_QPOS, model.nq)] + [
+        ("qvel", i, qvel_names[i]) for i in range(model.nv)
+    ]
     return [ObservationEntry(index, *source) for index, source in enumerate(sources)]
 
 

@@ -9,8 +9,19 @@ Minari dataset, :func:`write_minari_dataset` writes a buffer as one.
 
 from sb3_invariant_mbrl.offline.collect import collect_buffer
 from sb3_invariant_mbrl.offline.evaluate import EVALUATE_FIELDS, FitConfig, evaluate_trainers
-from sb3_invariant_mbrl.offline.mask import HUMANOID_SCHEMES, MASK_FIELDS, MaskedMLEModelTrainer, joint_observation_indices, mask_experiment
-from sb3_invariant_mbrl.offline.minari_io import MinariDatasetError, load_minari_dataset, load_offline_data, write_minari_dataset
+from sb3_invariant_mbrl.offline.mask import (
+    HUMANOID_SCHEMES,
+    MASK_FIELDS,
+    MaskedMLEModelTrainer,
+    joint_observation_indices,
+    mask_experiment,
+)
+from sb3_invariant_mbrl.offline.minari_io import (
+    MinariDatasetError,
+    load_minari_dataset,
+    load_offline_data,
+    write_minari_dataset,
+)
 from sb3_invariant_mbrl.offline.replay import ReplayBufferError, load_replay_buffer, summarize, time_split
 from sb3_invariant_mbrl.offline.report import markdown_table, plot_error_curves, read_csv, write_csv
 

@@ -94,8 +94,13 @@ def collect_buffer(
     model.learn(total_timesteps=steps, callback=TqdmProgress(steps, disable=not progress))
     if output_format == "minari":
         env.close()
-        description = f"{steps} steps of SB3's {cls.__name__} on {env_id} (seed {seed}, {n_envs} envs), written by sb3_invariant_mbrl's offline collect"
-        return minari_io.write_minari_dataset(model.replay_buffer, str(output), env_id, algorithm_name=f"SB3 {cls.__name__}", description=description)
+        description = (
+            f"{steps} steps of SB3's {cls.__name__} on {env_id} (seed {seed}, {n_envs} envs), "
+            "written by sb3_invariant_mbrl's offline collect"
+        )
+        return minari_io.write_minari_dataset(
+            model.replay_buffer, str(output), env_id, algorithm_name=f"SB3 {cls.__name__}", description=description
+        )
     output = Path(output)
     if output.suffix != ".pkl":
         output = output.with_name(output.name + ".pkl")

@@ -52,7 +52,12 @@ class FitConfig:
     device: str = "cpu"
 
     def trainer_kwargs(self) -> dict[str, Any]:
-        dynamics = {"encoder_hidden": (self.hidden, self.hidden), "latent_dim": self.hidden, "gru_hidden": self.hidden, "gru_layers": self.gru_layers}
+        dynamics = {
+            "encoder_hidden": (self.hidden, self.hidden),
+            "latent_dim": self.hidden,
+            "gru_hidden": self.hidden,
+            "gru_layers": self.gru_layers,
+        }
         return {"dynamics_kwargs": dynamics, "learning_rate": self.learning_rate, "batch_size": self.batch_size}
 
 
@@ -72,10 +77,15 @@ def resolve_trainer(name: str) -> str | type[ModelTrainer]:
     if "=" in name:
         label, _, name = name.partition("=")
         if not label.isidentifier():
-            raise OfflineInputError(f"Malformed trainer label {label!r}: write LABEL=TRAINER with LABEL a plain name, e.g. per_state=invariant_living.")
+            raise OfflineInputError(
+                f"Malformed trainer label {label!r}: write LABEL=TRAINER with LABEL a plain name, e.g. "
+                "per_state=invariant_living."
+            )
     if ":" not in name:
         if name not in TRAINERS:
-            raise OfflineInputError(f"Unknown trainer {name!r}: use one of {sorted(TRAINERS)} or 'module:Class' for your own ModelTrainer.")
+            raise OfflineInputError(
+                f"Unknown trainer {name!r}: use one of {sorted(TRAINERS)} or 'module:Class' for your own ModelTrainer."
+            )
         return name
     module_name, _, class_name = name.partition(":")
     if not module_name or not class_name.isidentifier():
@@ -83,13 +93,17 @@ def resolve_trainer(name: str) -> str | type[ModelTrainer]:
     try:
         cls = getattr(importlib.import_module(module_name), class_name)
     except (ImportError, AttributeError, TypeError, ValueError) as error:  # TypeError: a relative module name
-        raise OfflineInputError(f"Cannot import trainer {name!r}: {error}. Give 'module:Class' with the module on the Python path.") from error
+        raise OfflineInputError(
+            f"Cannot import trainer {name!r}: {error}. Give 'module:Class' with the module on the Python path."
+        ) from error
     if not (isinstance(cls, type) and issubclass(cls, ModelTrainer)):
         raise OfflineInputError(f"{name!r} is not a ModelTrainer subclass.")
     return cls
 
 
-def fit_normalizer(buffer: ReplayBuffer, time_range: tuple[int, int], std_bounds: tuple[float, float] = (0.1, 10.0)) -> RunningNormalizer:
+def fit_normalizer(
+    buffer: ReplayBuffer, time_range: tuple[int, int], std_bounds: tuple[float, float] = (0.1, 10.0)
+) -> RunningNormalizer:
     """Observation statistics of the chronological rows ``time_range`` only (every env column)."""
     normalizer = RunningNormalizer(int(buffer.obs_shape[0]), *std_bounds)
     normalizer.update(buffer.observations[chronological_rows(buffer, *time_range)].reshape(-1, buffer.obs_shape[0]))
@@ -111,8 +125,10 @@ def training_windows(buffer: ReplayBuffer, length: int, time_range: tuple[int, i
     if len(starts) == 0:
         lo, hi = time_range
         raise ReplayBufferError(
-            f"The training rows {lo}:{hi} ({(hi - lo) * buffer.n_envs} transitions over {buffer.n_envs} envs) hold no window of "
-            f"{length} transitions inside one episode: their episodes are shorter. Use larger training sizes or smaller --horizons."
+            f"The training rows {lo}:{hi} ({(hi - lo) * buffer.n_envs} transitions over {buffer.n_envs} envs) hold no window "
+            "of "
+            f"{length} transitions inside one episode: their episodes are shorter. Use larger training sizes or smaller "
+            "--horizons."
         )
     return starts, envs
 
@@ -142,7 +158,9 @@ def window_sampler(
     return sample
 
 
-def build_trainer(spec: str | type[ModelTrainer], buffer: ReplayBuffer, seed: int, config: FitConfig, **extra: Any) -> ModelTrainer:
+def build_trainer(
+    spec: str | type[ModelTrainer], buffer: ReplayBuffer, seed: int, config: FitConfig, **extra: Any
+) -> ModelTrainer:
     """A freshly initialized trainer for the buffer's sizes, its weights drawn from ``seed``."""
     th.manual_seed(seed)
     trainer = make_trainer(spec, **config.trainer_kwargs(), **extra)
@@ -162,14 +180,18 @@ def calls_per_update(trainer: ModelTrainer, config: FitConfig) -> int:
         return 1
     if not trainer.dynamics_models():
         raise OfflineInputError(
-            f"--updates-per-model counts updates per dynamics model, but {type(trainer).__name__}.dynamics_models() returns none "
-            "(its models are not RecurrentDynamics). Override dynamics_models() to return the models it fits, or leave out --updates-per-model."
+            f"--updates-per-model counts updates per dynamics model, but {type(trainer).__name__}.dynamics_models() returns "
+            "none "
+            "(its models are not RecurrentDynamics). Override dynamics_models() to return the models it fits, or leave out "
+            "--updates-per-model."
         )
     return max(round(1.0 / trainer.model_steps_per_update), 1)
 
 
 def check_trainer(name: str, spec: str | type[ModelTrainer], buffer: ReplayBuffer, config: FitConfig) -> None:
-    """Build ``spec`` once before any fit, so that a trainer that cannot be built fails before the first run, not during one."""
+    """
+    Build ``spec`` once before any fit, so that a trainer that cannot be built fails before the first run, not during one.
+    """
     try:
         trainer = build_trainer(spec, buffer, 0, config)
     except (TypeError, ValueError) as error:
@@ -184,7 +206,9 @@ def run_updates(trainer: ModelTrainer, sample: WindowSampler, n_updates: int, ba
             bar.update(1)
 
 
-def held_out_windows(buffer: ReplayBuffer, time_range: tuple[int, int], length: int, max_windows: int) -> tuple[np.ndarray, np.ndarray]:
+def held_out_windows(
+    buffer: ReplayBuffer, time_range: tuple[int, int], length: int, max_windows: int
+) -> tuple[np.ndarray, np.ndarray]:
     """At most ``max_windows`` valid windows spread evenly over the held-out rows (a fixed test set)."""
     starts, envs = all_window_starts(buffer, length, time_range)
     if len(starts) == 0:
@@ -257,11 +281,15 @@ def fit_and_score(
 
     def score(done: int, trainer: ModelTrainer, normalizer: RunningNormalizer) -> None:
         if on_score is not None or done == config.updates:
-            scores.append(buffer_prediction_error(trainer.rollout_model, buffer, *test_starts, length, normalizer, variables=variables))
+            scores.append(
+                buffer_prediction_error(trainer.rollout_model, buffer, *test_starts, length, normalizer, variables=variables)
+            )
             if on_score is not None:
                 on_score(done, scores[-1])
 
-    fit_trainer(spec, buffer, split.train, seed, config, length, bar=bar, score_every=score_every, on_fit=score, **trainer_extra)
+    fit_trainer(
+        spec, buffer, split.train, seed, config, length, bar=bar, score_every=score_every, on_fit=score, **trainer_extra
+    )
     return scores[-1]
 
 
@@ -290,7 +318,9 @@ def evaluate_trainers(
     splits = {size: time_split(buffer, size, test_size, test_slice, largest_train_size=max(sizes)) for size in sizes}
     for size, split in splits.items():
         if split.train[1] < length:
-            raise ReplayBufferError(f"Size {size} gives {split.train[1]} steps per env, fewer than the window length {length}.")
+            raise ReplayBufferError(
+                f"Size {size} gives {split.train[1]} steps per env, fewer than the window length {length}."
+            )
     test_sets = {size: held_out_windows(buffer, split.test, length, max_test_windows) for size, split in splits.items()}
     for split in splits.values():
         training_windows(buffer, length, split.train)

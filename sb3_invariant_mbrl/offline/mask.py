@@ -40,8 +40,18 @@ HUMANOID_SCHEMES: dict[str, tuple[str, ...]] = {
 #: Columns of the ``mask`` CSV.
 MASK_FIELDS = ("scheme", "seed", "updates", "horizon", "error", "raw_error")
 
-_QPOS_WIDTH = {mujoco.mjtJoint.mjJNT_FREE: 7, mujoco.mjtJoint.mjJNT_BALL: 4, mujoco.mjtJoint.mjJNT_SLIDE: 1, mujoco.mjtJoint.mjJNT_HINGE: 1}
-_QVEL_WIDTH = {mujoco.mjtJoint.mjJNT_FREE: 6, mujoco.mjtJoint.mjJNT_BALL: 3, mujoco.mjtJoint.mjJNT_SLIDE: 1, mujoco.mjtJoint.mjJNT_HINGE: 1}
+_QPOS_WIDTH = {
+    mujoco.mjtJoint.mjJNT_FREE: 7,
+    mujoco.mjtJoint.mjJNT_BALL: 4,
+    mujoco.mjtJoint.mjJNT_SLIDE: 1,
+    mujoco.mjtJoint.mjJNT_HINGE: 1,
+}
+_QVEL_WIDTH = {
+    mujoco.mjtJoint.mjJNT_FREE: 6,
+    mujoco.mjtJoint.mjJNT_BALL: 3,
+    mujoco.mjtJoint.mjJNT_SLIDE: 1,
+    mujoco.mjtJoint.mjJNT_HINGE: 1,
+}
 
 
 @dataclass(frozen=True)
@@ -74,7 +84,9 @@ def joint_observation_indices(env: gym.Env, joint_names: Sequence[str]) -> dict[
         observation is not laid out so.
     """
     if not isinstance(getattr(env.unwrapped, "model", None), mujoco.MjModel):
-        raise OfflineInputError(f"{env.spec.id if env.spec else env} is not a MuJoCo env; the mask experiment reads joints from a MuJoCo Humanoid.")
+        raise OfflineInputError(
+            f"{env.spec.id if env.spec else env} is not a MuJoCo env; the mask experiment reads joints from a MuJoCo Humanoid."
+        )
     model = env.unwrapped.model
     excluded = excluded_positions(env)
     _check_layout(env, excluded)
@@ -87,7 +99,9 @@ def joint_observation_indices(env: gym.Env, joint_names: Sequence[str]) -> dict[
         kind = mujoco.mjtJoint(model.jnt_type[joint])
         qpos = [int(model.jnt_qposadr[joint]) + k - excluded for k in range(_QPOS_WIDTH[kind])]
         if min(qpos) < 0:
-            raise OfflineInputError(f"Joint {name!r}'s position is excluded from the observation (exclude_current_positions_from_observation).")
+            raise OfflineInputError(
+                f"Joint {name!r}'s position is excluded from the observation (exclude_current_positions_from_observation)."
+            )
         velocity_start = model.nq - excluded
         qvel = [velocity_start + int(model.jnt_dofadr[joint]) + k for k in range(_QVEL_WIDTH[kind])]
         indices[name] = JointIndices(name, tuple(qpos), tuple(qvel))
@@ -101,7 +115,8 @@ def _check_layout(env: gym.Env, excluded: int) -> None:
     expected = [*data.qpos[excluded:], *data.qvel]
     if len(observation) < len(expected) or not all(abs(a - b) < 1e-9 for a, b in zip(observation[: len(expected)], expected)):
         raise OfflineInputError(
-            f"{env.spec.id if env.spec else env}: the observation does not start with qpos[{excluded}:] ({n_positions} entries) "
+            f"{env.spec.id if env.spec else env}: the observation does not start with qpos[{excluded}:] ({n_positions} "
+            "entries) "
             "then qvel, so joint indices cannot be mapped; the mask experiment supports Gymnasium's MuJoCo Humanoid layout."
         )
 
@@ -149,7 +164,9 @@ def make_env(env_id: str) -> gym.Env:
     try:
         return gym.make(env_id)
     except gym.error.Error as error:
-        raise OfflineInputError(f"Cannot make env {env_id!r} ({error}); pass the Humanoid env id the buffer was collected on, e.g. Humanoid-v4.") from error
+        raise OfflineInputError(
+            f"Cannot make env {env_id!r} ({error}); pass the Humanoid env id the buffer was collected on, e.g. Humanoid-v4."
+        ) from error
 
 
 def masked_indices(env: gym.Env, schemes: dict[str, Sequence[str]]) -> dict[str, tuple[int, ...]]:
@@ -167,7 +184,7 @@ def mask_experiment(
     horizons: Sequence[int] = (3, 5),
     train_size: int | None = None,
     test_size: int = 1000,
-    config: FitConfig = FitConfig(),
+    config: FitConfig = FitConfig(),  # noqa: B008 (a frozen dataclass: one shared default is safe)
     eval_every: int | None = None,
     max_test_windows: int = 2000,
     progress: bool = True,
@@ -186,7 +203,8 @@ def mask_experiment(
     try:
         if env.observation_space.shape != tuple(buffer.obs_shape):
             raise ReplayBufferError(
-                f"The buffer's observations have shape {tuple(buffer.obs_shape)} but {env_id}'s have {env.observation_space.shape}; "
+                f"The buffer's observations have shape {tuple(buffer.obs_shape)} but {env_id}'s have "
+                f"{env.observation_space.shape}; "
                 "pass the --env the buffer was collected on."
             )
         target = joint_observation_indices(env, [target_joint])[target_joint].qpos
@@ -207,10 +225,22 @@ def mask_experiment(
             def record(updates: int, error: PredictionError, scheme: str = scheme, seed: int = seed) -> None:
                 for horizon in horizons:
                     row = {"scheme": scheme, "seed": seed, "updates": updates, "horizon": horizon}
-                    rows.append({**row, "error": float(error.normalized[horizon - 1]), "raw_error": float(error.raw[horizon - 1])})
+                    rows.append(
+                        {**row, "error": float(error.normalized[horizon - 1]), "raw_error": float(error.raw[horizon - 1])}
+                    )
 
             fit_and_score(
-                MaskedMLEModelTrainer, buffer, split, seed, config, length, test_windows,
-                variables=target, bar=bar, score_every=eval_every, on_score=record, masked_inputs=masks[scheme],
-            )  # fmt: skip
+                MaskedMLEModelTrainer,
+                buffer,
+                split,
+                seed,
+                config,
+                length,
+                test_windows,
+                variables=target,
+                bar=bar,
+                score_every=eval_every,
+                on_score=record,
+                masked_inputs=masks[scheme],
+            )
     return rows

@@ -49,7 +49,9 @@ def import_minari() -> Any:
         import h5py  # noqa: F401  (Minari's default storage; a plain `pip install minari` lacks it)
         import minari
     except ImportError as error:
-        raise MinariDatasetError(f"Minari datasets need the minari package with its HDF5 storage ({error}): {INSTALL_HINT}.") from error
+        raise MinariDatasetError(
+            f"Minari datasets need the minari package with its HDF5 storage ({error}): {INSTALL_HINT}."
+        ) from error
     return minari
 
 
@@ -84,11 +86,14 @@ def dataset_data_path(source: str | Path) -> Path:
                 return candidate
         raise MinariDatasetError(f"{path} is a directory but not a Minari dataset (no data/metadata.json in it).")
     if not is_dataset_id(str(source)):
-        raise MinariDatasetError(f"{source!r} is neither a Minari dataset directory nor a dataset id of the form (namespace/)name-vN.")
+        raise MinariDatasetError(
+            f"{source!r} is neither a Minari dataset directory nor a dataset id of the form (namespace/)name-vN."
+        )
     data = _local_path(str(source)) / "data"
     if not (data / "metadata.json").is_file():
         raise MinariDatasetError(
-            f"Minari dataset {source} is not in local storage ({_datasets_root()}; set MINARI_DATASETS_PATH to look elsewhere); "
+            f"Minari dataset {source} is not in local storage ({_datasets_root()}; set MINARI_DATASETS_PATH to look "
+            "elsewhere); "
             f"this command never downloads: get it with `minari download {source}`."
         )
     return data
@@ -98,11 +103,14 @@ def check_spaces(observation_space: gym.Space, action_space: gym.Space, source: 
     """Raise :class:`MinariDatasetError` unless observations are flat vectors and actions continuous."""
     if isinstance(observation_space, (spaces.Dict, spaces.Tuple)):
         raise MinariDatasetError(
-            f"{source} has {type(observation_space).__name__} observations ({observation_space}); model-error evaluation needs flat "
+            f"{source} has {type(observation_space).__name__} observations ({observation_space}); model-error evaluation "
+            "needs flat "
             "vector observations: write the dataset from an env wrapped in gymnasium.wrappers.FlattenObservation."
         )
     if not isinstance(observation_space, spaces.Box):
-        raise MinariDatasetError(f"{source} has {type(observation_space).__name__} observations; the world model needs a Box of 1-D state vectors.")
+        raise MinariDatasetError(
+            f"{source} has {type(observation_space).__name__} observations; the world model needs a Box of 1-D state vectors."
+        )
     if len(observation_space.shape) != 1:
         kind = "image observations" if len(observation_space.shape) in (2, 3) else "observations"
         raise MinariDatasetError(
@@ -202,7 +210,8 @@ def load_offline_data(source: str | Path) -> ReplayBuffer:
     if is_dataset_id(str(source)):
         return load_minari_dataset(str(source))
     raise ReplayBufferError(
-        f"No replay buffer or Minari dataset at {source}: pass a file written by `model.save_replay_buffer(path)` (or `collect`), "
+        f"No replay buffer or Minari dataset at {source}: pass a file written by `model.save_replay_buffer(path)` (or "
+        "`collect`), "
         "a Minari dataset directory, or a local Minari dataset id such as mujoco/pendulum/expert-v0."
     )
 
@@ -245,14 +254,21 @@ def check_new_dataset_id(dataset_id: str) -> Path:
     """
     import_minari()
     if not is_dataset_id(dataset_id):
-        raise MinariDatasetError(f"{dataset_id!r} is not a Minari dataset id: use the form (namespace/)name-vN, e.g. sb3/pendulum/sac-v0.")
+        raise MinariDatasetError(
+            f"{dataset_id!r} is not a Minari dataset id: use the form (namespace/)name-vN, e.g. sb3/pendulum/sac-v0."
+        )
     path = _local_path(dataset_id)
     if path.exists():
-        raise MinariDatasetError(f"Minari dataset {dataset_id} exists already at {path}: pick another name or version, or delete it (`minari delete {dataset_id}`).")
+        raise MinariDatasetError(
+            f"Minari dataset {dataset_id} exists already at {path}: pick another name or version, or delete it (`minari "
+            f"delete {dataset_id}`)."
+        )
     return path
 
 
-def write_minari_dataset(buffer: ReplayBuffer, dataset_id: str, env_id: str, algorithm_name: str | None = None, description: str | None = None) -> Path:
+def write_minari_dataset(
+    buffer: ReplayBuffer, dataset_id: str, env_id: str, algorithm_name: str | None = None, description: str | None = None
+) -> Path:
     """
     Write ``buffer`` (collected on ``env_id``) as the local Minari dataset ``dataset_id``.
 
@@ -272,8 +288,12 @@ def write_minari_dataset(buffer: ReplayBuffer, dataset_id: str, env_id: str, alg
         with warnings.catch_warnings():  # Minari asks for author, e-mail, code link ...: optional metadata
             warnings.filterwarnings("ignore", message=r".*is set to None", category=UserWarning)
             import_minari().create_dataset_from_buffers(
-                dataset_id, episodes, env=env, algorithm_name=algorithm_name, description=description,
-            )  # fmt: skip
+                dataset_id,
+                episodes,
+                env=env,
+                algorithm_name=algorithm_name,
+                description=description,
+            )
     finally:
         env.close()
     return path

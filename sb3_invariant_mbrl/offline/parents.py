@@ -11,6 +11,7 @@ On a MuJoCo Humanoid, :func:`joint_sensitivity` sums one predicted joint's row o
 
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
+
 import gymnasium as gym
 import mujoco
 import numpy as np
@@ -113,7 +114,9 @@ def hinge_joints(env: gym.Env) -> list[str]:
     """Names of the MuJoCo model's hinge joints (every Humanoid joint but the free root), in model order."""
     model = env.unwrapped.model  # type: ignore[attr-defined]
     return [
-        mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, j) for j in range(model.njnt) if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE
+        mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, j)
+        for j in range(model.njnt)
+        if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE
     ]
 
 
@@ -122,14 +125,20 @@ def joint_sensitivity(matrix: np.ndarray, env: gym.Env, target_joint: str) -> di
     The row of ``target_joint``'s position in ``matrix``, summed over the inputs of each joint (its qpos and qvel
     entries), over the actions, and over every other input (Humanoid's centre-of-mass and contact terms).
 
-    :raise OfflineInputError: For an env that is not a MuJoCo Humanoid-like layout, an unknown joint, or a matrix of another env.
+    :raise OfflineInputError: For an env that is not a MuJoCo Humanoid-like layout, an unknown joint, or a matrix of
+      another env.
     """
     if not isinstance(getattr(env.unwrapped, "model", None), mujoco.MjModel):
-        raise OfflineInputError(f"{env.spec.id if env.spec else env} is not a MuJoCo env; the joint figure reads joints from its MuJoCo model.")
+        raise OfflineInputError(
+            f"{env.spec.id if env.spec else env} is not a MuJoCo env; the joint figure reads joints from its MuJoCo model."
+        )
     obs_dim = int(np.prod(env.observation_space.shape))
     action_dim = int(np.prod(env.action_space.shape))
     if matrix.shape != (obs_dim, obs_dim + action_dim):
-        raise OfflineInputError(f"The sensitivity matrix is {matrix.shape}, but {env.spec.id if env.spec else env} needs ({obs_dim}, {obs_dim + action_dim}); pass the env the buffer was collected on.")
+        raise OfflineInputError(
+            f"The sensitivity matrix is {matrix.shape}, but {env.spec.id if env.spec else env} needs ({obs_dim}, "
+            f"{obs_dim + action_dim}); pass the env the buffer was collected on."
+        )
     joints = joint_observation_indices(env, sorted({*hinge_joints(env), target_joint}))
     row = matrix[joints[target_joint].qpos[0]]
     sums = {name: float(row[list(joints[name].all)].sum()) for name in hinge_joints(env)}
@@ -143,4 +152,7 @@ def check_stored_runs(runs: Mapping[str, np.ndarray], obs_dim: int, action_dim: 
     """Refuse resumed matrices of another shape, so that a resumed file of another buffer is not mixed in."""
     for key, matrix in runs.items():
         if matrix.shape != (obs_dim, obs_dim + action_dim):
-            raise OfflineInputError(f"The stored fit {key} has shape {matrix.shape}, not ({obs_dim}, {obs_dim + action_dim}): it is from another buffer; use another --output.")
+            raise OfflineInputError(
+                f"The stored fit {key} has shape {matrix.shape}, not ({obs_dim}, {obs_dim + action_dim}): it is from another "
+                "buffer; use another --output."
+            )

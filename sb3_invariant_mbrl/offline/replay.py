@@ -14,7 +14,7 @@ import numpy as np
 from stable_baselines3.common.buffers import DictReplayBuffer, ReplayBuffer
 from stable_baselines3.common.save_util import load_from_pkl
 
-from sb3_invariant_mbrl.buffers import chronological_rows, chronological_size, check_window_buffer
+from sb3_invariant_mbrl.buffers import check_window_buffer, chronological_rows, chronological_size
 from sb3_invariant_mbrl.offline.errors import OfflineInputError
 
 
@@ -34,13 +34,25 @@ def load_replay_buffer(path: str | Path) -> ReplayBuffer:
     if not path.exists() and path.with_suffix(".pkl").exists():
         path = path.with_suffix(".pkl")
     if not path.is_file():
-        raise ReplayBufferError(f"No replay buffer at {path}: write one with `model.save_replay_buffer(path)` or the `collect` command.")
+        raise ReplayBufferError(
+            f"No replay buffer at {path}: write one with `model.save_replay_buffer(path)` or the `collect` command."
+        )
     try:
         buffer = load_from_pkl(path)
-    except (pickle.UnpicklingError, EOFError, UnicodeDecodeError, AttributeError, ImportError, IndexError, TypeError, ValueError) as error:
+    except (
+        pickle.UnpicklingError,
+        EOFError,
+        UnicodeDecodeError,
+        AttributeError,
+        ImportError,
+        IndexError,
+        TypeError,
+        ValueError,
+    ) as error:
         raise ReplayBufferError(
             f"{path} is not a pickled SB3 replay buffer ({type(error).__name__}: {error}). "
-            "Pass the file written by `model.save_replay_buffer(path)` (or `collect --output`), not a saved model (.zip) or another file."
+            "Pass the file written by `model.save_replay_buffer(path)` (or `collect --output`), not a saved model (.zip) or "
+            "another file."
         ) from error
     check_replay_buffer(buffer, source=str(path))
     return buffer
@@ -65,7 +77,9 @@ def check_replay_buffer(buffer: object, source: str = "the buffer") -> None:
         )
     check_window_buffer(buffer)
     if len(buffer.obs_shape) != 1:
-        raise ReplayBufferError(f"{source} has observations of shape {buffer.obs_shape}; the world model needs 1-D state vectors.")
+        raise ReplayBufferError(
+            f"{source} has observations of shape {buffer.obs_shape}; the world model needs 1-D state vectors."
+        )
     if chronological_size(buffer) == 0:
         raise ReplayBufferError(f"{source} is empty: no transition was stored.")
 
@@ -120,7 +134,9 @@ def transitions_to_rows(buffer: ReplayBuffer, transitions: int) -> int:
     return transitions // buffer.n_envs
 
 
-def time_split(buffer: ReplayBuffer, train_size: int, test_size: int, test_slice: str = "end", largest_train_size: int | None = None) -> TimeSplit:
+def time_split(
+    buffer: ReplayBuffer, train_size: int, test_size: int, test_slice: str = "end", largest_train_size: int | None = None
+) -> TimeSplit:
     """
     Train on the first ``train_size`` transitions in time order; hold out ``test_size`` later transitions.
 

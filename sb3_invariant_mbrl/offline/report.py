@@ -39,7 +39,9 @@ def _order(value: Any) -> tuple:
     return (0, value, "") if isinstance(value, (int, float)) else (1, 0, str(value))
 
 
-def seed_statistics(rows: Sequence[dict[str, Any]], keys: Sequence[str], value: str) -> dict[tuple, tuple[float, float, float, int]]:
+def seed_statistics(
+    rows: Sequence[dict[str, Any]], keys: Sequence[str], value: str
+) -> dict[tuple, tuple[float, float, float, int]]:
     """
     ``value`` grouped by ``keys`` over the remaining columns (the seeds).
 
@@ -130,13 +132,17 @@ def plot_error_curves(
             axis.minorticks_off()
         axis.grid(alpha=0.3)
     labels = [str(name) for name in names if str(name) in legend]
-    figure.legend([legend[label] for label in labels], labels, loc="center left", bbox_to_anchor=(1.0, 0.5), fontsize="small")  # one legend, beside the panels
+    figure.legend(
+        [legend[label] for label in labels], labels, loc="center left", bbox_to_anchor=(1.0, 0.5), fontsize="small"
+    )  # one legend, beside the panels
     if title:
         figure.suptitle(title)
     return _save(figure, path)
 
 
-def plot_bars(rows: Sequence[dict[str, Any]], path: str | Path, x: str, group: str, value: str, ylabel: str = "", title: str = "") -> Path:
+def plot_bars(
+    rows: Sequence[dict[str, Any]], path: str | Path, x: str, group: str, value: str, ylabel: str = "", title: str = ""
+) -> Path:
     """One group of bars per ``x`` value, one bar per ``group`` value: mean over seeds, one standard error as error bar."""
     stats = seed_statistics(rows, (x, group), value)
     xs = sorted({key[0] for key in stats}, key=_order)
@@ -146,7 +152,9 @@ def plot_bars(rows: Sequence[dict[str, Any]], path: str | Path, x: str, group: s
     for offset, name in enumerate(names):
         cells = [stats.get((x_value, name), (np.nan, 0.0, 0.0, 0)) for x_value in xs]
         positions = np.arange(len(xs)) + (offset - (len(names) - 1) / 2) * width
-        axes[0].bar(positions, [cell[0] for cell in cells], width, yerr=[cell[2] for cell in cells], capsize=3, label=str(name))
+        axes[0].bar(
+            positions, [cell[0] for cell in cells], width, yerr=[cell[2] for cell in cells], capsize=3, label=str(name)
+        )
     axes[0].set_xticks(np.arange(len(xs)), [f"{x}={x_value}" for x_value in xs])
     axes[0].set_ylabel(ylabel or value)
     axes[0].grid(alpha=0.3, axis="y")
@@ -156,7 +164,9 @@ def plot_bars(rows: Sequence[dict[str, Any]], path: str | Path, x: str, group: s
     return _save(figure, path)
 
 
-def markdown_table(rows: Sequence[dict[str, Any]], row_keys: Sequence[str], column: str, value: str = "error", digits: int = 4) -> str:
+def markdown_table(
+    rows: Sequence[dict[str, Any]], row_keys: Sequence[str], column: str, value: str = "error", digits: int = 4
+) -> str:
     """
     A Markdown table of ``mean ± standard error`` over seeds: one line per ``row_keys`` group, one column per
     value of ``column``.
@@ -169,13 +179,19 @@ def markdown_table(rows: Sequence[dict[str, Any]], row_keys: Sequence[str], colu
         "|" + "---|" * (len(row_keys) + len(columns)),
     ]
     for group in groups:
-        cells = [f"{stats[(*group, c)][0]:.{digits}g} ± {stats[(*group, c)][2]:.1g}" if (*group, c) in stats else "" for c in columns]
+        cells = [
+            f"{stats[(*group, c)][0]:.{digits}g} ± {stats[(*group, c)][2]:.1g}" if (*group, c) in stats else ""
+            for c in columns
+        ]
         lines.append("| " + " | ".join([*(str(part) for part in group), *cells]) + " |")
     return "\n".join(lines)
 
 
 def plot_sensitivity_maps(matrices: dict[str, np.ndarray], path: str | Path, obs_dim: int, title: str = "") -> Path:
-    """One heat map per trainer, side by side, on one shared log colour scale (see :func:`sb3_invariant_mbrl.sensitivity.draw_sensitivity`)."""
+    """
+    One heat map per trainer, side by side, on one shared log colour scale (see
+    :func:`sb3_invariant_mbrl.sensitivity.draw_sensitivity`).
+    """
     from sb3_invariant_mbrl.sensitivity import color_limits, draw_sensitivity
 
     figure, axes = _panels(len(matrices))
@@ -189,7 +205,9 @@ def plot_sensitivity_maps(matrices: dict[str, np.ndarray], path: str | Path, obs
     return _save(figure, path)
 
 
-def plot_joint_bars(sums: dict[str, dict[str, float]], path: str | Path, groups: dict[str, Sequence[str]] | None = None, title: str = "") -> Path:
+def plot_joint_bars(
+    sums: dict[str, dict[str, float]], path: str | Path, groups: dict[str, Sequence[str]] | None = None, title: str = ""
+) -> Path:
     """
     Horizontal bars of one predicted variable's summed sensitivity to each joint (rows) for each trainer (bars
     side by side); joint names in ``groups`` (e.g. the paper's masking schemes) are marked after their name.

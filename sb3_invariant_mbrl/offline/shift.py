@@ -41,17 +41,28 @@ def collect_testbed_buffer(env_id: str, policy_name: str, n_transitions: int, se
     registered time limit) into an SB3 ``ReplayBuffer``, as SB3 itself would store them.
     """
     if env_id not in TESTBED_ENVS:
-        raise ReplayBufferError(f"{env_id!r} is not a testbed env: use one of {sorted(TESTBED_ENVS)}, or pass a saved buffer instead.")
+        raise ReplayBufferError(
+            f"{env_id!r} is not a testbed env: use one of {sorted(TESTBED_ENVS)}, or pass a saved buffer instead."
+        )
     env = gym.make(env_id)
     testbed: SpuriousCorrelationEnv = env.unwrapped  # type: ignore[assignment]
     policy, rng = testbed.policy(policy_name), np.random.default_rng(seed)
-    buffer = ReplayBuffer(n_transitions, env.observation_space, env.action_space, device="cpu", handle_timeout_termination=True)
+    buffer = ReplayBuffer(
+        n_transitions, env.observation_space, env.action_space, device="cpu", handle_timeout_termination=True
+    )
     observation, _ = env.reset(seed=seed)
     for _ in range(n_transitions):
         action = policy(observation[None], rng)[0]
         next_observation, reward, terminated, truncated, _ = env.step(action)
         done = terminated or truncated
-        buffer.add(observation[None], next_observation[None], action[None], np.array([reward]), np.array([done]), [{"TimeLimit.truncated": truncated and not terminated}])
+        buffer.add(
+            observation[None],
+            next_observation[None],
+            action[None],
+            np.array([reward]),
+            np.array([done]),
+            [{"TimeLimit.truncated": truncated and not terminated}],
+        )
         observation = env.reset()[0] if done else next_observation
     env.close()
     return buffer
@@ -86,12 +97,16 @@ class ShiftData:
     parents: np.ndarray | None = None
 
 
-def testbed_data(env_id: str, sizes: Sequence[int], test_size: int, length: int, max_test_windows: int, seed: int = 0) -> ShiftData:
+def testbed_data(
+    env_id: str, sizes: Sequence[int], test_size: int, length: int, max_test_windows: int, seed: int = 0
+) -> ShiftData:
     """Behaviour-policy training data (the first ``N`` steps for each size), and fresh behaviour and shifted test episodes."""
     train = collect_testbed_buffer(env_id, "behaviour", max(sizes), seed)
     tests = {}
     for offset, name in enumerate(TESTS, start=1):
-        buffer = collect_testbed_buffer(env_id, "behaviour" if name == "in_distribution" else "shifted", test_size, seed + 1000 * offset)
+        buffer = collect_testbed_buffer(
+            env_id, "behaviour" if name == "in_distribution" else "shifted", test_size, seed + 1000 * offset
+        )
         tests[name] = (buffer, held_out_windows(buffer, (0, test_size), length, max_test_windows))
     parents = gym.make(env_id).unwrapped.parents()  # type: ignore[attr-defined]
     return ShiftData(train, {size: (0, size) for size in sizes}, tests, parents)
@@ -105,7 +120,8 @@ def buffer_data(buffer: ReplayBuffer, size: int, test_size: int, length: int, ma
     n_rows, rows, test_rows = chronological_size(buffer), size // buffer.n_envs, test_size // buffer.n_envs
     if rows + 2 * test_rows > n_rows:
         raise ReplayBufferError(
-            f"The buffer holds {n_rows * buffer.n_envs} transitions, fewer than --sizes {size} plus twice --test-size {test_size}."
+            f"The buffer holds {n_rows * buffer.n_envs} transitions, fewer than --sizes {size} plus twice --test-size "
+            f"{test_size}."
         )
     ranges = {"in_distribution": (rows, rows + test_rows), "shifted": (n_rows - test_rows, n_rows)}
     tests = {name: (buffer, held_out_windows(buffer, span, length, max_test_windows)) for name, span in ranges.items()}
@@ -138,20 +154,44 @@ def shift_run(
     config = dataclasses.replace(config, updates_per_model=True)
     length = max(horizons)
     trainer, normalizer = fit_trainer(
-        resolve_trainer(spec) if isinstance(spec, str) else spec, data.train, data.train_ranges[size], seed, config, length,
-        bar=bar, score_every=check_every, on_fit=on_fit, **options,
-    )  # fmt: skip
+        resolve_trainer(spec) if isinstance(spec, str) else spec,
+        data.train,
+        data.train_ranges[size],
+        seed,
+        config,
+        length,
+        bar=bar,
+        score_every=check_every,
+        on_fit=on_fit,
+        **options,
+    )
     rows = []
     for test, (buffer, (starts, envs)) in data.tests.items():
         windows = gather_windows(buffer, starts, envs, length, device=normalizer.mean.device)
         error = prediction_error(trainer.rollout_model, windows, normalizer)
-        rows += [{"seed": seed, "size": size, "test": test, "horizon": k, "error": float(error.normalized[k - 1]), "raw_error": float(error.raw[k - 1])} for k in horizons]
+        rows += [
+            {
+                "seed": seed,
+                "size": size,
+                "test": test,
+                "horizon": k,
+                "error": float(error.normalized[k - 1]),
+                "raw_error": float(error.raw[k - 1]),
+            }
+            for k in horizons
+        ]
     reliance = None
     if data.parents is not None:
         buffer, (starts, envs) = data.tests["shifted"]
         sensitivity = input_sensitivity(trainer.rollout_model, gather_windows(buffer, starts, envs, 1), normalizer)
         nonparent, parent, ratio = nonparent_reliance(sensitivity, data.parents)
-        reliance = {"seed": seed, "size": size, "nonparent_sensitivity": nonparent, "parent_sensitivity": parent, "reliance": ratio}
+        reliance = {
+            "seed": seed,
+            "size": size,
+            "nonparent_sensitivity": nonparent,
+            "parent_sensitivity": parent,
+            "reliance": ratio,
+        }
     return rows, reliance, trainer
 
 
@@ -173,7 +213,9 @@ def policy_shift_experiment(
     runs = [(label, seed, size) for size in sorted(sizes) for seed in seeds for label in trainers]
     runs = [run for run in runs if done is None or not done(*run)]
     cache: dict[int, ShiftData] = {}
-    with tqdm(total=len(runs) * config.updates, desc="policy shift", unit="update", disable=not progress, mininterval=2.0) as bar:
+    with tqdm(
+        total=len(runs) * config.updates, desc="policy shift", unit="update", disable=not progress, mininterval=2.0
+    ) as bar:
         for label, seed, size in runs:
             bar.set_postfix(trainer=label, seed=seed, size=str(size), refresh=False)
             if size not in cache:
@@ -182,4 +224,8 @@ def policy_shift_experiment(
             rows, reliance, _ = shift_run(trainers[label], cache[size], size, seed, horizons, config)
             bar.update(config.updates)
             if on_run is not None:
-                on_run(label, [{"trainer": label, **row} for row in rows], None if reliance is None else {"trainer": label, **reliance})
+                on_run(
+                    label,
+                    [{"trainer": label, **row} for row in rows],
+                    None if reliance is None else {"trainer": label, **reliance},
+                )

@@ -2,7 +2,6 @@
 
 import argparse
 import sys
-from typing import List, Optional
 
 from sb3_invariant_mbrl.cli_args import OneLineErrorParser, check_writable, int_at_least, open_unit_interval, positive_int
 from sb3_invariant_mbrl.tabular.experiment import ExperimentConfig, markdown_table, run_experiment, save_results
@@ -24,7 +23,7 @@ def sample_count(text: str) -> int:
     return value
 
 
-def parse_args(argv: Optional[List[str]] = None) -> argparse.Namespace:
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     """
     Parse the command line; a bad value exits with one ``error:`` line (status 2).
 
@@ -48,21 +47,43 @@ def build_parser() -> argparse.ArgumentParser:
         "linear MDP, ICP for the parents, and planning on the estimates (Algorithm 1).",
     )
     parser.add_argument("--seeds", type=positive_int, default=10, help="number of random seeds")
-    parser.add_argument("--max-samples", type=sample_count, default=300_000,
-                        help=f"largest number of samples per environment (at most {MAX_SAMPLES})")
-    parser.add_argument("--min-samples", type=positive_int, default=10,
-                        help="smallest number of samples per environment (capped at --max-samples)")
+    parser.add_argument(
+        "--max-samples",
+        type=sample_count,
+        default=300_000,
+        help=f"largest number of samples per environment (at most {MAX_SAMPLES})",
+    )
+    parser.add_argument(
+        "--min-samples",
+        type=positive_int,
+        default=10,
+        help="smallest number of samples per environment (capped at --max-samples)",
+    )
     parser.add_argument("--points", type=positive_int, default=30, help="number of sample sizes on the curves")
-    parser.add_argument("--icp-samples", type=int_at_least(2), default=1000,
-                        help="samples per environment given to ICP (at least 2: its tests need them)")
+    parser.add_argument(
+        "--icp-samples",
+        type=int_at_least(2),
+        default=1000,
+        help="samples per environment given to ICP (at least 2: its tests need them)",
+    )
     parser.add_argument("--alpha", type=open_unit_interval, default=MDP_ALPHA, help="level of ICP's tests, in (0, 1)")
     parser.add_argument("--parents", choices=["icp", "true"], default="icp", help="parent sets of the invariant estimator")
-    parser.add_argument("--unseen", choices=["stay", "uniform"], default="stay",
-                        help="prediction for unseen inputs ('stay' is uniform where a factor's parents leave out its variable)")
-    parser.add_argument("--gap-weights", choices=["initial", "uniform"], default="initial",
-                        help="states the value gap averages over")
-    parser.add_argument("--table-sizes", type=positive_int, nargs="+", default=None,
-                        help="sample sizes of the table, each at most --max-samples")
+    parser.add_argument(
+        "--unseen",
+        choices=["stay", "uniform"],
+        default="stay",
+        help="prediction for unseen inputs ('stay' is uniform where a factor's parents leave out its variable)",
+    )
+    parser.add_argument(
+        "--gap-weights", choices=["initial", "uniform"], default="initial", help="states the value gap averages over"
+    )
+    parser.add_argument(
+        "--table-sizes",
+        type=positive_int,
+        nargs="+",
+        default=None,
+        help="sample sizes of the table, each at most --max-samples",
+    )
     parser.add_argument("--no-plan", action="store_true", help="skip planning (no value gaps)")
     parser.add_argument("--output-dir", default="results/tabular", help="where to write the figure, the CSVs and the table")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
@@ -90,7 +111,7 @@ def make_config(args: argparse.Namespace) -> ExperimentConfig:
     )
 
 
-def main(argv: Optional[List[str]] = None) -> int:
+def main(argv: list[str] | None = None) -> int:
     """
     Check the arguments and the output folder, run the experiment, print the table, then write the outputs.
 

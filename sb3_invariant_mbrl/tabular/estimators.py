@@ -2,7 +2,8 @@
 
 import string
 from abc import ABC, abstractmethod
-from typing import List, NamedTuple, Optional, Sequence, Set, Tuple
+from collections.abc import Sequence
+from typing import NamedTuple
 
 import numpy as np
 from scipy import sparse
@@ -27,9 +28,7 @@ def _inputs(transitions: Transitions) -> np.ndarray:
     return np.column_stack([transitions.states, transitions.actions])
 
 
-def _prefix_frequencies(
-    match: np.ndarray, hit: np.ndarray, sizes: Sequence[int], fallback: float
-) -> np.ndarray:
+def _prefix_frequencies(match: np.ndarray, hit: np.ndarray, sizes: Sequence[int], fallback: float) -> np.ndarray:
     # Empirical frequency of `hit` among the `match` rows of the first n rows, for each n in sizes.
     idx = np.asarray(sizes, dtype=np.int64) - 1
     n_match = np.cumsum(match)[idx]
@@ -38,7 +37,7 @@ def _prefix_frequencies(
         return np.where(n_match > 0, n_hit / np.maximum(n_match, 1), fallback)
 
 
-def _default_sizes(transitions: Transitions, sizes: Optional[Sequence[int]]) -> Sequence[int]:
+def _default_sizes(transitions: Transitions, sizes: Sequence[int] | None) -> Sequence[int]:
     sizes = [len(transitions)] if sizes is None else sizes
     if min(sizes) < 1 or max(sizes) > len(transitions):
         raise ValueError(f"sizes must lie in [1, {len(transitions)}]")
@@ -54,16 +53,16 @@ class TransitionQuery(NamedTuple):
     :param next_state: Next state values ``x_{t+1}``.
     """
 
-    state: Tuple[int, ...]
+    state: tuple[int, ...]
     action: int
-    next_state: Tuple[int, ...]
+    next_state: tuple[int, ...]
 
 
 def mle_estimates(
     mdp: LinearMDP,
     transitions: Transitions,
     query: TransitionQuery,
-    sizes: Optional[Sequence[int]] = None,
+    sizes: Sequence[int] | None = None,
     unseen: str = "stay",
 ) -> np.ndarray:
     """
@@ -90,8 +89,8 @@ def invariant_estimates(
     mdp: LinearMDP,
     transitions: Transitions,
     query: TransitionQuery,
-    parents: Sequence[Set[int]],
-    sizes: Optional[Sequence[int]] = None,
+    parents: Sequence[set[int]],
+    sizes: Sequence[int] | None = None,
     unseen: str = "stay",
 ) -> np.ndarray:
     """
@@ -122,7 +121,7 @@ def invariant_estimates(
     return estimate
 
 
-def resolve_parents(mdp: LinearMDP, estimates: Sequence[Optional[Set[int]]]) -> List[Set[int]]:
+def resolve_parents(mdp: LinearMDP, estimates: Sequence[set[int] | None]) -> list[set[int]]:
     """
     Turn ICP estimates into parent sets usable by :class:`ProductModel`.
 
@@ -198,7 +197,7 @@ class ProductModel(TabularModel):
     :param tables: Conditional probability table of each next-state variable.
     """
 
-    def __init__(self, mdp: LinearMDP, parents: Sequence[Set[int]], tables: Sequence[np.ndarray]) -> None:
+    def __init__(self, mdp: LinearMDP, parents: Sequence[set[int]], tables: Sequence[np.ndarray]) -> None:
         super().__init__(mdp)
         self.parents = [sorted(p) for p in parents]
         self.tables = [np.asarray(t, dtype=float) for t in tables]
@@ -219,7 +218,7 @@ class ProductModel(TabularModel):
 
     @classmethod
     def from_transitions(
-        cls, mdp: LinearMDP, transitions: Transitions, parents: Sequence[Set[int]], unseen: str = "stay"
+        cls, mdp: LinearMDP, transitions: Transitions, parents: Sequence[set[int]], unseen: str = "stay"
     ) -> "ProductModel":
         """
         Eq. 3 for every parent configuration at once (the invariant estimator).
@@ -248,8 +247,10 @@ class ProductModel(TabularModel):
         index = [x - self.mdp.low for x in state] + [self.mdp.actions.index(action)]
         return float(
             np.prod(
-                [table[tuple(index[c] for c in cols) + (next_state[i] - self.mdp.low,)]
-                 for i, (cols, table) in enumerate(zip(self.parents, self.tables))]
+                [
+                    table[tuple(index[c] for c in cols) + (next_state[i] - self.mdp.low,)]
+                    for i, (cols, table) in enumerate(zip(self.parents, self.tables))
+                ]
             )
         )
 
@@ -287,9 +288,7 @@ class MLEModel(TabularModel):
         self.matrices, self.seen = [], np.zeros((mdp.n_actions, n_states), dtype=bool)
         for a in range(mdp.n_actions):
             mask = act == a
-            counts = sparse.coo_matrix(
-                (np.ones(mask.sum()), (src[mask], dst[mask])), shape=(n_states, n_states)
-            ).tocsr()
+            counts = sparse.coo_matrix((np.ones(mask.sum()), (src[mask], dst[mask])), shape=(n_states, n_states)).tocsr()
             visits = np.asarray(counts.sum(axis=1)).ravel()
             self.seen[a] = visits > 0
             self.matrices.append(sparse.diags(1.0 / np.maximum(visits, 1)) @ counts)

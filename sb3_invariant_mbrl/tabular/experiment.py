@@ -1,8 +1,9 @@
 """The Figure 3 experiment: MLE vs invariant estimate of one transition probability, and Algorithm 1."""
 
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Dict, List, Optional, Sequence, Set, Tuple
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
@@ -58,13 +59,13 @@ class ExperimentConfig:
     unseen: str = "stay"
     query: estimators.TransitionQuery = estimators.TransitionQuery((0, 0, 0), 0, (1, 0, -1))
     gamma: float = 0.9
-    goal: Tuple[int, ...] = (3, 3, 3)
+    goal: tuple[int, ...] = (3, 3, 3)
     goal_radius: int = 1
     gap_weights: str = "initial"
-    table_sizes: Optional[Tuple[int, ...]] = None
+    table_sizes: tuple[int, ...] | None = None
     plan: bool = True
     mdp: LinearMDP = field(default_factory=LinearMDP)
-    policies: Optional[Tuple[InterventionPolicy, ...]] = None
+    policies: tuple[InterventionPolicy, ...] | None = None
 
     def __post_init__(self) -> None:
         if self.parents not in ("icp", "true"):
@@ -78,7 +79,9 @@ class ExperimentConfig:
         if not 1 <= self.min_samples <= self.max_samples:
             raise ValueError(f"need 1 <= min_samples <= max_samples, got {self.min_samples} and {self.max_samples}")
         if self.icp_samples < 2:
-            raise ValueError(f"icp_samples must be at least 2 (ICP's tests need 2 samples per environment), got {self.icp_samples}")
+            raise ValueError(
+                f"icp_samples must be at least 2 (ICP's tests need 2 samples per environment), got {self.icp_samples}"
+            )
         # alpha is ICP's level, gamma the discount: both strictly inside (0, 1); NaN fails too.
         for name, value in (("alpha", self.alpha), ("gamma", self.gamma)):
             if not 0 < value < 1:
@@ -86,18 +89,21 @@ class ExperimentConfig:
         if self.table_sizes is not None:
             outside = [n for n in self.table_sizes if not 1 <= n <= self.max_samples]
             if outside or not self.table_sizes:
-                raise ValueError(f"table sizes must be one or more sizes in [1, max_samples={self.max_samples}], got {list(self.table_sizes)}")
+                raise ValueError(
+                    f"table sizes must be one or more sizes in [1, max_samples={self.max_samples}], got "
+                    f"{list(self.table_sizes)}"
+                )
         if self.policies is None:
             self.policies = tuple(make_environments(self.mdp))
 
-    def summary_sizes(self) -> List[int]:
+    def summary_sizes(self) -> list[int]:
         """Sample sizes (per environment) of the summary table."""
         if self.table_sizes is not None:
             return sorted({int(n) for n in self.table_sizes})
         powers = [10**k for k in range(2, 12) if 10**k < self.max_samples]
         return powers + [self.max_samples]
 
-    def curve_sizes(self) -> List[int]:
+    def curve_sizes(self) -> list[int]:
         """Sample sizes (per environment) of the curves, including the summary table's."""
         grid = np.geomspace(self.min_samples, self.max_samples, self.n_points).round().astype(int)
         return sorted(set(grid.tolist()) | set(self.summary_sizes()))
@@ -121,8 +127,8 @@ class ExperimentResult:
     truth: float
     curves: pd.DataFrame
     gaps: pd.DataFrame
-    parents: List[List[Optional[Set[int]]]]
-    icp_recovered: List[bool]
+    parents: list[list[set[int] | None]]
+    icp_recovered: list[bool]
     optimal_return: float
 
     def summary(self) -> pd.DataFrame:
@@ -145,9 +151,7 @@ class ExperimentResult:
         :return: One row per summary size.
         """
         sizes = self.config.summary_sizes()
-        curves = self.curves[self.curves["n_samples"].isin(sizes)].assign(
-            error=lambda df: (df["estimate"] - self.truth).abs()
-        )
+        curves = self.curves[self.curves["n_samples"].isin(sizes)].assign(error=lambda df: (df["estimate"] - self.truth).abs())
         mae = curves.pivot_table(index="n_samples", columns="estimator", values="error", aggfunc="mean")
         out = pd.DataFrame({"samples per env": sizes})
         for name in ESTIMATORS:
@@ -160,8 +164,8 @@ class ExperimentResult:
 
 
 def _curve_rows(
-    config: ExperimentConfig, seed: int, batches: Sequence[Transitions], parents: Sequence[Set[int]]
-) -> List[Dict]:
+    config: ExperimentConfig, seed: int, batches: Sequence[Transitions], parents: Sequence[set[int]]
+) -> list[dict]:
     # Both estimates of the query transition, on growing prefixes of each environment's data.
     kwargs = dict(sizes=config.curve_sizes(), unseen=config.unseen)
     rows = []
@@ -182,9 +186,9 @@ def _gap_rows(
     config: ExperimentConfig,
     seed: int,
     batches: Sequence[Transitions],
-    parents: Sequence[Set[int]],
-    setup: Tuple[estimators.ProductModel, np.ndarray, np.ndarray, Optional[np.ndarray]],
-) -> List[Dict]:
+    parents: Sequence[set[int]],
+    setup: tuple[estimators.ProductModel, np.ndarray, np.ndarray, np.ndarray | None],
+) -> list[dict]:
     # Value gap of the policies planned on the MLE and on the invariant estimate of the pooled buffer.
     true_model, reward, optimal_values, weights = setup
     rows = []
@@ -217,8 +221,8 @@ def run_experiment(config: ExperimentConfig, progress: bool = False) -> Experime
     optimal_values, _ = planning.value_iteration(true_model, reward, config.gamma)
     weights = planning.initial_state_distribution(mdp, config.policies) if config.gap_weights == "initial" else None
     optimal_return = float(np.mean(optimal_values) if weights is None else np.sum(weights * optimal_values))
-    curve_rows: List[Dict] = []
-    gap_rows: List[Dict] = []
+    curve_rows: list[dict] = []
+    gap_rows: list[dict] = []
     found, recovered = [], []
     for seed in tqdm(range(config.seeds), desc="seeds", disable=not progress):
         rng = np.random.default_rng(seed)
@@ -298,7 +302,7 @@ def make_figure(result: ExperimentResult) -> "Figure":
     return fig
 
 
-def save_results(result: ExperimentResult, output_dir: str) -> Dict[str, str]:
+def save_results(result: ExperimentResult, output_dir: str) -> dict[str, str]:
     """
     Write the figure (PNG), its data (CSV), the value gaps (CSV) and the table (Markdown).
 

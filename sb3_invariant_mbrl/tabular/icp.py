@@ -1,8 +1,8 @@
 """Invariant Causal Prediction (Peters, Buhlmann and Meinshausen, 2016) for linear models."""
 
 import itertools
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Dict, FrozenSet, List, Optional, Sequence, Set
 
 import numpy as np
 from scipy import stats
@@ -26,14 +26,14 @@ class ICPResult:
     """
 
     target: int
-    estimate: Optional[Set[int]]
-    accepted_sets: List[Set[int]]
-    rejected_sets: List[Set[int]]
-    set_pvalues: Dict[FrozenSet[int], float]
-    pvalues: Dict[int, float]
+    estimate: set[int] | None
+    accepted_sets: list[set[int]]
+    rejected_sets: list[set[int]]
+    set_pvalues: dict[frozenset[int], float]
+    pvalues: dict[int, float]
 
 
-def _check_data(data: Sequence[np.ndarray], target: int) -> List[np.ndarray]:
+def _check_data(data: Sequence[np.ndarray], target: int) -> list[np.ndarray]:
     arrays = [np.asarray(x, dtype=float) for x in data]
     if len(arrays) < 2:
         raise ValueError("ICP needs data from at least two environments")
@@ -49,7 +49,7 @@ def _check_data(data: Sequence[np.ndarray], target: int) -> List[np.ndarray]:
     return arrays
 
 
-def pooled_residuals(data: Sequence[np.ndarray], target: int, predictors: Sequence[int]) -> List[np.ndarray]:
+def pooled_residuals(data: Sequence[np.ndarray], target: int, predictors: Sequence[int]) -> list[np.ndarray]:
     """
     Fit one least-squares regression (with intercept) of the target on the predictors over the
     pooled data, and return its residuals split back by environment.
@@ -91,7 +91,10 @@ def invariance_pvalue(residuals: Sequence[np.ndarray]) -> float:
     with np.errstate(invalid="ignore", divide="ignore"):  # zero variances give NaN, handled below
         for e in range(n_envs):
             rest = np.concatenate([r for j, r in enumerate(residuals) if j != e])
-            pvalues += [float(stats.ttest_ind(residuals[e], rest, equal_var=False).pvalue), _variance_ratio_pvalue(residuals[e], rest)]
+            pvalues += [
+                float(stats.ttest_ind(residuals[e], rest, equal_var=False).pvalue),
+                _variance_ratio_pvalue(residuals[e], rest),
+            ]
     if np.isnan(pvalues).any():  # Python's min() would drop a NaN or keep it depending on its position
         return float("nan")
     return min(1.0, min(pvalues) * 2 * (n_envs - 1))
@@ -101,7 +104,7 @@ def fit_icp(
     data: Sequence[np.ndarray],
     target: int,
     alpha: float = 0.05,
-    candidates: Optional[Sequence[int]] = None,
+    candidates: Sequence[int] | None = None,
 ) -> ICPResult:
     """
     Invariant Causal Prediction with the data convention of the ``causalicp`` package.
@@ -109,7 +112,8 @@ def fit_icp(
     Every subset ``S`` of the candidate predictors is tested for invariance (pooled regression of
     the target on ``S``, then :func:`invariance_pvalue` of its residuals); ``S`` is accepted if the
     p-value exceeds ``alpha``. An undefined (NaN) p-value, e.g. residuals of zero variance, does not show
-    invariance: the set is rejected, and counts as p = 0 in the per-variable p-values. The estimate is the intersection of the accepted sets: with
+    invariance: the set is rejected, and counts as p = 0 in the per-variable p-values. The estimate is the intersection of
+    the accepted sets: with
     probability at least ``1 - alpha`` it is a subset of the target's causal parents.
 
     :param data: One 2-D array per environment, rows = samples, columns = variables
@@ -122,9 +126,9 @@ def fit_icp(
     arrays = _check_data(data, target)
     n_cols = arrays[0].shape[1]
     pool = [c for c in (range(n_cols) if candidates is None else candidates) if c != target]
-    accepted: List[Set[int]] = []
-    rejected: List[Set[int]] = []
-    set_pvalues: Dict[FrozenSet[int], float] = {}
+    accepted: list[set[int]] = []
+    rejected: list[set[int]] = []
+    set_pvalues: dict[frozenset[int], float] = {}
     for size in range(len(pool) + 1):
         for subset in itertools.combinations(pool, size):
             pvalue = invariance_pvalue(pooled_residuals(arrays, target, subset))
@@ -142,7 +146,7 @@ def fit_icp(
     return ICPResult(target, estimate, accepted, rejected, set_pvalues, pvalues)
 
 
-def icp_data(batches: Sequence[Transitions], variable: int) -> List[np.ndarray]:
+def icp_data(batches: Sequence[Transitions], variable: int) -> list[np.ndarray]:
     """
     Arrange MDP transitions for ICP: columns ``[x^1_t, ..., x^d_t, a_t, x^variable_{t+1}]``.
 
@@ -159,7 +163,7 @@ def icp_data(batches: Sequence[Transitions], variable: int) -> List[np.ndarray]:
 MDP_ALPHA = 0.01
 
 
-def find_parents(batches: Sequence[Transitions], alpha: float = MDP_ALPHA) -> List[ICPResult]:
+def find_parents(batches: Sequence[Transitions], alpha: float = MDP_ALPHA) -> list[ICPResult]:
     """
     Run ICP for every next-state variable (Algorithm 1, line 3), the candidates being ``(x_t, a_t)``.
 

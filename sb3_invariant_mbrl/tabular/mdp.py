@@ -1,7 +1,7 @@
 """The linear MDP of the paper's appendix "Linear MDP" and its data-collecting policies."""
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import List, Optional, Sequence, Set, Tuple
 
 import numpy as np
 
@@ -71,9 +71,9 @@ class LinearMDP:
     n_vars: int = 3
     low: int = -10
     high: int = 10
-    actions: Tuple[int, ...] = (-1, 0, 1)
-    noise_values: Tuple[int, ...] = (-1, 0, 1)
-    noise_probs: Tuple[float, ...] = (0.2, 0.6, 0.2)
+    actions: tuple[int, ...] = (-1, 0, 1)
+    noise_values: tuple[int, ...] = (-1, 0, 1)
+    noise_probs: tuple[float, ...] = (0.2, 0.6, 0.2)
     horizon: int = 10
 
     def __post_init__(self) -> None:
@@ -91,7 +91,7 @@ class LinearMDP:
         return len(self.actions)
 
     @property
-    def state_shape(self) -> Tuple[int, ...]:
+    def state_shape(self) -> tuple[int, ...]:
         """Shape of a table indexed by states, ``(n_values,) * n_vars``."""
         return (self.n_values,) * self.n_vars
 
@@ -100,7 +100,7 @@ class LinearMDP:
         """Column of the action in ``[x_t, a_t]`` (the candidate parents given to ICP)."""
         return self.n_vars
 
-    def true_parents(self) -> List[Set[int]]:
+    def true_parents(self) -> list[set[int]]:
         """
         The causal parents of each next-state variable, as columns of ``[x_t, a_t]``.
 
@@ -180,7 +180,7 @@ class InterventionPolicy:
     """
 
     intervened: int
-    action_probs: Tuple[float, ...] = (0.2, 0.6, 0.2)
+    action_probs: tuple[float, ...] = (0.2, 0.6, 0.2)
     init_shift: int = 2
     init_width: int = 1
 
@@ -242,9 +242,7 @@ class InterventionPolicy:
             actions[:, t] = self.act(mdp, current, rng)
             current = mdp.step(current, actions[:, t], rng)
             next_states[:, t] = current
-        flat = Transitions(
-            states.reshape(-1, mdp.n_vars), actions.reshape(-1), next_states.reshape(-1, mdp.n_vars)
-        )
+        flat = Transitions(states.reshape(-1, mdp.n_vars), actions.reshape(-1), next_states.reshape(-1, mdp.n_vars))
         return flat.head(n_samples)
 
 
@@ -255,10 +253,10 @@ DEFAULT_ACTION_PROBS = ((0.2, 0.6, 0.2), (0.05, 0.9, 0.05), (0.35, 0.3, 0.35))
 
 def make_environments(
     mdp: LinearMDP,
-    action_probs: Optional[Sequence[Tuple[float, ...]]] = None,
+    action_probs: Sequence[tuple[float, ...]] | None = None,
     init_shift: int = 2,
     init_width: int = 1,
-) -> List[InterventionPolicy]:
+) -> list[InterventionPolicy]:
     """
     One data-collecting policy per state variable, policy ``k`` intervening on variable ``k``.
 
@@ -278,7 +276,7 @@ def make_environments(
 
 def collect_environments(
     mdp: LinearMDP, policies: Sequence[InterventionPolicy], n_samples: int, rng: np.random.Generator
-) -> List[Transitions]:
+) -> list[Transitions]:
     """
     Collect ``n_samples`` transitions with each policy.
 

@@ -1,7 +1,7 @@
 """Planning on a (true or estimated) tabular model: value iteration and Algorithm 1 of the paper."""
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import List, Optional, Sequence, Set, Tuple
 
 import numpy as np
 
@@ -31,10 +31,10 @@ def _bellman_iterate(
     model: TabularModel,
     reward: np.ndarray,
     gamma: float,
-    policy: Optional[np.ndarray],
+    policy: np.ndarray | None,
     tol: float,
     max_iter: int,
-) -> Tuple[np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray]:
     # Iterate V <- max_a (or a = policy) [r + gamma E V']; return (V, Q) at convergence.
     # A sweep changing V by less than tol (1 - gamma) / gamma leaves V within tol of the fixed point.
     threshold = tol * (1 - gamma) / gamma
@@ -54,7 +54,7 @@ def _bellman_iterate(
 
 def value_iteration(
     model: TabularModel, reward: np.ndarray, gamma: float = 0.9, tol: float = 1e-6, max_iter: int = 1000
-) -> Tuple[np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray]:
     """
     Optimal values and a greedy policy of a model (``V = max_a r + gamma E[V(x')]``, reward on
     the current state).
@@ -112,7 +112,7 @@ def value_gap(
     policy: np.ndarray,
     optimal_values: np.ndarray,
     gamma: float = 0.9,
-    weights: Optional[np.ndarray] = None,
+    weights: np.ndarray | None = None,
 ) -> float:
     """
     ``E_x[V*(x) - V^policy(x)]`` under the true model.
@@ -142,8 +142,8 @@ class InvariantPlan:
     :param policy: Its greedy policy.
     """
 
-    icp: List[ICPResult]
-    parents: List[Set[int]]
+    icp: list[ICPResult]
+    parents: list[set[int]]
     model: ProductModel
     values: np.ndarray
     policy: np.ndarray
@@ -156,8 +156,8 @@ def linear_model_invariant_mbrl(
     alpha: float = MDP_ALPHA,
     gamma: float = 0.9,
     unseen: str = "stay",
-    icp_samples: Optional[int] = None,
-    parents: Optional[Sequence[Set[int]]] = None,
+    icp_samples: int | None = None,
+    parents: Sequence[set[int]] | None = None,
 ) -> InvariantPlan:
     """
     Algorithm 1 (Linear Model-Invariant MBRL): ICP for the parents of each state variable, the
@@ -174,7 +174,7 @@ def linear_model_invariant_mbrl(
     :param parents: Skip ICP and use these parent sets (e.g. ``mdp.true_parents()``).
     :return: The ICP results (empty if ``parents`` was given), the model and the planned policy.
     """
-    icp: List[ICPResult] = []
+    icp: list[ICPResult] = []
     if parents is None:
         icp = find_parents([b.head(len(b) if icp_samples is None else icp_samples) for b in batches], alpha)
         parents = resolve_parents(mdp, [r.estimate for r in icp])

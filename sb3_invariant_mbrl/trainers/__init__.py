@@ -3,7 +3,11 @@
 from typing import Any
 
 from sb3_invariant_mbrl.trainers.base import ModelTrainer, WindowSampler
-from sb3_invariant_mbrl.trainers.invariant import InvariantModelTrainer, LiteralInvariantModelTrainer, LivingInvariantModelTrainer
+from sb3_invariant_mbrl.trainers.invariant import (
+    InvariantModelTrainer,
+    LiteralInvariantModelTrainer,
+    LivingInvariantModelTrainer,
+)
 from sb3_invariant_mbrl.trainers.mle import MLEModelTrainer
 
 #: Trainer names accepted by ``model_trainer=``.
@@ -29,15 +33,31 @@ def make_trainer(spec: str | type[ModelTrainer] | ModelTrainer, **kwargs: Any) -
         if spec.is_setup:
             raise ValueError("This ModelTrainer instance is already set up; pass a fresh instance or its class.")
         if kwargs:
-            raise ValueError(f"model_trainer_kwargs {sorted(kwargs)} cannot be applied to a trainer instance; pass its class instead.")
+            raise ValueError(
+                f"model_trainer_kwargs {sorted(kwargs)} cannot be applied to a trainer instance; pass its class instead."
+            )
         return spec
     if isinstance(spec, str):
         if spec not in TRAINERS:
-            raise ValueError(f"Unknown model_trainer {spec!r}. Available: {sorted(TRAINERS)}, a ModelTrainer subclass or an instance.")
+            raise ValueError(
+                f"Unknown model_trainer {spec!r}. Available: {sorted(TRAINERS)}, a ModelTrainer subclass or an instance."
+            )
         return TRAINERS[spec](**kwargs)
     if isinstance(spec, type) and issubclass(spec, ModelTrainer):
         return spec(**kwargs)
-    raise TypeError(f"model_trainer must be a name in {sorted(TRAINERS)}, a ModelTrainer subclass or an instance, got {spec!r}.")
+    raise TypeError(
+        f"model_trainer must be a name in {sorted(TRAINERS)}, a ModelTrainer subclass or an instance, got {spec!r}."
+    )
 
 
-__all__ = ["TRAINERS", "InvariantModelTrainer", "LiteralInvariantModelTrainer", "LivingInvariantModelTrainer", "MLEModelTrainer", "ModelTrainer", "WindowSampler", "make_trainer", "register_trainer"]
+__all__ = [
+    "TRAINERS",
+    "InvariantModelTrainer",
+    "LiteralInvariantModelTrainer",
+    "LivingInvariantModelTrainer",
+    "MLEModelTrainer",
+    "ModelTrainer",
+    "WindowSampler",
+    "make_trainer",
+    "register_trainer",
+]

@@ -106,7 +106,9 @@ class ModelTrainer(ABC):
         """Gradient steps each dynamics model takes per :meth:`update` call, on average (1 unless overridden)."""
         return 1.0
 
-    def optimizer_step(self, loss: th.Tensor, optimizer: th.optim.Optimizer, parameters: list[nn.Parameter], *more_groups: list[nn.Parameter]) -> bool:
+    def optimizer_step(
+        self, loss: th.Tensor, optimizer: th.optim.Optimizer, parameters: list[nn.Parameter], *more_groups: list[nn.Parameter]
+    ) -> bool:
         """
         Backpropagate ``loss`` and step ``optimizer`` with gradient-norm clipping, unless the loss or the
         gradient is not finite: then the update is skipped with a warning and the weights stay untouched.
@@ -122,7 +124,9 @@ class ModelTrainer(ABC):
         loss.backward()
         return self.clipped_step(optimizer, parameters, *more_groups)
 
-    def clipped_step(self, optimizer: th.optim.Optimizer, parameters: list[nn.Parameter], *more_groups: list[nn.Parameter]) -> bool:
+    def clipped_step(
+        self, optimizer: th.optim.Optimizer, parameters: list[nn.Parameter], *more_groups: list[nn.Parameter]
+    ) -> bool:
         """
         Step ``optimizer`` on the gradients already in ``.grad``, each group clipped to ``max_grad_norm`` on its
         own, unless a gradient is not finite (then the step is skipped with a warning). Returns whether it stepped.
@@ -136,7 +140,11 @@ class ModelTrainer(ABC):
     def _skip(self, optimizer: th.optim.Optimizer, reason: str) -> bool:
         optimizer.zero_grad(set_to_none=True)
         self.skipped_updates += 1
-        warnings.warn(f"{type(self).__name__}: skipped a model update because of a {reason}; weights unchanged.", RuntimeWarning, stacklevel=3)
+        warnings.warn(
+            f"{type(self).__name__}: skipped a model update because of a {reason}; weights unchanged.",
+            RuntimeWarning,
+            stacklevel=3,
+        )
         return False
 
     def state_dict(self) -> dict[str, Any]:

@@ -29,7 +29,7 @@ from sb3_invariant_mbrl.trainers.losses import contrastive_loss, invariance_loss
 CriticNetwork = Callable[[th.Tensor], th.Tensor]
 
 
-class InvarianceCritic(ABC):
+class InvarianceCritic(ABC):  # noqa: B024 (abstract by intent: a rule subclasses it)
     """
     The critic ``g`` of the invariance term and its update rule.
 
@@ -60,7 +60,12 @@ class InvarianceCritic(ABC):
         return list(self.network.parameters()) if self.trains_network else []
 
     def critic_loss(
-        self, chosen_inputs: th.Tensor, other_inputs: th.Tensor, other_measured: th.Tensor, network: CriticNetwork | None = None, per_first_axis: bool = False
+        self,
+        chosen_inputs: th.Tensor,
+        other_inputs: th.Tensor,
+        other_measured: th.Tensor,
+        network: CriticNetwork | None = None,
+        per_first_axis: bool = False,
     ) -> th.Tensor | None:
         """
         A loss that trains ``g`` only, on detached critic inputs of the two models, besides the gradient the
@@ -73,7 +78,7 @@ class InvarianceCritic(ABC):
         """
         return None
 
-    def after_step(self) -> None:
+    def after_step(self) -> None:  # noqa: B027 (a hook; most rules need none)
         """Called after every optimizer step (the EMA rule moves its average here)."""
 
     def modules(self) -> dict[str, nn.Module]:
@@ -91,10 +96,17 @@ class ReLICCritic(InvarianceCritic):
     uses_other_graph = True
 
     def critic_loss(
-        self, chosen_inputs: th.Tensor, other_inputs: th.Tensor, other_measured: th.Tensor, network: CriticNetwork | None = None, per_first_axis: bool = False
+        self,
+        chosen_inputs: th.Tensor,
+        other_inputs: th.Tensor,
+        other_measured: th.Tensor,
+        network: CriticNetwork | None = None,
+        per_first_axis: bool = False,
     ) -> th.Tensor:
         network = self.network if network is None else network
-        return contrastive_loss(network(chosen_inputs.detach()), other_measured, self.temperature, per_first_axis=per_first_axis)
+        return contrastive_loss(
+            network(chosen_inputs.detach()), other_measured, self.temperature, per_first_axis=per_first_axis
+        )
 
 
 class FrozenCritic(InvarianceCritic):
@@ -124,10 +136,17 @@ class EMACritic(InvarianceCritic):
         return self.target(inputs)  # the average is never stepped: no per-model copies needed
 
     def critic_loss(
-        self, chosen_inputs: th.Tensor, other_inputs: th.Tensor, other_measured: th.Tensor, network: CriticNetwork | None = None, per_first_axis: bool = False
+        self,
+        chosen_inputs: th.Tensor,
+        other_inputs: th.Tensor,
+        other_measured: th.Tensor,
+        network: CriticNetwork | None = None,
+        per_first_axis: bool = False,
     ) -> th.Tensor:
         network = self.network if network is None else network
-        return invariance_loss(network(chosen_inputs.detach()), network(other_inputs.detach()), self.temperature, per_first_axis=per_first_axis)
+        return invariance_loss(
+            network(chosen_inputs.detach()), network(other_inputs.detach()), self.temperature, per_first_axis=per_first_axis
+        )
 
     @th.no_grad()
     def after_step(self) -> None:
@@ -139,4 +158,9 @@ class EMACritic(InvarianceCritic):
 
 
 #: Names accepted by ``InvariantModelTrainer(critic_update=...)``.
-CRITIC_UPDATES: dict[str, type[InvarianceCritic]] = {"literal": LiteralCritic, "relic": ReLICCritic, "frozen": FrozenCritic, "ema": EMACritic}
+CRITIC_UPDATES: dict[str, type[InvarianceCritic]] = {
+    "literal": LiteralCritic,
+    "relic": ReLICCritic,
+    "frozen": FrozenCritic,
+    "ema": EMACritic,
+}

@@ -11,7 +11,13 @@ from torch import nn
 from sb3_invariant_mbrl.buffers import TransitionWindows
 from sb3_invariant_mbrl.trainers.base import ModelTrainer, WindowSampler
 from sb3_invariant_mbrl.trainers.critics import CRITIC_UPDATES, EMACritic, InvarianceCritic
-from sb3_invariant_mbrl.trainers.losses import all_variables_critic_input, cosine_similarities, invariance_loss, multistep_mse, variable_critic_input
+from sb3_invariant_mbrl.trainers.losses import (
+    all_variables_critic_input,
+    cosine_similarities,
+    invariance_loss,
+    multistep_mse,
+    variable_critic_input,
+)
 from sb3_invariant_mbrl.world_model.dynamics import RecurrentDynamics
 from sb3_invariant_mbrl.world_model.mlp import build_mlp
 from sb3_invariant_mbrl.world_model.stacked import StackedDynamics, StackedMLP
@@ -23,9 +29,14 @@ MODEL_SCHEDULES = ("random", "both")
 
 #: The appendix pseudocode, option by option: what ``"invariant_literal"`` fixes, to reproduce the paper.
 LITERAL_OPTIONS: dict[str, Any] = dict(
-    critic_update="literal", temperature=1.0, target_grad_ratio=None, invariance_weight=1.0, warmup_updates=0,
-    variables="random", update_models="random",
-)  # fmt: skip
+    critic_update="literal",
+    temperature=1.0,
+    target_grad_ratio=None,
+    invariance_weight=1.0,
+    warmup_updates=0,
+    variables="random",
+    update_models="random",
+)
 
 
 #: The best living design of the selection stage (``frozen_r1``): a fixed random critic, temperature 0.1, the
@@ -138,7 +149,10 @@ class InvariantModelTrainer(ModelTrainer):
         ):
             if value not in allowed:
                 raise ValueError(f"{name} must be one of {allowed}, got {value!r}.")
-        if not (variables in VARIABLE_CHOICES or (isinstance(variables, int) and not isinstance(variables, bool) and variables >= 1)):
+        if not (
+            variables in VARIABLE_CHOICES
+            or (isinstance(variables, int) and not isinstance(variables, bool) and variables >= 1)
+        ):
             raise ValueError(f"variables must be one of {VARIABLE_CHOICES} or an integer >= 1, got {variables!r}.")
         for name, value in (("temperature", temperature), ("max_invariance_weight", max_invariance_weight)):
             if not value > 0:
@@ -207,7 +221,10 @@ class InvariantModelTrainer(ModelTrainer):
 
     def state_dict(self) -> dict[str, Any]:
         # the update count and the chosen weight travel with the weights, so a resumed run continues exactly
-        return {**super().state_dict(), "schedule": {"n_updates": th.tensor(self.n_updates), "weight": th.tensor(self.weight, dtype=th.float64)}}
+        return {
+            **super().state_dict(),
+            "schedule": {"n_updates": th.tensor(self.n_updates), "weight": th.tensor(self.weight, dtype=th.float64)},
+        }
 
     def load_state_dict(self, state: dict[str, Any], strict: bool = True) -> None:
         state = dict(state)
@@ -251,8 +268,10 @@ class InvariantModelTrainer(ModelTrainer):
         if self.update_models == "both" and self.uses_fused_pass:
             steps = self._fused_steps([sample(self.batch_size), sample(self.batch_size)], measure)
         elif self.update_models == "both":
-            steps = [self._model_step(self.model_f, self.model_h, sample(self.batch_size), measure, "f"),
-                     self._model_step(self.model_h, self.model_f, sample(self.batch_size), False, "h")]  # fmt: skip
+            steps = [
+                self._model_step(self.model_f, self.model_h, sample(self.batch_size), measure, "f"),
+                self._model_step(self.model_h, self.model_f, sample(self.batch_size), False, "h"),
+            ]
         else:
             chose_f = bool(th.randint(2, ()).item() == 0)
             chosen, other = (self.model_f, self.model_h) if chose_f else (self.model_h, self.model_f)
@@ -267,7 +286,9 @@ class InvariantModelTrainer(ModelTrainer):
             metrics.update(self.diagnostics)
         return metrics
 
-    def _model_step(self, chosen: RecurrentDynamics, other: RecurrentDynamics, windows: TransitionWindows, measure: bool, name: str) -> dict[str, float]:
+    def _model_step(
+        self, chosen: RecurrentDynamics, other: RecurrentDynamics, windows: TransitionWindows, measure: bool, name: str
+    ) -> dict[str, float]:
         """One gradient step of ``chosen`` (and ``g``) on ``windows``; returns its metrics."""
         x0, horizon, actions, targets = windows.observations[0], windows.length, windows.actions, windows.observations[1:]
         index = self.draw_variables()
@@ -294,8 +315,13 @@ class InvariantModelTrainer(ModelTrainer):
             other_mle = multistep_mse(other_predicted, targets).item()
             disagreement = ((predicted - other_predicted) ** 2).mean().item()
         other_name = "h" if name == "f" else "f"
-        metrics = {"model_loss": mle.item(), f"model_loss_{name}": mle.item(), f"model_loss_{other_name}": other_mle,
-                   "invariance_loss": invariance.item(), "model_disagreement": disagreement}  # fmt: skip
+        metrics = {
+            "model_loss": mle.item(),
+            f"model_loss_{name}": mle.item(),
+            f"model_loss_{other_name}": other_mle,
+            "invariance_loss": invariance.item(),
+            "model_disagreement": disagreement,
+        }
         if critic_loss is not None:
             metrics["invariance_critic_loss"] = critic_loss.item()
         return metrics
@@ -330,12 +356,22 @@ class InvariantModelTrainer(ModelTrainer):
             values = th.stack([column.detach() for column in columns], dim=1).tolist()
         steps = []
         for name, other_name, row in zip("fh", "hf", values):
-            steps.append({"model_loss": row[0], f"model_loss_{name}": row[0], f"model_loss_{other_name}": row[1], "invariance_loss": row[2], "model_disagreement": row[3]})
+            steps.append(
+                {
+                    "model_loss": row[0],
+                    f"model_loss_{name}": row[0],
+                    f"model_loss_{other_name}": row[1],
+                    "invariance_loss": row[2],
+                    "model_disagreement": row[3],
+                }
+            )
             if critic_loss is not None:
                 steps[-1]["invariance_critic_loss"] = row[4]
         return steps
 
-    def _fused_pass(self, x0: th.Tensor, actions: th.Tensor, targets: th.Tensor, indices: list[th.Tensor | int], critic: StackedMLP | None) -> tuple[Any, ...]:
+    def _fused_pass(
+        self, x0: th.Tensor, actions: th.Tensor, targets: th.Tensor, indices: list[th.Tensor | int], critic: StackedMLP | None
+    ) -> tuple[Any, ...]:
         """
         The batched forward pass of :meth:`_fused_steps`: both models' rollouts on their own windows, the other
         model's on the same windows (no graph), the critic on both, and the per-model loss terms.
@@ -351,7 +387,9 @@ class InvariantModelTrainer(ModelTrainer):
         critic_chosen = self.critic_rule.measure(chosen_inputs, critic)
         mle = ((predicted - targets) ** 2).reshape(len(models), -1).mean(dim=1)
         invariance = invariance_loss(critic_chosen, critic_other, self.temperature, per_first_axis=True)
-        critic_loss = self.critic_rule.critic_loss(chosen_inputs, other_inputs, critic_other, network=critic, per_first_axis=True)
+        critic_loss = self.critic_rule.critic_loss(
+            chosen_inputs, other_inputs, critic_other, network=critic, per_first_axis=True
+        )
         return predicted, other_predicted, mle, invariance, critic_loss, critic_chosen, critic_other
 
     def _step_each(self, losses: th.Tensor, models: list[RecurrentDynamics], critic: StackedMLP | None) -> None:
@@ -384,7 +422,14 @@ class InvariantModelTrainer(ModelTrainer):
         """The critic's inputs of every model's predictions ``(K, T, batch, obs_dim)``, each with its own variables."""
         return th.stack([self.critic_inputs(prediction, index) for prediction, index in zip(predictions, indices)])
 
-    def _measure(self, mle: th.Tensor, invariance: th.Tensor, parameters: list[nn.Parameter], critic_chosen: th.Tensor, critic_other: th.Tensor) -> None:
+    def _measure(
+        self,
+        mle: th.Tensor,
+        invariance: th.Tensor,
+        parameters: list[nn.Parameter],
+        critic_chosen: th.Tensor,
+        critic_other: th.Tensor,
+    ) -> None:
         """
         Gradient norms of both terms on the stepped model's parameters; re-choose the weight when it is
         normalized; warn once when the term has stayed inert.
@@ -410,9 +455,12 @@ class InvariantModelTrainer(ModelTrainer):
         if self.inert_measurements >= self.inert_patience and not self.warned_inert:
             self.warned_inert = True
             warnings.warn(
-                f"InvariantModelTrainer: the invariance term is inert: its gradient has stayed below {self.inert_threshold:g} of the "
-                f"MLE gradient for {self.inert_measurements} measurements (now {ratio:.2e}, critic similarity spread {spread:.2e}). "
-                f"critic_update={self.critic_update!r} may have collapsed; use critic_update='relic' or 'frozen', or target_grad_ratio.",
+                "InvariantModelTrainer: the invariance term is inert: its gradient has stayed below "
+                f"{self.inert_threshold:g} of the "
+                f"MLE gradient for {self.inert_measurements} measurements (now {ratio:.2e}, critic similarity spread "
+                f"{spread:.2e}). "
+                f"critic_update={self.critic_update!r} may have collapsed; use critic_update='relic' or 'frozen', or "
+                "target_grad_ratio.",
                 RuntimeWarning,
                 stacklevel=4,
             )

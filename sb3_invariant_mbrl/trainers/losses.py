@@ -28,7 +28,9 @@ def cosine_similarities(pred_1: th.Tensor, pred_2: th.Tensor, eps: float = 1e-8)
 
 def _check_critic_outputs(pred_1: th.Tensor, pred_2: th.Tensor) -> None:
     if pred_1.shape != pred_2.shape or pred_1.dim() < 2:
-        raise ValueError(f"Critic outputs must share a shape (..., n, k), got {tuple(pred_1.shape)} and {tuple(pred_2.shape)}.")
+        raise ValueError(
+            f"Critic outputs must share a shape (..., n, k), got {tuple(pred_1.shape)} and {tuple(pred_2.shape)}."
+        )
 
 
 def _mean(values: th.Tensor, per_first_axis: bool) -> th.Tensor:
@@ -36,7 +38,9 @@ def _mean(values: th.Tensor, per_first_axis: bool) -> th.Tensor:
     return values.reshape(values.shape[0], -1).mean(dim=1) if per_first_axis else values.mean()
 
 
-def invariance_loss(pred_1: th.Tensor, pred_2: th.Tensor, temperature: float = 1.0, eps: float = 1e-8, per_first_axis: bool = False) -> th.Tensor:
+def invariance_loss(
+    pred_1: th.Tensor, pred_2: th.Tensor, temperature: float = 1.0, eps: float = 1e-8, per_first_axis: bool = False
+) -> th.Tensor:
     """
     The invariance loss of the paper's appendix pseudocode: ``KL(p1 || p2)`` with ``p2`` detached.
 
@@ -65,7 +69,9 @@ def invariance_loss(pred_1: th.Tensor, pred_2: th.Tensor, temperature: float = 1
     return _mean((log_p1.exp() * (log_p1 - log_p2)).sum(dim=-1), per_first_axis)
 
 
-def contrastive_loss(pred_1: th.Tensor, pred_2: th.Tensor, temperature: float = 1.0, eps: float = 1e-8, per_first_axis: bool = False) -> th.Tensor:
+def contrastive_loss(
+    pred_1: th.Tensor, pred_2: th.Tensor, temperature: float = 1.0, eps: float = 1e-8, per_first_axis: bool = False
+) -> th.Tensor:
     """
     Instance discrimination across the two models (ReLIC's and SimCLR's InfoNCE): the critic output of
     sample ``a`` by one model must be more similar to the other model's output for the same sample ``a``

@@ -4,4 +4,12 @@ from sb3_invariant_mbrl.world_model.dynamics import RecurrentDynamics, Rollout, 
 from sb3_invariant_mbrl.world_model.heads import RewardModel, TerminationModel
 from sb3_invariant_mbrl.world_model.normalizer import ObservationStatistics, RunningNormalizer
 
-__all__ = ["ObservationStatistics", "RecurrentDynamics", "RewardModel", "Rollout", "RolloutPolicy", "RunningNormalizer", "TerminationModel"]
+__all__ = [
+    "ObservationStatistics",
+    "RecurrentDynamics",
+    "RewardModel",
+    "Rollout",
+    "RolloutPolicy",
+    "RunningNormalizer",
+    "TerminationModel",
+]

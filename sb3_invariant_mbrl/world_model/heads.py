@@ -37,7 +37,9 @@ class TerminationModel(StateActionHead):
 
     def loss(self, states: th.Tensor, actions: th.Tensor, terminated: th.Tensor) -> th.Tensor:
         n_terminal = terminated.sum()
-        pos_weight = th.where(n_terminal > 0, (terminated.numel() - n_terminal) / n_terminal.clamp(min=1), th.ones_like(n_terminal))
+        pos_weight = th.where(
+            n_terminal > 0, (terminated.numel() - n_terminal) / n_terminal.clamp(min=1), th.ones_like(n_terminal)
+        )
         return F.binary_cross_entropy_with_logits(self(states, actions), terminated, pos_weight=pos_weight)
 
     def continuation_probability(self, states: th.Tensor, actions: th.Tensor) -> th.Tensor:

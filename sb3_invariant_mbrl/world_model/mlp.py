@@ -6,7 +6,9 @@ import torch as th
 from torch import nn
 
 
-def build_mlp(input_dim: int, hidden_sizes: Sequence[int], output_dim: int, activation: type[nn.Module] = nn.ReLU) -> nn.Sequential:
+def build_mlp(
+    input_dim: int, hidden_sizes: Sequence[int], output_dim: int, activation: type[nn.Module] = nn.ReLU
+) -> nn.Sequential:
     """
     A plain MLP ``input -> hidden... -> output`` (no activation on the output).
 

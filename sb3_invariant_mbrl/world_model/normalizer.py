@@ -6,7 +6,6 @@ import numpy as np
 import torch as th
 from torch import nn
 
-
 #: The buffers whose reads bring the statistics up to date first.
 _STATISTICS = frozenset({"count", "sum", "sum_sq", "mean", "std"})
 

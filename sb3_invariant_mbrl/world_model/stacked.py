@@ -68,7 +68,10 @@ class StackedMLP:
         layers: list[StackedLinear | None] = []
         for module in flat_layers(network):
             if isinstance(module, nn.Linear):
-                weight, bias = (p.detach().unsqueeze(0).repeat(copies, *([1] * p.dim())).requires_grad_(p.requires_grad) for p in (module.weight, module.bias))
+                weight, bias = (
+                    p.detach().unsqueeze(0).repeat(copies, *([1] * p.dim())).requires_grad_(p.requires_grad)
+                    for p in (module.weight, module.bias)
+                )
                 layers.append((weight, bias))
             else:
                 layers.append(None)
@@ -102,9 +105,12 @@ class StackedDynamics:
         self.gru_layers = first.gru_layers
         self.gru_hidden = first.gru_hidden
         self.gru = [
-            tuple(th.stack([getattr(model.gru, f"{name}_l{layer}") for model in models]) for name in ("weight_ih", "weight_hh", "bias_ih", "bias_hh"))
+            tuple(
+                th.stack([getattr(model.gru, f"{name}_l{layer}") for model in models])
+                for name in ("weight_ih", "weight_hh", "bias_ih", "bias_hh")
+            )
             for layer in range(first.gru_layers)
-        ]  # fmt: skip
+        ]
 
     def _gru_cell(self, x: th.Tensor, hidden: th.Tensor, layer: int) -> th.Tensor:
         """PyTorch's GRU cell (``nn.GRU``'s equations, in its order of operations), batched over models."""

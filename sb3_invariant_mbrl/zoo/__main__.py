@@ -1,7 +1,8 @@
 """
 ``python -m sb3_invariant_mbrl.zoo COMMAND ...`` (console script ``sb3-invariant-zoo``).
 
-Registers ``sac_svg``, ``invariant_sac_svg``, ``tqc_svg`` and ``invariant_tqc_svg`` with rl-zoo3 and runs rl-zoo3's own ``train``, ``enjoy``,
+Registers ``sac_svg``, ``invariant_sac_svg``, ``tqc_svg`` and ``invariant_tqc_svg`` with rl-zoo3 and runs rl-zoo3's own
+``train``, ``enjoy``,
 ``record_video`` or plotting scripts, so every rl-zoo3 flag works unchanged. The additions:
 
 - ``--conf-file`` defaults to this package's ``zoo_hyperparams/<algo>.yml`` for our algorithms;

@@ -36,7 +36,8 @@ def convert_sac_svg_params(params: dict[str, Any]) -> dict[str, Any]:
 
 def convert_invariant_sac_svg_params(params: dict[str, Any]) -> dict[str, Any]:
     """
-    As :func:`convert_sac_svg_params`, plus the invariance weight, passed as ``model_trainer_kwargs=dict(invariance_weight=...)``.
+    As :func:`convert_sac_svg_params`, plus the invariance weight, passed as
+    ``model_trainer_kwargs=dict(invariance_weight=...)``.
     ``python -m sb3_invariant_mbrl.zoo train`` merges it into the yml's ``model_trainer_kwargs``
     (:mod:`sb3_invariant_mbrl.zoo.nested`); rl-zoo3 alone would replace that dict.
     """

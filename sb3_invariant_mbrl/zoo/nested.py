@@ -50,7 +50,9 @@ def _load_trial(manager: Any) -> dict[str, Any]:
     try:
         return manager.load_trial(manager.storage, manager.study_name, manager.trial_id)
     except IndexError:
-        raise SystemExit(f"error: --trial-id {manager.trial_id}: the study {manager.study_name!r} has no such trial.") from None
+        raise SystemExit(
+            f"error: --trial-id {manager.trial_id}: the study {manager.study_name!r} has no such trial."
+        ) from None
 
 
 def _read_merged(manager: Any, read: Any) -> tuple[dict[str, Any], dict[str, Any]]:
@@ -90,7 +92,9 @@ def merging_nested_hyperparameters(algorithms: tuple[str, ...]) -> Iterator[None
     from rl_zoo3.exp_manager import ExperimentManager
 
     read, objective = ExperimentManager.read_hyperparameters, ExperimentManager.objective
-    samplers = {name: hyperparams_opt.HYPERPARAMS_SAMPLER[name] for name in algorithms if name in hyperparams_opt.HYPERPARAMS_SAMPLER}
+    samplers = {
+        name: hyperparams_opt.HYPERPARAMS_SAMPLER[name] for name in algorithms if name in hyperparams_opt.HYPERPARAMS_SAMPLER
+    }
 
     def read_hyperparameters(self: Any) -> tuple[dict[str, Any], dict[str, Any]]:
         return _read_merged(self, read)

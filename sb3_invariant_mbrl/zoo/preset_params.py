@@ -31,7 +31,10 @@ def preset_hyperparams(algorithm_class: type, hyperparams: dict[str, Any], comma
         return hyperparams
     default_trainer = default_model_trainer(algorithm_class)
     owned = preset_settings(
-        algorithm_class.presets, command_line["preset"], hyperparams.get("model_trainer", default_trainer), algorithm_class.trainer_presets
+        algorithm_class.presets,
+        command_line["preset"],
+        hyperparams.get("model_trainer", default_trainer),
+        algorithm_class.trainer_presets,
     )
     from_yml = {key: _evaluated(key, value) for key, value in hyperparams.items() if key not in command_line}
     kept = strip_preset_settings(from_yml, owned)
@@ -39,7 +42,10 @@ def preset_hyperparams(algorithm_class: type, hyperparams: dict[str, Any], comma
 
 
 def default_model_trainer(algorithm_class: type) -> Any:
-    """The ``model_trainer`` default of the nearest ``__init__`` in the MRO that names it (TQCSVG's passes it on in ``kwargs``)."""
+    """
+    The ``model_trainer`` default of the nearest ``__init__`` in the MRO that names it (TQCSVG's passes it on in
+    ``kwargs``).
+    """
     for klass in algorithm_class.__mro__:
         if "__init__" in vars(klass):
             parameter = inspect.signature(klass.__init__).parameters.get("model_trainer")
