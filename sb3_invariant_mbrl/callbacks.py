@@ -10,7 +10,7 @@ from stable_baselines3.common.logger import Image
 from sb3_invariant_mbrl.buffers import all_window_starts, chronological_size, gather_windows
 from sb3_invariant_mbrl.evaluation import buffer_prediction_error, evenly_spaced
 from sb3_invariant_mbrl.sensitivity import input_sensitivity, sensitivity_image
-from sb3_invariant_mbrl.world_model.dynamics import RecurrentDynamics
+from sb3_invariant_mbrl.world_model.dynamics import DynamicsModel
 from sb3_invariant_mbrl.world_model.normalizer import RunningNormalizer
 
 
@@ -78,7 +78,7 @@ class ModelTestErrorCallback(BaseCallback):
         self.max_windows = max_windows
         self.log_sensitivity = log_sensitivity
         self.last_sensitivity: dict[str, np.ndarray] = {}
-        self._frozen: dict[str, RecurrentDynamics] = {}
+        self._frozen: dict[str, DynamicsModel] = {}
         self._frozen_normalizer: RunningNormalizer | None = None
         self._frozen_at_call = 0
         self._inactive = False
@@ -160,7 +160,7 @@ class ModelTestErrorCallback(BaseCallback):
         self.logger.record("time/total_timesteps", self.num_timesteps, exclude="tensorboard")
         self.logger.dump(self.num_timesteps)
 
-    def _log_sensitivity(self, name: str, model: RecurrentDynamics, starts: np.ndarray, envs: np.ndarray) -> None:
+    def _log_sensitivity(self, name: str, model: DynamicsModel, starts: np.ndarray, envs: np.ndarray) -> None:
         windows = gather_windows(self.model.replay_buffer, starts, envs, 1, device=self._frozen_normalizer.mean.device)
         matrix = input_sensitivity(model, windows, self._frozen_normalizer, of="change")
         self.last_sensitivity[name] = matrix

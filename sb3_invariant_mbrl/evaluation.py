@@ -16,7 +16,7 @@ import torch as th
 from stable_baselines3.common.buffers import ReplayBuffer
 
 from sb3_invariant_mbrl.buffers import TransitionWindows, gather_windows
-from sb3_invariant_mbrl.world_model.dynamics import RecurrentDynamics
+from sb3_invariant_mbrl.world_model.dynamics import DynamicsModel
 from sb3_invariant_mbrl.world_model.normalizer import RunningNormalizer
 
 
@@ -41,7 +41,7 @@ class PredictionError:
 
 @th.no_grad()
 def prediction_error(
-    dynamics: RecurrentDynamics,
+    dynamics: DynamicsModel,
     windows: TransitionWindows,
     normalizer: RunningNormalizer,
     variables: Sequence[int] | None = None,
@@ -77,7 +77,7 @@ def prediction_error(
 
 
 def buffer_prediction_error(
-    dynamics: RecurrentDynamics,
+    dynamics: DynamicsModel,
     buffer: ReplayBuffer,
     starts: np.ndarray,
     env_indices: np.ndarray,

@@ -15,14 +15,14 @@ import numpy as np
 import torch as th
 
 from sb3_invariant_mbrl.buffers import TransitionWindows
-from sb3_invariant_mbrl.world_model.dynamics import RecurrentDynamics
+from sb3_invariant_mbrl.world_model.dynamics import DynamicsModel
 from sb3_invariant_mbrl.world_model.normalizer import RunningNormalizer
 
 SensitivityOf = Literal["state", "change"]
 
 
 def input_sensitivity(
-    dynamics: RecurrentDynamics, windows: TransitionWindows, normalizer: RunningNormalizer, of: SensitivityOf = "state"
+    dynamics: DynamicsModel, windows: TransitionWindows, normalizer: RunningNormalizer, of: SensitivityOf = "state"
 ) -> np.ndarray:
     """
     ``(obs_dim, obs_dim + action_dim)``: the mean over windows of ``|d y_i / d u_j|`` (see the module docstring),

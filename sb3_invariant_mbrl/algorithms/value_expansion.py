@@ -4,7 +4,7 @@ from collections.abc import Callable
 
 import torch as th
 
-from sb3_invariant_mbrl.world_model.dynamics import RecurrentDynamics, RolloutPolicy
+from sb3_invariant_mbrl.world_model.dynamics import DynamicsModel, RolloutPolicy
 
 StateActionFn = Callable[[th.Tensor, th.Tensor], th.Tensor]
 
@@ -20,7 +20,7 @@ def value_expansion_loss(
     first_log_prob: th.Tensor,
     horizon: int,
     policy: RolloutPolicy,
-    dynamics: RecurrentDynamics,
+    dynamics: DynamicsModel,
     reward_fn: StateActionFn,
     continuation_fn: StateActionFn,
     terminal_value_fn: StateActionFn,

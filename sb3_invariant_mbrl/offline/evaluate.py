@@ -182,7 +182,7 @@ def calls_per_update(trainer: ModelTrainer, config: FitConfig) -> int:
         raise OfflineInputError(
             f"--updates-per-model counts updates per dynamics model, but {type(trainer).__name__}.dynamics_models() returns "
             "none "
-            "(its models are not RecurrentDynamics). Override dynamics_models() to return the models it fits, or leave out "
+            "(its models are not DynamicsModel). Override dynamics_models() to return the models it fits, or leave out "
             "--updates-per-model."
         )
     return max(round(1.0 / trainer.model_steps_per_update), 1)

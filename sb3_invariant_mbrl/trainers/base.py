@@ -10,7 +10,7 @@ from torch import nn
 
 from sb3_invariant_mbrl.buffers import TransitionWindows
 from sb3_invariant_mbrl.compilation import CompiledFunction
-from sb3_invariant_mbrl.world_model.dynamics import RecurrentDynamics
+from sb3_invariant_mbrl.world_model.dynamics import DynamicsModel, RecurrentDynamics
 
 #: ``sample(batch_size) -> windows``: normalized windows of real transitions, drawn afresh on every call.
 WindowSampler = Callable[[int], TransitionWindows]
@@ -71,16 +71,16 @@ class ModelTrainer(ABC):
 
     @property
     @abstractmethod
-    def rollout_model(self) -> RecurrentDynamics:
+    def rollout_model(self) -> DynamicsModel:
         """The dynamics model the actor's value expansion rolls through."""
 
     @abstractmethod
     def components(self) -> dict[str, nn.Module | th.optim.Optimizer]:
         """Every module and optimizer whose state must survive save/load, by a stable name."""
 
-    def dynamics_models(self) -> dict[str, RecurrentDynamics]:
+    def dynamics_models(self) -> dict[str, DynamicsModel]:
         """Every dynamics model the trainer fits, by name (model-error measurements score each)."""
-        return {name: part for name, part in self.components().items() if isinstance(part, RecurrentDynamics)}
+        return {name: part for name, part in self.components().items() if isinstance(part, DynamicsModel)}
 
     def enable_compilation(self) -> None:
         """Turn ``compile_model`` on (SACSVG's ``compile_model=True`` does it for its trainer)."""

@@ -27,7 +27,74 @@ class Rollout:
     log_probs: th.Tensor | None = None
 
 
-class RecurrentDynamics(nn.Module):
+class DynamicsModel(nn.Module):
+    """
+    A world model's dynamics on normalized observations: anything that steps ``(x_t, u_t, h_t) -> (x_{t+1}, h_{t+1})``.
+
+    A subclass implements :meth:`initial_hidden` and :meth:`step` and sets ``obs_dim`` and ``action_dim``; :meth:`rollout`,
+    the one way anything steps a model, is shared. The value expansion, the test-error callback and the offline
+    commands see only this interface, so every dynamics model plugs in unchanged. ``hidden`` is whatever state the
+    model carries between steps (a GRU state; an empty tensor for a memoryless model).
+    """
+
+    obs_dim: int
+    action_dim: int
+
+    def initial_hidden(self, batch_size: int) -> th.Tensor:
+        """The state every rollout starts from, for ``batch_size`` rollouts."""
+        raise NotImplementedError
+
+    def step(self, states: th.Tensor, actions: th.Tensor, hidden: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """One model step: ``(x_t, u_t, h_t) -> (x_{t+1}, h_{t+1})``."""
+        raise NotImplementedError
+
+    def rollout(
+        self,
+        x0: th.Tensor,
+        horizon: int,
+        actions: th.Tensor | None = None,
+        policy: RolloutPolicy | None = None,
+        detach_feedback: bool = False,
+    ) -> Rollout:
+        """
+        Step the model ``horizon`` times from ``x0``. This is the only way anything steps a dynamics model:
+        the trainers (given actions), the actor objective (actions from a policy) and the model-error
+        measurements all call it.
+
+        :param x0: Normalized start states, ``(batch, obs_dim)``.
+        :param horizon: Number of model steps.
+        :param actions: Actions to apply open-loop, ``(k, batch, action_dim)``. With ``k < horizon`` the
+            remaining steps take their action from ``policy``.
+        :param policy: Called on each predicted state to choose the action for steps not covered by ``actions``;
+            the rollout's ``log_probs`` then hold one entry per such step.
+        :param detach_feedback: Feed the next step a detached copy of the predicted state, so gradients flow
+            through the GRU state only (the reference's model training).
+        """
+        n_given = 0 if actions is None else actions.shape[0]
+        if policy is None and n_given < horizon:
+            raise ValueError(f"rollout() needs {horizon} actions along the first axis or a policy, got {n_given} actions.")
+        hidden = self.initial_hidden(x0.shape[0])
+        states, taken, log_probs = [x0], [], []
+        current = x0
+        for t in range(horizon):
+            if t < n_given:
+                action = actions[t]  # type: ignore[index]
+            else:
+                action, log_prob = policy(current)  # type: ignore[misc]
+                log_probs.append(log_prob)
+            feed = current.detach() if detach_feedback else current
+            current, hidden = self.step(feed, action, hidden)
+            states.append(current)
+            taken.append(action)
+        empty_actions = x0.new_zeros((0, x0.shape[0], self.action_dim))
+        return Rollout(
+            states=th.stack(states),
+            actions=th.stack(taken) if taken else empty_actions,
+            log_probs=th.stack(log_probs) if log_probs else None,
+        )
+
+
+class RecurrentDynamics(DynamicsModel):
     """
     Deterministic recurrent dynamics on normalized observations, predicting state deltas.
 
@@ -75,48 +142,3 @@ class RecurrentDynamics(nn.Module):
         latent = self.encoder(concat_state_action(states, actions))
         output, hidden = self.gru(latent.unsqueeze(0), hidden)
         return states + self.decoder(output.squeeze(0)), hidden
-
-    def rollout(
-        self,
-        x0: th.Tensor,
-        horizon: int,
-        actions: th.Tensor | None = None,
-        policy: RolloutPolicy | None = None,
-        detach_feedback: bool = False,
-    ) -> Rollout:
-        """
-        Step the model ``horizon`` times from ``x0``. This is the only way anything steps a world model:
-        the trainers (given actions), the actor objective (actions from a policy) and the model-error
-        measurements all call it.
-
-        :param x0: Normalized start states, ``(batch, obs_dim)``.
-        :param horizon: Number of model steps.
-        :param actions: Actions to apply open-loop, ``(k, batch, action_dim)``. With ``k < horizon`` the
-            remaining steps take their action from ``policy``.
-        :param policy: Called on each predicted state to choose the action for steps not covered by ``actions``;
-            the rollout's ``log_probs`` then hold one entry per such step.
-        :param detach_feedback: Feed the next step a detached copy of the predicted state, so gradients flow
-            through the GRU state only (the reference's model training).
-        """
-        n_given = 0 if actions is None else actions.shape[0]
-        if policy is None and n_given < horizon:
-            raise ValueError(f"rollout() needs {horizon} actions along the first axis or a policy, got {n_given} actions.")
-        hidden = self.initial_hidden(x0.shape[0])
-        states, taken, log_probs = [x0], [], []
-        current = x0
-        for t in range(horizon):
-            if t < n_given:
-                action = actions[t]  # type: ignore[index]
-            else:
-                action, log_prob = policy(current)  # type: ignore[misc]
-                log_probs.append(log_prob)
-            feed = current.detach() if detach_feedback else current
-            current, hidden = self.step(feed, action, hidden)
-            states.append(current)
-            taken.append(action)
-        empty_actions = x0.new_zeros((0, x0.shape[0], self.action_dim))
-        return Rollout(
-            states=th.stack(states),
-            actions=th.stack(taken) if taken else empty_actions,
-            log_probs=th.stack(log_probs) if log_probs else None,
-        )
