@@ -12,6 +12,7 @@ setup(
     description="Model-invariant world models for model-based RL (SAC-SVG) in the Stable-Baselines3 ecosystem",
     long_description=(here / "README.md").read_text(encoding="utf-8") if (here / "README.md").exists() else "",
     long_description_content_type="text/markdown",
+    license="MIT",
     # zoo_hyperparams/ (top level, where rl-zoo users look) also ships inside the package for installed use
     packages=[*find_packages(include=["sb3_invariant_mbrl", "sb3_invariant_mbrl.*"]), "sb3_invariant_mbrl.zoo.hyperparams"],
     package_dir={"sb3_invariant_mbrl.zoo.hyperparams": "zoo_hyperparams"},
@@ -59,5 +60,9 @@ setup(
             "sb3-model-error=sb3_invariant_mbrl.offline.cli:main",
         ]
     },
-    classifiers=["Programming Language :: Python :: 3", "Topic :: Scientific/Engineering :: Artificial Intelligence"],
+    classifiers=[
+        "License :: OSI Approved :: MIT License",
+        "Programming Language :: Python :: 3",
+        "Topic :: Scientific/Engineering :: Artificial Intelligence",
+    ],
 )
