@@ -109,7 +109,10 @@ def _load_command(command: str) -> Callable[[], Any]:
     try:
         module = importlib.import_module(module_name) if function_name else None
     except ImportError as error:
-        raise SystemExit(f"error: rl-zoo3's {command} needs {error.name}: pip install 'sb3_invariant_mbrl[plots]'") from error
+        raise SystemExit(
+            f"error: rl-zoo3's {command} needs {error.name}: pip install {error.name} "
+            "(from a clone of this repository: pip install -e '.[plots]')"
+        ) from error
     if module is None:  # a script: run its `if __name__ == "__main__"` block, as `python -m` would
         return lambda: runpy.run_module(module_name, run_name="__main__", alter_sys=False)
     return getattr(module, function_name)
