@@ -1,13 +1,20 @@
-"""``python -m sb3_invariant_mbrl.offline {collect,evaluate,mask}``: model test error from saved replay buffers."""
+"""``python -m sb3_invariant_mbrl.offline {collect,evaluate,mask,shift,parents}``: model test error from saved buffers."""
 
 import argparse
+import dataclasses
 import json
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from sb3_invariant_mbrl import cli_args
 from sb3_invariant_mbrl.cli_args import OneLineErrorParser, nonnegative_int, positive_float, positive_int
+
+if TYPE_CHECKING:
+    from stable_baselines3.common.buffers import ReplayBuffer
+
+    from sb3_invariant_mbrl.offline.evaluate import FitConfig
 
 DESCRIPTION = """\
 Model test error from saved SB3 replay buffers or local Minari datasets, without any environment interaction.
@@ -19,6 +26,8 @@ Model test error from saved SB3 replay buffers or local Minari datasets, without
             with groups of joints masked from the model's input
   shift     model error under a policy shift, on the ground-truth testbed (with each model's
             reliance on non-parent inputs) or on a buffer (fit on early data, score on late)
+  parents   heat maps of each trainer's input sensitivity (which inputs each predicted
+            variable uses); with --env on a Humanoid, one joint's sensitivity per joint
 
 Run `python -m sb3_invariant_mbrl.offline COMMAND --help` for each command's options.
 """
@@ -111,8 +120,9 @@ def _fit_options() -> argparse.ArgumentParser:
         "--updates-per-model",
         action="store_true",
         help=(
-            "count --updates per dynamics model: the invariant trainer, which steps one of its two models per update, "
-            "gets twice the update calls, so each model takes about as many gradient steps as the MLE model"
+            "count --updates per dynamics model: a trainer that steps one of its two models per update "
+            "(invariant_literal, or any invariant trainer with update_models='random') gets twice the update calls, "
+            "so each model takes about as many gradient steps as the MLE model; the other trainers are unchanged"
         ),
     )
     group.add_argument("--batch-size", type=positive_int, default=256, help="windows per update (default: %(default)s)")
@@ -229,17 +239,8 @@ def build_parser() -> argparse.ArgumentParser:
         ),
     )
     evaluate.add_argument("buffer", help=SOURCE_HELP)
-    evaluate.add_argument(
-        "--trainers",
-        type=trainer_name,
-        nargs="+",
-        default=["mle", "invariant"],
-        help="trainer names or 'module:Class' of your ModelTrainer subclass (default: mle invariant)",
-    )
-    evaluate.add_argument("--sizes", type=positive_int, nargs="+", required=True, help="training sizes N (transitions)")
-    evaluate.add_argument(
-        "--horizons", type=positive_int, nargs="+", default=[1, 3, 5], help="prediction horizons scored (default: 1 3 5)"
-    )
+    _add_trainers(evaluate, ["mle", "invariant"])
+    _add_sizes_and_horizons(evaluate)
     evaluate.add_argument(
         "--test-slice",
         choices=["end", "next"],
@@ -250,8 +251,7 @@ def build_parser() -> argparse.ArgumentParser:
             "(default: %(default)s)"
         ),
     )
-    evaluate.add_argument("--output", default="model_error.csv", help="CSV path (default: %(default)s)")
-    evaluate.add_argument("--figure", help="figure path (default: the CSV path with .png)")
+    _add_outputs(evaluate, "model_error.csv")
     evaluate.add_argument("--raw", action="store_true", help="plot raw_error instead of the normalized error")
 
     mask = commands.add_parser(
@@ -293,8 +293,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--train-size", type=positive_int, help="training transitions, the oldest ones (default: all but the held-out ones)"
     )
     mask.add_argument("--eval-every", type=positive_int, help="score every this many updates (default: --updates / 5)")
-    mask.add_argument("--output", default="mask.csv", help="CSV path (default: %(default)s)")
-    mask.add_argument("--figure", help="figure path (default: the CSV path with .png)")
+    _add_outputs(mask, "mask.csv")
     shift = commands.add_parser(
         "shift",
         parents=[fit],
@@ -311,26 +310,9 @@ def build_parser() -> argparse.ArgumentParser:
         ),
     )
     shift.add_argument("source", help=f"a testbed env id, or {SOURCE_HELP}")
-    shift.add_argument(
-        "--trainers",
-        type=trainer_name,
-        nargs="+",
-        default=["mle", "invariant", "invariant_literal"],
-        help="trainer names or 'module:Class', each optionally LABEL=TRAINER (default: %(default)s)",
-    )
-    shift.add_argument(
-        "--trainer-kwargs",
-        type=json_dict,
-        default={},
-        help='options per trainer label as JSON, e.g. \'{"invariant": {"temperature": 0.2}}\'',
-    )
-    shift.add_argument("--sizes", type=positive_int, nargs="+", required=True, help="training sizes N (transitions)")
-    shift.add_argument(
-        "--horizons", type=positive_int, nargs="+", default=[1, 3, 5], help="prediction horizons scored (default: 1 3 5)"
-    )
-    shift.add_argument("--output", default="shift.csv", help="CSV path (default: %(default)s)")
-    shift.add_argument("--figure", help="figure path (default: the CSV path with .png)")
-    shift.add_argument("--resume", action="store_true", help="keep the runs already in --output and run only the missing ones")
+    _add_trainers(shift, ["mle", "invariant", "invariant_literal"], '{"invariant": {"temperature": 0.2}}')
+    _add_sizes_and_horizons(shift)
+    _add_outputs(shift, "shift.csv", resume="runs")
 
     parents = commands.add_parser(
         "parents",
@@ -350,19 +332,7 @@ def build_parser() -> argparse.ArgumentParser:
         ),
     )
     parents.add_argument("buffer", help=SOURCE_HELP)
-    parents.add_argument(
-        "--trainers",
-        type=trainer_name,
-        nargs="+",
-        default=["mle", "invariant"],
-        help="trainer names or 'module:Class', each optionally LABEL=TRAINER (default: mle invariant)",
-    )
-    parents.add_argument(
-        "--trainer-kwargs",
-        type=json_dict,
-        default={},
-        help='options per trainer label as JSON, e.g. \'{"per_state": {"invariance": "per_state"}}\'',
-    )
+    _add_trainers(parents, ["mle", "invariant"], '{"per_state": {"invariance": "per_state"}}')
     parents.add_argument(
         "--size", type=positive_int, help="training transitions, the oldest ones (default: all but the last --test-size)"
     )
@@ -380,26 +350,57 @@ def build_parser() -> argparse.ArgumentParser:
     parents.add_argument(
         "--target-joint", default="left_knee", help="joint whose position's row the joint figure shows (default: %(default)s)"
     )
-    parents.add_argument("--output", default="parents.npz", help="matrices of every fit, .npz (default: %(default)s)")
-    parents.add_argument("--figure", help="heat-map figure path (default: the output path with .png)")
-    parents.add_argument(
-        "--resume", action="store_true", help="keep the fits already in --output and run only the missing ones"
-    )
+    _add_outputs(parents, "parents.npz", what="matrices of every fit, .npz", figure="heat-map figure", resume="fits")
     return parser
 
 
-def _fit_config(args: argparse.Namespace):
+def _add_trainers(parser: argparse.ArgumentParser, default: list[str], kwargs_example: str | None = None) -> None:
+    """``--trainers`` (each optionally ``LABEL=TRAINER``) and, given an example, ``--trainer-kwargs`` keyed by label."""
+    parser.add_argument(
+        "--trainers",
+        type=trainer_name,
+        nargs="+",
+        default=default,
+        help=f"trainer names or 'module:Class', each optionally LABEL=TRAINER (default: {' '.join(default)})",
+    )
+    if kwargs_example is not None:
+        parser.add_argument(
+            "--trainer-kwargs", type=json_dict, default={}, help=f"options per trainer label as JSON, e.g. '{kwargs_example}'"
+        )
+
+
+def _add_sizes_and_horizons(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--sizes", type=positive_int, nargs="+", required=True, help="training sizes N (transitions)")
+    parser.add_argument(
+        "--horizons", type=positive_int, nargs="+", default=[1, 3, 5], help="prediction horizons scored (default: 1 3 5)"
+    )
+
+
+def _add_outputs(
+    parser: argparse.ArgumentParser, default: str, what: str = "CSV path", figure: str = "figure", resume: str | None = None
+) -> None:
+    """``--output`` and ``--figure`` (default: the output path with .png) and, for a record of ``resume``, ``--resume``."""
+    parser.add_argument("--output", default=default, help=f"{what} (default: %(default)s)")
+    parser.add_argument("--figure", help=f"{figure} path (default: the output path with .png)")
+    if resume is not None:
+        parser.add_argument(
+            "--resume",
+            action="store_true",
+            help=f"keep the {resume} already finished in --output and run only the missing ones; refused when a setting "
+            "the results depend on differs from the recorded one (<output>_settings.json)",
+        )
+
+
+def _options(args: argparse.Namespace, *names: str) -> dict[str, Any]:
+    """The parsed values of the options ``names`` (their ``dest`` names), as keyword arguments."""
+    return {name: getattr(args, name) for name in names}
+
+
+def _fit_config(args: argparse.Namespace) -> "FitConfig":
     from sb3_invariant_mbrl.offline.evaluate import FitConfig
 
-    return FitConfig(
-        updates=args.updates,
-        updates_per_model=args.updates_per_model,
-        batch_size=args.batch_size,
-        learning_rate=args.lr,
-        hidden=args.hidden,
-        gru_layers=args.gru_layers,
-        device=args.device,
-    )
+    fit = _options(args, "updates", "updates_per_model", "batch_size", "hidden", "gru_layers", "device")
+    return FitConfig(learning_rate=args.lr, **fit)
 
 
 def _figure_path(args: argparse.Namespace) -> Path:
@@ -440,25 +441,62 @@ def run_collect(args: argparse.Namespace) -> None:
     print(f"wrote {path}: {summarize(load_offline_data(path))}")
 
 
+def load_source(source: str, command: str, testbeds: Sequence[str] = ()) -> "ReplayBuffer":
+    """
+    The data ``command`` reads from ``source`` (a buffer file or a Minari dataset), its summary printed. Where no
+    data is found there, the error says what was expected: for a Gymnasium env id, how to collect a buffer of it;
+    for ``shift``, also the ``testbeds`` ids (and the nearest one to a typo).
+    """
+    from sb3_invariant_mbrl.offline.errors import OfflineInputError
+    from sb3_invariant_mbrl.offline.minari_io import MinariNotInstalledError, SourceNotFoundError, load_offline_data
+    from sb3_invariant_mbrl.offline.replay import summarize
+
+    try:
+        buffer = load_offline_data(source)
+    except (SourceNotFoundError, MinariNotInstalledError) as error:
+        message = _not_data(source, command, testbeds, error)
+        if message is None:
+            raise
+        raise OfflineInputError(message) from error
+    print(f"{source}: {summarize(buffer)}")
+    return buffer
+
+
+def _not_data(source: str, command: str, testbeds: Sequence[str], error: Exception) -> str | None:
+    """What ``command`` expected instead of ``source``, where that says more than ``error`` (else None)."""
+    import difflib
+
+    import gymnasium as gym
+
+    ids = ", ".join(sorted(testbeds))
+    expected = (f"a testbed id ({ids}), " if testbeds else "") + "a replay-buffer file"
+    expected += " or a Minari dataset (a directory, or the id of one in local storage)"
+    try:
+        gym.spec(source)
+    except gym.error.Error:
+        if not testbeds:
+            return None
+        guess = difflib.get_close_matches(source, testbeds, n=1)
+        if not guess:
+            return f"{error} `{command}` also reads a testbed id: {ids}."
+        return f"{source} is not a testbed id (did you mean {guess[0]}?), and `{command}` reads {expected}: {error}"
+    return (
+        f"{source} is a Gymnasium env id, not data: `{command}` reads {expected}. Collect a buffer first, e.g. "
+        f"python -m sb3_invariant_mbrl.offline collect --env {source} --steps 50000 --output data/{source.lower()}.pkl"
+    )
+
+
 def run_evaluate(args: argparse.Namespace) -> None:
     from sb3_invariant_mbrl.offline.evaluate import EVALUATE_FIELDS, evaluate_trainers
-    from sb3_invariant_mbrl.offline.minari_io import load_offline_data
-    from sb3_invariant_mbrl.offline.replay import summarize
     from sb3_invariant_mbrl.offline.report import markdown_table, plot_error_curves, write_csv
 
     check_writable(args.output, _figure_path(args))
-    buffer = load_offline_data(args.buffer)
-    print(f"{args.buffer}: {summarize(buffer)}")
     rows = evaluate_trainers(
-        buffer,
+        load_source(args.buffer, "evaluate"),
         args.trainers,
         args.sizes,
-        seeds=args.seeds,
-        horizons=args.horizons,
-        test_size=args.test_size,
-        test_slice=args.test_slice,
+        **_options(args, "seeds", "horizons", "test_size", "test_slice", "max_test_windows"),
         config=_fit_config(args),
-        max_test_windows=args.max_test_windows,
         progress=not args.no_progress,
     )
     csv_path = write_csv(rows, args.output, EVALUATE_FIELDS)
@@ -479,25 +517,15 @@ def run_evaluate(args: argparse.Namespace) -> None:
 
 def run_mask(args: argparse.Namespace) -> None:
     from sb3_invariant_mbrl.offline.mask import MASK_FIELDS, mask_experiment
-    from sb3_invariant_mbrl.offline.minari_io import load_offline_data
-    from sb3_invariant_mbrl.offline.replay import summarize
     from sb3_invariant_mbrl.offline.report import markdown_table, plot_error_curves, write_csv
 
     check_writable(args.output, _figure_path(args))
-    buffer = load_offline_data(args.buffer)
-    print(f"{args.buffer}: {summarize(buffer)}")
     rows = mask_experiment(
-        buffer,
+        load_source(args.buffer, "mask"),
         env_id=args.env,
-        target_joint=args.target_joint,
-        schemes=args.schemes,
-        seeds=args.seeds,
-        horizons=args.horizons,
-        train_size=args.train_size,
-        test_size=args.test_size,
+        **_options(args, "target_joint", "schemes", "seeds", "horizons", "train_size", "test_size", "max_test_windows"),
         config=_fit_config(args),
         eval_every=args.eval_every or max(args.updates // 5, 1),
-        max_test_windows=args.max_test_windows,
         progress=not args.no_progress,
     )
     csv_path = write_csv(rows, args.output, MASK_FIELDS)
@@ -528,17 +556,60 @@ def _trainer_choices(args: argparse.Namespace) -> dict:
     unknown = sorted(set(args.trainer_kwargs) - set(labels))
     if unknown:
         raise OfflineInputError(f"--trainer-kwargs names {unknown}, which are not among the --trainers labels {labels}.")
+    not_objects = sorted(label for label, options in args.trainer_kwargs.items() if not isinstance(options, dict))
+    if not_objects:
+        raise OfflineInputError(
+            f"--trainer-kwargs: the value of {', '.join(not_objects)} must be a JSON object of options, e.g. "
+            '\'{"invariant": {"temperature": 0.2}}\'.'
+        )
     return {label: (resolve_trainer(name), args.trainer_kwargs.get(label, {})) for label, name in zip(labels, args.trainers)}
+
+
+def check_trainers(trainers: dict, buffer: "ReplayBuffer", config: "FitConfig") -> None:
+    """Build every trainer once with its options before the first fit: a bad option is one line, not a failed fit."""
+    from sb3_invariant_mbrl.offline.evaluate import check_trainer
+
+    for label, (spec, options) in trainers.items():
+        check_trainer(label, spec, buffer, config, **options)
+
+
+#: Options whose values every ``shift`` and ``parents`` result depends on (checked on ``--resume``).
+FIT_SETTINGS = ("updates", "batch_size", "lr", "hidden", "gru_layers", "test_size", "max_test_windows")
+
+
+def recorded_settings(args: argparse.Namespace, source: str, *options: str) -> dict[str, Any]:
+    """
+    What a record's results depend on, by option name: the source (an existing path resolved, else the id as given)
+    and ``options`` (``--device``, ``--threads`` and the progress bar are left out: they do not change what is
+    measured, beyond floating-point noise).
+    """
+    return {
+        "source": str(Path(source).resolve()) if Path(source).exists() else source,
+        **{"--" + option.replace("_", "-"): value for option, value in _options(args, *options).items()},
+    }
+
+
+def recorded_trainers(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
+    """Each ``--trainers`` label's trainer and ``--trainer-kwargs``, as a record keeps them."""
+    from sb3_invariant_mbrl.offline.evaluate import trainer_label
+
+    return {
+        trainer_label(name): {
+            "trainer": name.partition("=")[2] or name,
+            "options": args.trainer_kwargs.get(trainer_label(name), {}),
+        }
+        for name in args.trainers
+    }
 
 
 def run_shift(args: argparse.Namespace) -> None:
     from sb3_invariant_mbrl.envs.spurious import TESTBED_ENVS
-    from sb3_invariant_mbrl.offline.minari_io import load_offline_data
-    from sb3_invariant_mbrl.offline.replay import summarize
-    from sb3_invariant_mbrl.offline.report import markdown_table, plot_bars, plot_error_curves, read_csv, write_csv
+    from sb3_invariant_mbrl.offline.records import RecordFile, RunRecord, settings_path
+    from sb3_invariant_mbrl.offline.report import markdown_table, plot_bars, plot_error_curves
     from sb3_invariant_mbrl.offline.shift import (
         RELIANCE_FIELDS,
         SHIFT_FIELDS,
+        TESTS,
         buffer_data,
         policy_shift_experiment,
         testbed_data,
@@ -546,38 +617,35 @@ def run_shift(args: argparse.Namespace) -> None:
 
     trainers = _trainer_choices(args)
     output, reliance_path = Path(args.output), Path(args.output).with_name(Path(args.output).stem + "_reliance.csv")
-    check_writable(output, reliance_path, _figure_path(args))
-    length = max(args.horizons)
-    if args.source in TESTBED_ENVS:
+    check_writable(output, reliance_path, settings_path(output), _figure_path(args))
+    length, config = max(args.horizons), _fit_config(args)
+    testbed = args.source in TESTBED_ENVS
+    if testbed:
         data = testbed_data(args.source, args.sizes, args.test_size, length, args.max_test_windows)
         data_for_size = lambda size: data  # noqa: E731  (one behaviour-policy run holds every size)
+        reference = data.train
     else:
-        buffer = load_offline_data(args.source)
-        print(f"{args.source}: {summarize(buffer)}")
+        reference = buffer = load_source(args.source, "shift", sorted(TESTBED_ENVS))
         data_for_size = lambda size: buffer_data(buffer, size, args.test_size, length, args.max_test_windows)  # noqa: E731
-    rows = read_csv(output) if args.resume and output.exists() else []
-    reliance = read_csv(reliance_path) if args.resume and reliance_path.exists() else []
-    finished = {(row["trainer"], row["seed"], row["size"]) for row in rows}
-
-    def on_run(label: str, new_rows: list, new_reliance: dict | None) -> None:
-        rows.extend(new_rows)
-        write_csv(rows, output, SHIFT_FIELDS)
-        if new_reliance is not None:
-            reliance.append(new_reliance)
-            write_csv(reliance, reliance_path, RELIANCE_FIELDS)
-
+        for size in args.sizes:  # every size's split checked before the record is opened
+            data_for_size(size)
+    check_trainers(trainers, reference, dataclasses.replace(config, updates_per_model=True))  # as shift_run counts
+    errors = RecordFile(output, SHIFT_FIELDS, ("test", "horizon"), [(test, k) for test in TESTS for k in args.horizons])
+    reliance = RecordFile(reliance_path, RELIANCE_FIELDS)
+    record = RunRecord("shift", [errors, reliance] if testbed else [errors])
+    record.begin(recorded_settings(args, args.source, "horizons", *FIT_SETTINGS), recorded_trainers(args), args.resume)
     policy_shift_experiment(
         data_for_size,
         trainers,
         args.sizes,
         args.seeds,
         args.horizons,
-        _fit_config(args),
+        config,
         progress=not args.no_progress,
-        done=lambda label, seed, size: (label, seed, size) in finished,
-        on_run=on_run,
+        done=record.done,
+        on_run=lambda label, rows, run_reliance: record.add(rows, *([[run_reliance]] if testbed else [])),
     )
-    series = [{**row, "series": f"{row['trainer']} ({row['test']})"} for row in rows]
+    series = [{**row, "series": f"{row['trainer']} ({row['test']})"} for row in errors.rows]
     figure = plot_error_curves(
         series,
         _figure_path(args),
@@ -587,14 +655,14 @@ def run_shift(args: argparse.Namespace) -> None:
         log_x=len(set(args.sizes)) > 1,
         title="test model error under a policy shift (mean and std. err. over seeds)",
     )
-    print(markdown_table(rows, ("test", "horizon", "trainer"), "size", "error"))
+    print(markdown_table(errors.rows, ("test", "horizon", "trainer"), "size", "error"))
     written = [output, figure]
-    if reliance:
-        print(markdown_table(reliance, ("trainer",), "size", "reliance"))
+    if reliance.rows:
+        print(markdown_table(reliance.rows, ("trainer",), "size", "reliance"))
         written += [
             reliance_path,
             plot_bars(
-                reliance,
+                reliance.rows,
                 reliance_path.with_suffix(".png"),
                 x="size",
                 group="trainer",
@@ -611,41 +679,37 @@ def run_parents(args: argparse.Namespace) -> None:
 
     from sb3_invariant_mbrl.offline import parents
     from sb3_invariant_mbrl.offline.mask import HUMANOID_SCHEMES, make_env
-    from sb3_invariant_mbrl.offline.minari_io import load_offline_data
-    from sb3_invariant_mbrl.offline.replay import summarize
+    from sb3_invariant_mbrl.offline.records import begin_record, settings_path
     from sb3_invariant_mbrl.offline.report import plot_joint_bars, plot_sensitivity_maps
 
     trainers = _trainer_choices(args)
     figure = _figure_path(args)
     joint_figure = figure.with_name(f"{figure.stem}_{args.target_joint}.png")
-    check_writable(args.output, figure, *([joint_figure] if args.env else []))
-    buffer = load_offline_data(args.buffer)
-    print(f"{args.buffer}: {summarize(buffer)}")
+    check_writable(args.output, settings_path(args.output), figure, *([joint_figure] if args.env else []))
+    buffer = load_source(args.buffer, "parents")
     obs_dim, action_dim = int(buffer.obs_shape[0]), int(buffer.action_dim)
     env = make_env(args.env) if args.env else None
     if env is not None:  # check the joint figure's env before the first fit, on a matrix of the right shape
         parents.joint_sensitivity(np.zeros((obs_dim, obs_dim + action_dim)), env, args.target_joint)
+    config = _fit_config(args)
+    check_trainers(trainers, buffer, config)
+
+    def learned_parents(chosen: dict, **more: Any) -> dict:
+        options = {**_options(args, "size", "test_size", "max_test_windows", "of"), "progress": not args.no_progress, **more}
+        return parents.learned_parents(buffer, chosen, args.seeds, config, **options)
+
+    learned_parents({}, progress=False)  # no trainer: checks the split and the windows before the record is opened
     done = parents.load_runs(args.output) if args.resume else {}
     parents.check_stored_runs(done, obs_dim, action_dim)
+    settings = recorded_settings(args, args.buffer, "size", "of", "updates_per_model", *FIT_SETTINGS)
+    begin_record(args.output, settings, recorded_trainers(args), args.resume, lambda: parents.save_runs(args.output, {}))
     runs = dict(done)
 
     def on_run(key: str, matrix: np.ndarray) -> None:
         runs[key] = matrix
         parents.save_runs(args.output, runs)
 
-    parents.learned_parents(
-        buffer,
-        trainers,
-        args.seeds,
-        _fit_config(args),
-        size=args.size,
-        test_size=args.test_size,
-        max_test_windows=args.max_test_windows,
-        of=args.of,
-        done=done,
-        on_run=on_run,
-        progress=not args.no_progress,
-    )
+    learned_parents(trainers, done=done, on_run=on_run)
     means = parents.mean_by_trainer(runs, list(trainers))
     seeds = {label: sum(parents.run_label(key) == label for key in runs) for label in means}
     counts = sorted(set(seeds.values()))

@@ -188,14 +188,16 @@ def calls_per_update(trainer: ModelTrainer, config: FitConfig) -> int:
     return max(round(1.0 / trainer.model_steps_per_update), 1)
 
 
-def check_trainer(name: str, spec: str | type[ModelTrainer], buffer: ReplayBuffer, config: FitConfig) -> None:
+def check_trainer(name: str, spec: str | type[ModelTrainer], buffer: ReplayBuffer, config: FitConfig, **extra: Any) -> None:
     """
-    Build ``spec`` once before any fit, so that a trainer that cannot be built fails before the first run, not during one.
+    Build ``spec`` (with its options ``extra``) once before any fit, so that a trainer that cannot be built fails
+    before the first run, not during one.
     """
     try:
-        trainer = build_trainer(spec, buffer, 0, config)
+        trainer = build_trainer(spec, buffer, 0, config, **extra)
     except (TypeError, ValueError) as error:
-        raise OfflineInputError(f"Cannot build trainer {name!r} with the fit options: {error}") from error
+        options = f" and its --trainer-kwargs {extra}" if extra else ""
+        raise OfflineInputError(f"Cannot build trainer {name!r} with the fit options{options}: {error}") from error
     calls_per_update(trainer, config)
 
 

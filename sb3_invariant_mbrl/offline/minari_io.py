@@ -43,13 +43,21 @@ class MinariDatasetError(ReplayBufferError):
     """A Minari dataset that is missing, cannot be read, or holds data the world model cannot use."""
 
 
+class SourceNotFoundError(MinariDatasetError):
+    """No replay-buffer file, Minari dataset directory or local Minari dataset at the source given."""
+
+
+class MinariNotInstalledError(MinariDatasetError):
+    """Minari (with its HDF5 storage) is not installed, so a Minari dataset id cannot be looked up."""
+
+
 def import_minari() -> Any:
     """The ``minari`` module, or a :class:`MinariDatasetError` saying how to install it (h5py included)."""
     try:
         import h5py  # noqa: F401  (Minari's default storage; a plain `pip install minari` lacks it)
         import minari
     except ImportError as error:
-        raise MinariDatasetError(
+        raise MinariNotInstalledError(
             f"Minari datasets need the minari package with its HDF5 storage ({error}): {INSTALL_HINT}."
         ) from error
     return minari
@@ -91,7 +99,7 @@ def dataset_data_path(source: str | Path) -> Path:
         )
     data = _local_path(str(source)) / "data"
     if not (data / "metadata.json").is_file():
-        raise MinariDatasetError(
+        raise SourceNotFoundError(
             f"Minari dataset {source} is not in local storage ({_datasets_root()}; set MINARI_DATASETS_PATH to look "
             "elsewhere); "
             f"this command never downloads: get it with `minari download {source}`."
@@ -209,7 +217,7 @@ def load_offline_data(source: str | Path) -> ReplayBuffer:
         return load_replay_buffer(path)
     if is_dataset_id(str(source)):
         return load_minari_dataset(str(source))
-    raise ReplayBufferError(
+    raise SourceNotFoundError(
         f"No replay buffer or Minari dataset at {source}: pass a file written by `model.save_replay_buffer(path)` (or "
         "`collect`), "
         "a Minari dataset directory, or a local Minari dataset id such as mujoco/pendulum/expert-v0."

@@ -9,6 +9,8 @@ On a MuJoCo Humanoid, :func:`joint_sensitivity` sums one predicted joint's row o
 (the paper's Figure 4 asks which joints the left knee's model relies on).
 """
 
+import zipfile
+import zlib
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
@@ -22,6 +24,7 @@ from sb3_invariant_mbrl.buffers import chronological_size, gather_windows
 from sb3_invariant_mbrl.offline.errors import OfflineInputError
 from sb3_invariant_mbrl.offline.evaluate import FitConfig, fit_trainer, held_out_windows, training_windows
 from sb3_invariant_mbrl.offline.mask import joint_observation_indices
+from sb3_invariant_mbrl.offline.records import atomic_output
 from sb3_invariant_mbrl.offline.replay import time_split
 from sb3_invariant_mbrl.offline.shift import TrainerChoice
 from sb3_invariant_mbrl.sensitivity import SensitivityOf, input_sensitivity
@@ -47,18 +50,21 @@ def load_runs(path: str | Path) -> dict[str, np.ndarray]:
     path = Path(path)
     if not path.exists():
         return {}
-    with np.load(path) as stored:
-        return {key: stored[key] for key in stored.files}
+    try:
+        with np.load(path) as stored:
+            return {key: stored[key] for key in stored.files}
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error) as error:  # not a whole .npz
+        raise OfflineInputError(
+            f"Cannot read the fits in {path} ({type(error).__name__}: {error}): the file is damaged or not a `parents` "
+            "record. Move it away, or rerun without --resume (starts over)."
+        ) from error
 
 
 def save_runs(path: str | Path, runs: Mapping[str, np.ndarray]) -> Path:
-    """Write every matrix to ``path`` (``.npz``, compressed), through a temporary file so a crash keeps the old one."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    partial = path.with_name(path.stem + ".partial.npz")
-    np.savez_compressed(partial, **runs)
-    partial.replace(path)
-    return path
+    """Write every matrix to ``path`` (``.npz``, compressed), atomically so a crash keeps the old one."""
+    with atomic_output(path, binary=True) as file:
+        np.savez_compressed(file, **runs)
+    return Path(path)
 
 
 def mean_by_trainer(runs: Mapping[str, np.ndarray], labels: Sequence[str]) -> dict[str, np.ndarray]:
@@ -93,6 +99,11 @@ def learned_parents(
     :return: Every matrix, by :func:`run_key`.
     """
     n_transitions = buffer.n_envs * chronological_size(buffer)
+    if size is None and test_size >= n_transitions:
+        raise OfflineInputError(
+            f"--test-size {test_size} leaves no training transitions: the buffer holds {n_transitions}. Use a smaller "
+            "--test-size."
+        )
     split = time_split(buffer, size or n_transitions - test_size, test_size, "end")
     training_windows(buffer, 1, split.train)
     starts, envs = held_out_windows(buffer, split.test, 1, max_test_windows)

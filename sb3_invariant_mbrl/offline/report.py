@@ -1,4 +1,4 @@
-"""CSV files, seed statistics and figures of the offline experiments."""
+"""CSV files (:func:`write_csv` lives in :mod:`~sb3_invariant_mbrl.offline.records`), seed statistics and figures."""
 
 import csv
 from collections import defaultdict
@@ -8,15 +8,7 @@ from typing import Any
 
 import numpy as np
 
-
-def write_csv(rows: Sequence[dict[str, Any]], path: str | Path, fields: Sequence[str]) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with path.open("w", newline="") as file:
-        writer = csv.DictWriter(file, fieldnames=list(fields), extrasaction="ignore")
-        writer.writeheader()
-        writer.writerows(rows)
-    return path
+from sb3_invariant_mbrl.offline.records import write_csv as write_csv  # re-exported (atomic writes)
 
 
 def read_csv(path: str | Path) -> list[dict[str, Any]]:
