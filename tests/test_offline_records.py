@@ -8,6 +8,7 @@ import pytest
 from stable_baselines3.common.save_util import save_to_pkl
 
 from sb3_invariant_mbrl.offline import cli, parents, shift
+from sb3_invariant_mbrl.offline.records import complete_runs
 from sb3_invariant_mbrl.offline.report import read_csv, write_csv
 from tests.test_offline_cli import assert_one_line_error, run
 from tests.test_parents import known_dynamics_buffer
@@ -147,6 +148,44 @@ def test_a_fresh_run_replaces_the_record_of_other_settings(tmp_path, capsys):
     assert code == 0, err  # the new record's settings
 
 
+def test_a_fresh_run_that_dies_before_its_first_run_leaves_no_old_result_to_resume(tmp_path, capsys, monkeypatch):
+    output, _ = finished_shift(tmp_path, capsys)  # --updates 3
+
+    def dies(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    with monkeypatch.context() as patch:
+        patch.setattr(shift, "shift_run", dies)
+        with pytest.raises(KeyboardInterrupt):
+            run([*shift_args(output), "--updates", "4"], capsys)
+    runs = []
+    original = shift.shift_run
+    monkeypatch.setattr(shift, "shift_run", lambda *args, **kwargs: runs.append(args[3]) or original(*args, **kwargs))
+    code, err = run([*shift_args(output, "--resume"), "--updates", "4"], capsys)
+    assert code == 0, err
+    assert runs == [0]  # the --updates 3 run was not taken for an --updates 4 one
+
+
+def test_a_record_without_a_settings_file_is_resumed_with_a_warning(tmp_path, capsys, count_shift_runs):
+    output, _ = finished_shift(tmp_path, capsys)
+    settings = tmp_path / "shift_settings.json"
+    settings.unlink()  # as an older version left it
+    count_shift_runs.clear()
+    code, err = run(shift_args(output, "--resume"), capsys)
+    assert code == 0 and "has no settings record" in err, err
+    assert count_shift_runs == [] and settings.exists()
+    assert_one_line_error(*run([*shift_args(output, "--resume"), "--horizons", "1"], capsys), "--horizons")
+
+
+def test_a_run_with_a_row_twice_is_not_finished():
+    cells = [("in_distribution", 1), ("shifted", 1)]
+    rows = [{"trainer": "mle", "seed": 0, "test": test, "horizon": k} for test, k in cells]
+    columns = (("trainer", "seed"), ("test", "horizon"))
+    assert complete_runs(rows, *columns, cells) == {("mle", 0)}
+    assert complete_runs([*rows, rows[0]], *columns, cells) == set()
+    assert complete_runs(rows[:1], *columns, cells) == set()
+
+
 # ---------------------------------------------------------------- item 8: damaged shift records
 
 
@@ -213,7 +252,7 @@ def test_parents_resume_on_a_corrupted_npz_is_one_line(tmp_path, capsys, no_fit)
     assert output.read_bytes() == whole[: len(whole) // 2]
 
 
-def test_parents_resume_with_other_settings_is_refused(tmp_path, capsys, monkeypatch):
+def test_parents_resume_with_other_settings_is_refused(tmp_path, capsys):
     source, output = tmp_path / "known.pkl", tmp_path / "p.npz"
     save_to_pkl(source, known_dynamics_buffer(200))
     argv = ["parents", str(source), "--output", str(output), "--test-size", "50", "--trainers", "mle", *TINY_FIT]
