@@ -1,6 +1,7 @@
 """Tests of the invariance loss, the invariant model trainer and InvariantSACSVG."""
 
 import csv
+import inspect
 import math
 
 import gymnasium as gym
@@ -22,6 +23,7 @@ from sb3_invariant_mbrl.trainers import (
 )
 from sb3_invariant_mbrl.trainers.losses import invariance_loss, multistep_mse, variable_critic_input
 from sb3_invariant_mbrl.world_model.dynamics import RecurrentDynamics
+from tests.conftest import tiny_sac_svg_kwargs
 
 TINY_DYNAMICS = dict(encoder_hidden=(32,), latent_dim=32, gru_hidden=32, gru_layers=1)
 OBS_DIM, ACTION_DIM, WINDOW = 4, 2, 3
@@ -356,3 +358,31 @@ def test_invariant_sac_svg_humanoid_learn_save_load(tmp_path):
     loaded.learn(100, reset_num_timesteps=False)
     assert loaded.num_timesteps == 250
     assert not same(parameters_of(trainer.critic), loaded_trainer.critic)
+
+
+# ---------------------------------------------------------------------- InvariantSACSVG's constructor
+
+
+def test_horizon_0_warns_only_about_the_trainer_options_the_user_passed(recwarn):
+    # the preset sizes the invariant trainer's critic: the user passed none of it, so nothing is "not used"
+    model = InvariantSACSVG("Pendulum-v1", horizon=0, buffer_size=1000, device="cpu")
+    assert model.model_trainer is None
+    assert not [w for w in recwarn if "not used" in str(w.message)]
+    with pytest.warns(UserWarning, match=r"model_trainer_kwargs \['invariance_weight'\] are not used"):
+        InvariantSACSVG(
+            "Pendulum-v1", horizon=0, model_trainer_kwargs=dict(invariance_weight=2.0), buffer_size=1000, device="cpu"
+        )
+    # an explicit value equal to the preset's is still the user's
+    with pytest.warns(UserWarning, match=r"\['critic_hidden'\] are not used"):
+        InvariantSACSVG("Pendulum-v1", horizon=0, model_trainer_kwargs=dict(critic_hidden=(512,)), buffer_size=1000)
+
+
+def test_default_trainer_is_a_default_only():
+    names = list(inspect.signature(InvariantSACSVG.__init__).parameters)
+    assert names == list(inspect.signature(SACSVG.__init__).parameters)
+    # model_trainer given positionally (after every earlier argument) wins over the subclass's default
+    tiny, parameters = tiny_sac_svg_kwargs(), inspect.signature(SACSVG.__init__).parameters
+    positional = [tiny.pop(name, parameters[name].default) for name in names[3 : names.index("model_trainer")]]
+    model = InvariantSACSVG("MlpPolicy", "Pendulum-v1", *positional, "mle", **tiny)
+    assert type(model.model_trainer) is MLEModelTrainer
+    assert type(InvariantSACSVG("Pendulum-v1", **tiny_sac_svg_kwargs()).model_trainer) is InvariantModelTrainer

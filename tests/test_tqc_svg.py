@@ -1,6 +1,7 @@
 """TQCSVG: sb3-contrib's TQC with SAC-SVG's world model; with horizon 0 it is TQC, bit for bit."""
 
 import csv
+import inspect
 import os
 import subprocess
 import sys
@@ -130,6 +131,9 @@ class CountSteps(BaseCallback):
             "top_quantiles_to_drop_per_net must be an integer >= 0",
         ),
         (lambda: "Pendulum-v1", {"top_quantiles_to_drop_per_net": 5}, "drops every one of the critic's 5 quantiles"),
+        (lambda: "Pendulum-v1", {"policy_kwargs": dict(n_critics=0)}, r"^policy_kwargs n_critics must be an integer >= 1"),
+        (lambda: "Pendulum-v1", {"policy_kwargs": dict(n_quantiles=0)}, r"^policy_kwargs n_quantiles must be an integer >= 1"),
+        (lambda: "Pendulum-v1", {"policy_kwargs": dict(n_quantiles=2.5)}, "n_quantiles must be an integer >= 1, got 2.5"),
         (lambda: "Pendulum-v1", {"buffer_size": 2}, "fewer than the 3 transitions.*horizon=0 for plain TQC"),
         (
             lambda: VecNormalize(make_vec_env("Pendulum-v1")),
@@ -141,6 +145,35 @@ class CountSteps(BaseCallback):
 def test_bad_input_gets_a_clear_error(make, kwargs, message):
     with pytest.raises(ValueError, match=message):
         TQCSVG(make(), **tiny(**kwargs))
+
+
+def test_quantile_critics_are_checked_before_anything_is_built(monkeypatch):
+    def built(self):
+        raise AssertionError("_setup_model ran before the check")
+
+    monkeypatch.setattr(TQC, "_setup_model", built)
+    for policy_kwargs in (dict(n_critics=0), dict(n_quantiles=0), dict(n_quantiles=1)):
+        with pytest.raises(ValueError, match="n_critics|n_quantiles"):
+            TQCSVG("Pendulum-v1", **{**tiny(), "policy_kwargs": policy_kwargs})
+
+
+def test_explicit_signature_documents_every_argument_and_matches_sacsvg():
+    tqc = inspect.signature(TQCSVG.__init__).parameters
+    sac = inspect.signature(SACSVG.__init__).parameters
+    assert [name for name in tqc if name != "top_quantiles_to_drop_per_net"] == list(sac)
+    assert all(tqc[name].default == sac[name].default for name in sac), "a default differs from SACSVG's"
+    assert (
+        tqc["top_quantiles_to_drop_per_net"].default
+        == inspect.signature(TQC).parameters["top_quantiles_to_drop_per_net"].default
+    )
+    undocumented = [name for name in tqc if name != "self" and f":param {name}:" not in TQCSVG.__doc__]
+    assert undocumented == []
+    # the invariant variant: the same signature, with only model_trainer's default changed
+    invariant = inspect.signature(InvariantTQCSVG.__init__).parameters
+    assert list(invariant) == list(tqc) and invariant["model_trainer"].default == "invariant"
+    assert {name: p.default for name, p in invariant.items() if name != "model_trainer"} == {
+        name: p.default for name, p in tqc.items() if name != "model_trainer"
+    }
 
 
 def test_horizon_0_warnings_name_tqc_not_sac():

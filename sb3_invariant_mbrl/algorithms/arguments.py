@@ -8,6 +8,7 @@ import numpy as np
 from stable_baselines3.common.vec_env import VecNormalize
 
 from sb3_invariant_mbrl.trainers import ModelTrainer, make_trainer
+from sb3_invariant_mbrl.trainers.base import REFERENCE_BATCH_SIZE, REFERENCE_LEARNING_RATE, REFERENCE_MAX_GRAD_NORM
 
 
 @dataclass
@@ -22,9 +23,9 @@ class TrainerSettings:
     """
 
     dynamics_kwargs: dict[str, Any] = field(default_factory=dict)
-    learning_rate: float = 1e-3
-    batch_size: int = 512
-    max_grad_norm: float = 1.0
+    learning_rate: float = REFERENCE_LEARNING_RATE
+    batch_size: int = REFERENCE_BATCH_SIZE
+    max_grad_norm: float = REFERENCE_MAX_GRAD_NORM
 
 
 #: Constructor argument -> field of :class:`TrainerSettings`.
@@ -36,7 +37,7 @@ TRAINER_ARGUMENTS = {
 }
 
 
-def _is_integer(value: Any) -> bool:
+def is_integer(value: Any) -> bool:
     return isinstance(value, (int, np.integer)) and not isinstance(value, bool)
 
 
@@ -47,6 +48,7 @@ def check_world_model_arguments(
     model_gradient_steps: Any,
     model_horizon: Any,
     base_name: str = "SAC",
+    passed_trainer_kwargs: dict[str, Any] | None = None,
     **trainer_arguments: Any,
 ) -> TrainerSettings:
     """
@@ -58,23 +60,25 @@ def check_world_model_arguments(
     instance (its learning rate also drives the reward and termination models).
 
     :param base_name: The SB3 algorithm that ``horizon=0`` reproduces (``"SAC"``, ``"TQC"``), for the messages.
+    :param passed_trainer_kwargs: The ``model_trainer_kwargs`` the caller passed, without those a preset added: the
+        only ones ``horizon=0`` warns about (None: all of ``model_trainer_kwargs``).
     :param trainer_arguments: The constructor's ``TRAINER_ARGUMENTS``, ``None`` where not given.
     """
-    if not _is_integer(model_gradient_steps) or model_gradient_steps < 0:
+    if not is_integer(model_gradient_steps) or model_gradient_steps < 0:
         raise ValueError(
             f"model_gradient_steps must be an integer >= 0 (model updates per gradient step), got {model_gradient_steps!r}."
         )
-    if model_horizon is not None and (not _is_integer(model_horizon) or model_horizon < 1):
+    if model_horizon is not None and (not is_integer(model_horizon) or model_horizon < 1):
         raise ValueError(
             f"model_horizon must be an integer >= 1 (transitions per training window) or None, got {model_horizon!r}."
         )
     if isinstance(model_trainer, str):
         make_trainer(model_trainer)  # fail now, with the list of names, rather than at setup
     given = {name: value for name, value in trainer_arguments.items() if value is not None}
-    if horizon == 0 and model_trainer_kwargs:
+    unused = model_trainer_kwargs if passed_trainer_kwargs is None else passed_trainer_kwargs
+    if horizon == 0 and unused:
         warnings.warn(
-            f"horizon=0 is plain {base_name} with no world model: model_trainer_kwargs {sorted(model_trainer_kwargs)} are "
-            "not used.",
+            f"horizon=0 is plain {base_name} with no world model: model_trainer_kwargs {sorted(unused)} are not used.",
             UserWarning,
             stacklevel=3,
         )

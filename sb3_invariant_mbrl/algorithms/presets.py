@@ -15,10 +15,14 @@ a subclass with more arguments (e.g. a TQC variant) extends the tables and decor
 import copy
 import functools
 import inspect
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
+from contextlib import contextmanager
+from contextvars import ContextVar
 from typing import Any, TypeVar
 
 from sb3_invariant_mbrl.trainers import TRAINERS, ModelTrainer
+from sb3_invariant_mbrl.trainers.base import REFERENCE_BATCH_SIZE
+from sb3_invariant_mbrl.world_model.dynamics import RecurrentDynamics
 
 #: Settings whose value is a dict of keyword arguments: merged key by key with the preset's.
 DICT_SETTINGS = ("policy_kwargs", "dynamics_kwargs", "model_trainer_kwargs")
@@ -32,17 +36,26 @@ INSTANCE_SETTINGS = (
     "model_trainer_kwargs",
 )
 
+#: The reference's dynamics model: ``RecurrentDynamics``' own defaults (their one home).
+REFERENCE_DYNAMICS: dict[str, Any] = {
+    name: parameter.default
+    for name, parameter in inspect.signature(RecurrentDynamics.__init__).parameters.items()
+    if name in ("encoder_hidden", "latent_dim", "gru_hidden", "gru_layers", "decoder_hidden")
+}
+
 #: The paper's configuration, the default: the SAC-SVG reference's and the invariance paper's Table 3 sizes
 #: (actor and critic 4 x 512, GRU model of width 512 with 2 layers, 4 model updates per step). Sized for a GPU.
+#: This table is the home of these values: the constructors' signature defaults read it, and the model's
+#: sizes and batch size are read from their own homes (``RecurrentDynamics``, ``trainers.base``).
 PAPER: dict[str, Any] = dict(
     learning_rate=1e-4,
     batch_size=1024,
     ent_coef="auto_0.1",
     policy_kwargs=dict(net_arch=[512, 512, 512, 512]),
-    model_batch_size=512,
+    model_batch_size=REFERENCE_BATCH_SIZE,
     model_gradient_steps=4,
     value_expansion_starts=10_000,
-    dynamics_kwargs=dict(encoder_hidden=(512, 512), latent_dim=512, gru_hidden=512, gru_layers=2, decoder_hidden=()),
+    dynamics_kwargs=REFERENCE_DYNAMICS,
     reward_net_arch=(512, 512),
     termination_net_arch=(512, 512),
 )
@@ -156,6 +169,32 @@ def strip_preset_settings(settings: Mapping[str, Any], preset_keys: Mapping[str,
 
 InitT = TypeVar("InitT", bound=Callable[..., None])
 
+#: The instance the outermost preset-using ``__init__`` in progress builds, and the arguments its caller gave.
+_CONSTRUCTING: ContextVar[tuple[Any, dict[str, Any]] | None] = ContextVar("preset_construction", default=None)
+
+
+def explicit_arguments(instance: Any) -> dict[str, Any] | None:
+    """
+    During ``instance``'s preset-using ``__init__``, the arguments its caller gave (before the preset filled the
+    others; ``**kwargs`` under ``"kwargs"``); None outside one. Lets a check speak only of what the user passed.
+    """
+    current = _CONSTRUCTING.get()
+    return current[1] if current is not None and current[0] is instance else None
+
+
+@contextmanager
+def _constructing(instance: Any, given: dict[str, Any]) -> Iterator[None]:
+    """Record ``given`` for ``instance`` unless an outer ``__init__`` (e.g. a subclass's) already recorded its caller's."""
+    current = _CONSTRUCTING.get()
+    if current is not None and current[0] is instance:
+        yield
+        return
+    token = _CONSTRUCTING.set((instance, given))
+    try:
+        yield
+    finally:
+        _CONSTRUCTING.reset(token)
+
 
 def uses_presets(init: InitT) -> InitT:
     """
@@ -166,11 +205,12 @@ def uses_presets(init: InitT) -> InitT:
     signature = inspect.signature(init)
     if "preset" not in signature.parameters:
         raise TypeError(f"{init.__qualname__} needs a 'preset' parameter to use presets.")
+    instance_parameter = next(iter(signature.parameters))  # ``self``
 
     @functools.wraps(init)
     def wrapper(self: Any, *args: Any, **kwargs: Any) -> None:
         bound = signature.bind(self, *args, **kwargs)
-        given = dict(bound.arguments)
+        given = {key: value for key, value in bound.arguments.items() if key != instance_parameter}
         preset = given.get("preset", signature.parameters["preset"].default)
         trainer_parameter = signature.parameters.get("model_trainer")
         model_trainer = given.get("model_trainer", trainer_parameter.default if trainer_parameter else None)
@@ -179,6 +219,7 @@ def uses_presets(init: InitT) -> InitT:
         explicit = {key: value for key, value in given.items() if key in settings}
         for key, value in merge_explicit(settings, explicit).items():
             bound.arguments[key] = value
-        init(*bound.args, **bound.kwargs)
+        with _constructing(self, given):
+            init(*bound.args, **bound.kwargs)
 
     return wrapper  # type: ignore[return-value]

@@ -43,7 +43,7 @@ from sb3_invariant_mbrl.algorithms.arguments import (
 from sb3_invariant_mbrl.algorithms.cost_estimate import DEFAULT_WARNING_HOURS, with_cost_estimate
 from sb3_invariant_mbrl.algorithms.entropy import TargetEntropySchedule
 from sb3_invariant_mbrl.algorithms.policies import NormalizedFlattenExtractor
-from sb3_invariant_mbrl.algorithms.presets import uses_presets
+from sb3_invariant_mbrl.algorithms.presets import PAPER, explicit_arguments, uses_presets
 from sb3_invariant_mbrl.algorithms.value_expansion import sac_actor_loss, value_expansion_loss
 from sb3_invariant_mbrl.buffers import TransitionWindows, chronological_size, mark_episode_break, sample_windows
 from sb3_invariant_mbrl.compilation import COMPILED_METHODS, compile_algorithm
@@ -67,17 +67,16 @@ def with_default_model_trainer(init: InitT, model_trainer: str) -> InitT:
     changes only that default). The signature ``inspect`` shows is ``init``'s with the new default, so rl-zoo3's
     preset handling and the yml checks see it.
     """
+    signature = inspect.signature(init)
 
     @functools.wraps(init)
     def wrapper(self: Any, *args: Any, **kwargs: Any) -> None:
-        kwargs.setdefault("model_trainer", model_trainer)
-        init(self, *args, **kwargs)
+        bound = signature.bind(self, *args, **kwargs)  # model_trainer may also come positionally
+        bound.arguments.setdefault("model_trainer", model_trainer)
+        init(*bound.args, **bound.kwargs)
 
-    signature = inspect.signature(init)
-    parameters = [p for p in signature.parameters.values() if p.name != "model_trainer"]
-    default = inspect.Parameter("model_trainer", inspect.Parameter.KEYWORD_ONLY, default=model_trainer)
-    at = next((i for i, p in enumerate(parameters) if p.kind == inspect.Parameter.VAR_KEYWORD), len(parameters))
-    wrapper.__signature__ = signature.replace(parameters=[*parameters[:at], default, *parameters[at:]])  # type: ignore[attr-defined]
+    parameters = [p.replace(default=model_trainer) if p.name == "model_trainer" else p for p in signature.parameters.values()]
+    wrapper.__signature__ = signature.replace(parameters=parameters)  # type: ignore[attr-defined]
     return wrapper  # type: ignore[return-value]
 
 
@@ -99,10 +98,10 @@ class WorldModelMixin:
         self,
         policy: str | type[BasePolicy] = "MlpPolicy",
         env: GymEnv | str | None = None,
-        learning_rate: float | Schedule = 1e-4,
+        learning_rate: float | Schedule = PAPER["learning_rate"],
         buffer_size: int = 1_000_000,
         learning_starts: int = 1000,
-        batch_size: int = 1024,
+        batch_size: int = PAPER["batch_size"],
         tau: float = 0.005,
         gamma: float = 0.99,
         train_freq: int | tuple[int, str] = 1,
@@ -111,21 +110,21 @@ class WorldModelMixin:
         replay_buffer_class: type[ReplayBuffer] | None = None,
         replay_buffer_kwargs: dict[str, Any] | None = None,
         optimize_memory_usage: bool = False,
-        ent_coef: str | float = "auto_0.1",
+        ent_coef: str | float = PAPER["ent_coef"],
         target_update_interval: int = 1,
         target_entropy: str | float | TargetEntropySchedule | tuple | dict = "auto",
         horizon: int = 3,
         model_trainer: str | type[ModelTrainer] | ModelTrainer = "mle",
         model_trainer_kwargs: dict[str, Any] | None = None,
         dynamics_kwargs: dict[str, Any] | None = None,
-        reward_net_arch: list[int] | tuple[int, ...] = (512, 512),
-        termination_net_arch: list[int] | tuple[int, ...] = (512, 512),
+        reward_net_arch: list[int] | tuple[int, ...] = PAPER["reward_net_arch"],
+        termination_net_arch: list[int] | tuple[int, ...] = PAPER["termination_net_arch"],
         model_learning_rate: float | None = None,
         model_batch_size: int | None = None,
-        model_gradient_steps: int = 4,
+        model_gradient_steps: int = PAPER["model_gradient_steps"],
         model_horizon: int | None = None,
         model_max_grad_norm: float | None = None,
-        value_expansion_starts: int = 10_000,
+        value_expansion_starts: int = PAPER["value_expansion_starts"],
         obs_std_bounds: tuple[float, float] = (0.1, 10.0),
         preset: str = "paper",
         cost_warning_hours: float | None = DEFAULT_WARNING_HOURS,
@@ -166,17 +165,14 @@ class WorldModelMixin:
             model_gradient_steps,
             model_horizon,
             base_name=self.base_name,
+            passed_trainer_kwargs=(explicit_arguments(self) or {}).get("model_trainer_kwargs") or {},
             dynamics_kwargs=dynamics_kwargs,
             model_learning_rate=model_learning_rate,
             model_batch_size=model_batch_size,
             model_max_grad_norm=model_max_grad_norm,
         )
         self._target_entropy_spec = target_entropy
-        policy_kwargs = {
-            "net_arch": [512] * 4,
-            "features_extractor_class": NormalizedFlattenExtractor,
-            **(policy_kwargs or {}),
-        }
+        policy_kwargs = {"features_extractor_class": NormalizedFlattenExtractor, **(policy_kwargs or {})}
         super().__init__(
             policy,
             env,  # type: ignore[arg-type]

@@ -15,6 +15,13 @@ from sb3_invariant_mbrl.world_model.dynamics import DynamicsModel, RecurrentDyna
 #: ``sample(batch_size) -> windows``: normalized windows of real transitions, drawn afresh on every call.
 WindowSampler = Callable[[int], TransitionWindows]
 
+#: The SAC-SVG reference's settings of a dynamics-model fit: the one home of these defaults (every trainer's,
+#: the algorithms' when ``model_learning_rate`` / ``model_batch_size`` / ``model_max_grad_norm`` are not given,
+#: and the ``"paper"`` preset's model batch size).
+REFERENCE_LEARNING_RATE = 1e-3
+REFERENCE_BATCH_SIZE = 512
+REFERENCE_MAX_GRAD_NORM = 1.0
+
 
 class ModelTrainer(ABC):
     """
@@ -36,9 +43,9 @@ class ModelTrainer(ABC):
     def __init__(
         self,
         dynamics_kwargs: dict[str, Any] | None = None,
-        learning_rate: float = 1e-3,
-        batch_size: int = 512,
-        max_grad_norm: float = 1.0,
+        learning_rate: float = REFERENCE_LEARNING_RATE,
+        batch_size: int = REFERENCE_BATCH_SIZE,
+        max_grad_norm: float = REFERENCE_MAX_GRAD_NORM,
         compile_model: bool = False,
     ) -> None:
         self.dynamics_kwargs = dict(dynamics_kwargs or {})

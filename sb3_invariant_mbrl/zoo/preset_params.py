@@ -42,16 +42,8 @@ def preset_hyperparams(algorithm_class: type, hyperparams: dict[str, Any], comma
 
 
 def default_model_trainer(algorithm_class: type) -> Any:
-    """
-    The ``model_trainer`` default of the nearest ``__init__`` in the MRO that names it (TQCSVG's passes it on in
-    ``kwargs``).
-    """
-    for klass in algorithm_class.__mro__:
-        if "__init__" in vars(klass):
-            parameter = inspect.signature(klass.__init__).parameters.get("model_trainer")
-            if parameter is not None:
-                return parameter.default
-    return None
+    """The ``model_trainer`` default of the algorithm's constructor (``"invariant"`` for the invariant variants)."""
+    return inspect.signature(algorithm_class.__init__).parameters["model_trainer"].default
 
 
 def _evaluated(key: str, value: Any) -> Any:
