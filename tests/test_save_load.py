@@ -1,10 +1,16 @@
 """Save/load carries every network, optimizer and normalizer: identical predictions, training continues."""
 
+import zipfile
+
 import gymnasium as gym
 import numpy as np
+import pytest
 import torch as th
+from sb3_contrib import TQC
+from stable_baselines3 import SAC
 
-from sb3_invariant_mbrl import SACSVG
+from sb3_invariant_mbrl import SACSVG, TQCSVG, InvariantTQCSVG
+from sb3_invariant_mbrl.algorithms.save_files import SaveFileError
 from tests.conftest import tiny_sac_svg_kwargs
 
 
@@ -65,3 +71,66 @@ def test_horizon_0_model_saves_and_loads_without_world_model(tmp_path):
     assert loaded.horizon == 0 and loaded.model_trainer is None
     obs = np.zeros(3, dtype=np.float32)
     np.testing.assert_array_equal(model.predict(obs, deterministic=True)[0], loaded.predict(obs, deterministic=True)[0])
+
+
+# ---------------------------------------------------------------- files of other algorithms, damaged files
+
+
+def _rewrite_data(source, target, edit) -> None:
+    with zipfile.ZipFile(source) as original, zipfile.ZipFile(target, "w") as copy:
+        for name in original.namelist():
+            content = original.read(name)
+            copy.writestr(name, edit(content) if name == "data" else content)
+
+
+@pytest.mark.parametrize(
+    "save, load_class, message",
+    [
+        (
+            lambda path: TQCSVG("Pendulum-v1", **tiny_sac_svg_kwargs()).save(path),
+            SACSVG,
+            r"is a TQCSVG file \(a world model with TQC critics\), which SACSVG.load cannot read: load it with TQCSVG.load",
+        ),
+        (
+            lambda path: SACSVG("Pendulum-v1", **tiny_sac_svg_kwargs()).save(path),
+            InvariantTQCSVG,
+            r"is a SACSVG file .*load it with SACSVG.load \(or InvariantSACSVG.load\)",
+        ),
+        (
+            lambda path: SAC("MlpPolicy", "Pendulum-v1", buffer_size=100, policy_kwargs=dict(net_arch=[8])).save(path),
+            SACSVG,
+            r"is a plain SB3 SAC file \(no world model\).*load it with stable_baselines3.SAC.load",
+        ),
+        (
+            lambda path: TQC("MlpPolicy", "Pendulum-v1", buffer_size=100, policy_kwargs=dict(net_arch=[8])).save(path),
+            TQCSVG,
+            r"is a plain sb3-contrib TQC file .*load it with sb3_contrib.TQC.load",
+        ),
+    ],
+)
+def test_a_file_of_another_algorithm_is_named_with_its_loader(tmp_path, save, load_class, message):
+    save(tmp_path / "model.zip")
+    with pytest.raises(SaveFileError, match=message):
+        load_class.load(tmp_path / "model.zip")
+    with pytest.raises(SaveFileError, match=message):  # SB3's suffix-less path, and an open stream
+        load_class.load(tmp_path / "model")
+    with open(tmp_path / "model.zip", "rb") as stream, pytest.raises(SaveFileError, match=message):
+        load_class.load(stream)
+
+
+def test_a_damaged_data_entry_is_reported_as_a_damaged_file(tmp_path):
+    SACSVG("Pendulum-v1", **tiny_sac_svg_kwargs()).save(tmp_path / "model.zip")
+    _rewrite_data(tmp_path / "model.zip", tmp_path / "cut.zip", lambda content: content[: len(content) // 2])
+    with pytest.raises(SaveFileError, match=r"cut.zip is not a readable save file: its 'data' entry is not valid JSON"):
+        SACSVG.load(tmp_path / "cut.zip")
+
+
+def test_the_check_leaves_a_stream_where_it_was_and_the_right_class_loads(tmp_path):
+    model = TQCSVG("Pendulum-v1", **tiny_sac_svg_kwargs())
+    model.save(tmp_path / "model.zip")
+    observations = np.zeros((2, 3), dtype=np.float32)
+    with open(tmp_path / "model.zip", "rb") as stream:
+        loaded = InvariantTQCSVG.load(stream)
+    np.testing.assert_array_equal(
+        model.predict(observations, deterministic=True)[0], loaded.predict(observations, deterministic=True)[0]
+    )

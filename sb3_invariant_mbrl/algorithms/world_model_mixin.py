@@ -44,6 +44,7 @@ from sb3_invariant_mbrl.algorithms.cost_estimate import DEFAULT_WARNING_HOURS, w
 from sb3_invariant_mbrl.algorithms.entropy import TargetEntropySchedule
 from sb3_invariant_mbrl.algorithms.policies import NormalizedFlattenExtractor
 from sb3_invariant_mbrl.algorithms.presets import PAPER, explicit_arguments, uses_presets
+from sb3_invariant_mbrl.algorithms.save_files import check_loadable
 from sb3_invariant_mbrl.algorithms.value_expansion import sac_actor_loss, value_expansion_loss
 from sb3_invariant_mbrl.buffers import TransitionWindows, chronological_size, mark_episode_break, sample_windows
 from sb3_invariant_mbrl.compilation import COMPILED_METHODS, compile_algorithm
@@ -545,6 +546,7 @@ class WorldModelMixin:
         See SB3's ``load``. Overrides in ``kwargs`` take effect as constructor arguments would, ``target_entropy``
         and ``model_trainer`` included (the saved state of the world model must fit the trainer given).
         """
+        check_loadable(path, cls)  # a file of another algorithm, or a damaged one: one line saying what it is
         if "target_entropy" in kwargs:
             kwargs["_target_entropy_spec"] = kwargs.pop("target_entropy")
         if "model_trainer" in kwargs:
