@@ -4,9 +4,11 @@ import argparse
 import copy
 import inspect
 import warnings
+from pathlib import Path
 
 import pytest
 import torch as th
+import yaml
 from stable_baselines3.common.callbacks import BaseCallback
 from torch import nn
 
@@ -218,7 +220,7 @@ def test_no_estimate_on_a_gpu():
 
 
 @pytest.mark.parametrize("algo", ["sac_svg", "invariant_sac_svg"])
-def test_zoo_params_preset_replaces_the_yml_sizes_and_keeps_the_rest(algo, tmp_path):
+def test_zoo_params_preset_replaces_the_yml_sizes_and_keeps_the_rest(algo, tmp_path, capsys):
     """``-params preset:cpu model_gradient_steps:2`` on a MuJoCo entry that spells out the paper's sizes."""
     from rl_zoo3.exp_manager import ExperimentManager
 
@@ -240,10 +242,21 @@ def test_zoo_params_preset_replaces_the_yml_sizes_and_keeps_the_rest(algo, tmp_p
     try:
         assert built_sizes(model) == {**DOCUMENTED["cpu"], "model_gradient_steps": 2}  # the yml's 2 x 512 decoder too
         assert model.target_entropy_schedule is not None and model.tau == 0.005  # the entry's other keys stay
-        assert saved["preset"] == "cpu" and "batch_size" not in saved and "dynamics_kwargs" not in saved
+        # what is printed and saved (config.yml) is what the run uses: the preset's values, the yml's and the
+        # command line's over them
+        cpu = SAC_SVG_PRESETS["cpu"]
+        assert saved["preset"] == "cpu" and saved["model_gradient_steps"] == 2
+        assert (saved["learning_rate"], saved["batch_size"], saved["policy_kwargs"]) == (3e-4, 256, dict(net_arch=[128, 128]))
+        assert saved["dynamics_kwargs"] == cpu["dynamics_kwargs"]  # the yml's 2 x 512 decoder replaced too
+        assert model.learning_rate == saved["learning_rate"] and model.batch_size == saved["batch_size"]
+        printed = capsys.readouterr().out
+        assert "('learning_rate', 0.0003)" in printed and "0.0001" not in printed and "Default hyperparameters" not in printed
+        assert "Loading hyperparameters from" in printed  # rl-zoo3's other lines stay
+        with open(Path(manager.params_path) / "config.yml") as file:
+            assert yaml.load(file, Loader=yaml.UnsafeLoader)["batch_size"] == 256
         if algo == "invariant_sac_svg":
             assert widths(model.model_trainer.critic) == [64, 32]
-            assert saved["model_trainer_kwargs"] == {"invariance_weight": 1.0}
+            assert saved["model_trainer_kwargs"] == {"invariance_weight": 1.0, **TRAINER_PRESETS["invariant"]["cpu"]}
     finally:
         model.env.close()
 

@@ -7,15 +7,23 @@ without effect. :func:`install` wraps ``ExperimentManager.read_hyperparameters``
 the command line's ``--hyperparams`` name a preset, the yml's values of the keys that preset sets are
 dropped (for dict settings such as ``dynamics_kwargs``, only the preset's inner keys). Everything else in
 the entry (run length, entropy schedule, env kwargs, callbacks, the invariance weight) stays, and every
-other ``--hyperparams`` key still wins. The saved ``config.yml`` records the preset and the remaining keys.
+other ``--hyperparams`` key still wins. What rl-zoo3 prints as the run's hyperparameters and saves as
+``config.yml`` are the resolved values (the preset's, then the yml's and the command line's over them), as
+the constructor will resolve them; the constructor itself gets the preset's name and the remaining keys.
 """
 
+import contextlib
 import functools
 import inspect
+import io
 from collections import OrderedDict
+from pprint import pprint
 from typing import Any
 
-from sb3_invariant_mbrl.algorithms.presets import preset_settings, strip_preset_settings
+from sb3_invariant_mbrl.algorithms.presets import merge_explicit, preset_settings, strip_preset_settings
+
+#: The line with which rl-zoo3's ``read_hyperparameters`` prints the hyperparameters it read.
+ZOO_HYPERPARAMETERS_HEADING = "Default hyperparameters for environment"
 
 
 def preset_hyperparams(algorithm_class: type, hyperparams: dict[str, Any], command_line: dict[str, Any]) -> dict[str, Any]:
@@ -29,16 +37,31 @@ def preset_hyperparams(algorithm_class: type, hyperparams: dict[str, Any], comma
     """
     if "preset" not in command_line:
         return hyperparams
-    default_trainer = default_model_trainer(algorithm_class)
-    owned = preset_settings(
-        algorithm_class.presets,
-        command_line["preset"],
-        hyperparams.get("model_trainer", default_trainer),
-        algorithm_class.trainer_presets,
-    )
+    owned = _preset_owned(algorithm_class, hyperparams)
     from_yml = {key: _evaluated(key, value) for key, value in hyperparams.items() if key not in command_line}
     kept = strip_preset_settings(from_yml, owned)
     return {key: kept.get(key, value) for key, value in hyperparams.items() if key in command_line or key in kept}
+
+
+def resolved_hyperparams(algorithm_class: type, hyperparams: dict[str, Any]) -> dict[str, Any]:
+    """
+    The values the constructor will use for ``hyperparams`` (the output of :func:`preset_hyperparams`): its
+    preset's settings with the given keys over them (dicts merged key by key, as the constructor merges).
+    """
+    if "preset" not in hyperparams:
+        return dict(hyperparams)
+    given = {key: _evaluated(key, value) for key, value in hyperparams.items()}
+    return merge_explicit(_preset_owned(algorithm_class, hyperparams), given)
+
+
+def _preset_owned(algorithm_class: type, hyperparams: dict[str, Any]) -> dict[str, Any]:
+    """The settings the preset named in ``hyperparams`` fills in, for the trainer in use."""
+    return preset_settings(
+        algorithm_class.presets,
+        hyperparams["preset"],
+        hyperparams.get("model_trainer", default_model_trainer(algorithm_class)),
+        algorithm_class.trainer_presets,
+    )
 
 
 def default_model_trainer(algorithm_class: type) -> Any:
@@ -67,11 +90,18 @@ def install() -> None:
 
     @functools.wraps(original)
     def read_hyperparameters(self: ExperimentManager) -> tuple[dict[str, Any], dict[str, Any]]:
-        hyperparams, saved = original(self)
-        if self.algo not in ALGORITHMS or not self.custom_hyperparams:
-            return hyperparams, saved
-        hyperparams = preset_hyperparams(algorithm_class(self.algo), hyperparams, self.custom_hyperparams)
-        return hyperparams, OrderedDict((key, hyperparams[key]) for key in sorted(hyperparams))
+        if self.algo not in ALGORITHMS or "preset" not in (self.custom_hyperparams or {}):
+            return original(self)
+        with contextlib.redirect_stdout(io.StringIO()) as printed:  # it prints the yml's values, not the run's
+            hyperparams, _ = original(self)
+        algorithm = algorithm_class(self.algo)
+        hyperparams = preset_hyperparams(algorithm, hyperparams, self.custom_hyperparams)
+        resolved = resolved_hyperparams(algorithm, hyperparams)
+        saved = OrderedDict((key, resolved[key]) for key in sorted(resolved))
+        print(printed.getvalue().split(ZOO_HYPERPARAMETERS_HEADING)[0], end="")
+        print(f"Hyperparameters of the run (preset {hyperparams['preset']!r} resolved, as saved in config.yml):")
+        pprint(saved)
+        return hyperparams, saved
 
     read_hyperparameters._applies_presets = True  # type: ignore[attr-defined]
     ExperimentManager.read_hyperparameters = read_hyperparameters  # type: ignore[method-assign]
