@@ -1,7 +1,10 @@
 """The zoo CLI beyond train/enjoy: nested hyperparameter merging, --trial-id, record-video and rl-zoo3's plots."""
 
 import argparse
+import os
 import pickle
+import subprocess
+import sys
 
 import gymnasium as gym
 import numpy as np
@@ -9,7 +12,7 @@ import optuna
 import pytest
 
 from sb3_invariant_mbrl import SACSVG
-from sb3_invariant_mbrl.zoo import default_conf_file, register
+from sb3_invariant_mbrl.zoo import default_conf_file, headless, register
 from sb3_invariant_mbrl.zoo.__main__ import main
 from sb3_invariant_mbrl.zoo.hyperparams_opt import SAMPLERS
 from sb3_invariant_mbrl.zoo.nested import merge_nested, merging_nested_hyperparameters
@@ -225,7 +228,7 @@ def test_record_video_writes_a_video_of_our_model(run_folder, tmp_path, monkeypa
     assert type(model) is SACSVG and model.replay_buffer.buffer_size == 1
 
 
-def test_plot_train_plots_the_monitor_returns(run_folder, monkeypatch):
+def test_plot_train_saves_the_monitor_returns_to_a_file(run_folder, tmp_path, monkeypatch):
     pytest.importorskip("seaborn")
     import matplotlib
 
@@ -233,9 +236,27 @@ def test_plot_train_plots_the_monitor_returns(run_folder, monkeypatch):
     from matplotlib import pyplot as plt
     from stable_baselines3.common.monitor import load_results
 
-    monkeypatch.setattr(plt, "show", lambda *args, **kwargs: None)
+    shown = []
+    monkeypatch.setattr(plt, "show", lambda *args, **kwargs: shown.append(True))
     plt.close("all")
-    main(["plot_train", "--algo", "sac_svg", "--env", "InvertedPendulum-v5", "-f", str(run_folder), "-w", "1"])
+    output = tmp_path / "train.png"
+    main(
+        [
+            "plot_train",
+            "--algo",
+            "sac_svg",
+            "--env",
+            "InvertedPendulum-v5",
+            "-f",
+            str(run_folder),
+            "-w",
+            "1",
+            "-o",
+            str(output),
+        ]
+    )
+    assert output.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and shown == []  # saved, not shown
+    assert plt.show is not None and plt.show.__name__ == "<lambda>"  # plt.show is given back after the command
     lines = {line.get_label(): line.get_ydata() for line in plt.figure("Training Episodic Reward").axes[0].get_lines()}
     assert sorted(lines) == ["InvertedPendulum-v5_1", "InvertedPendulum-v5_2"]
     for run, returns in lines.items():
@@ -278,3 +299,114 @@ def test_all_plots_then_plot_from_file(run_folder, tmp_path, monkeypatch):
     main(["plot-from-file", "-i", str(tmp_path / "results.pkl"), "-o", str(tmp_path / "curves.png"), "--format", "png"])
     assert (tmp_path / "curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     plt.close("all")
+
+
+# ---------------------------------------------------------------- without a display
+
+
+@pytest.mark.parametrize(
+    "environ, platform, expected",
+    [
+        ({}, "linux", {"MUJOCO_GL": "egl"}),
+        ({"DISPLAY": ":0"}, "linux", {}),
+        ({"WAYLAND_DISPLAY": "wayland-0"}, "linux", {}),
+        ({"MUJOCO_GL": "osmesa"}, "linux", {}),  # the user's choice stands
+        ({}, "darwin", {}),
+    ],
+)
+def test_the_offscreen_backend_is_chosen_only_without_a_display(environ, platform, expected):
+    assert headless.headless_rendering_settings(environ, platform) == expected
+
+
+class _UnrenderableEnv(gym.Env):
+    observation_space = gym.spaces.Box(-1, 1, (1,))
+    action_space = gym.spaces.Box(-1, 1, (1,))
+
+    def __init__(self, error):
+        self.error, self.closed = error, False
+
+    def reset(self, seed=None, options=None):
+        return np.zeros(1, dtype=np.float32), {}
+
+    def render(self):
+        raise self.error
+
+    def close(self):
+        self.closed = True
+
+
+def test_a_backend_that_cannot_render_gets_one_line_naming_what_to_set(monkeypatch):
+    from gymnasium.error import DependencyNotInstalled
+
+    monkeypatch.setenv("MUJOCO_GL", "osmesa")
+    envs = [_UnrenderableEnv(RuntimeError("OSMesaCreateContextExt not found\nmore detail"))]
+    problem = headless.rendering_problem(lambda: envs[0])
+    assert problem.startswith("error: the env cannot render off screen with MUJOCO_GL=osmesa (RuntimeError: OSMesa")
+    assert "Set MUJOCO_GL=egl" in problem and "MUJOCO_GL=osmesa (needs" not in problem and "\n" not in problem
+    assert envs[0].closed
+    pygame = headless.rendering_problem(lambda: _UnrenderableEnv(DependencyNotInstalled("pygame is not installed")))
+    assert pygame == "error: the env cannot render: pygame is not installed"
+
+    def unknown_env():
+        raise gym.error.NameNotFound("Environment `Nope` doesn't exist.")
+
+    assert headless.rendering_problem(unknown_env) is None  # an env that cannot be made is left to rl-zoo3 to report
+
+
+def test_record_video_of_an_env_that_cannot_render_ends_in_one_line(run_folder, tmp_path):
+    try:
+        import pygame  # noqa: F401
+
+        pytest.skip("pygame is installed: Pendulum renders")
+    except ImportError:
+        pass
+    with pytest.raises(SystemExit, match=r"^error: the env cannot render: pygame is not installed"):
+        main(
+            [
+                "record-video",
+                "--algo",
+                "sac_svg",
+                "--env",
+                "Pendulum-v1",
+                "-f",
+                str(run_folder),
+                "-n",
+                "5",
+                "-o",
+                str(tmp_path),
+            ]
+        )
+
+
+def test_record_video_without_a_display_or_mujoco_gl_renders_through_egl(run_folder, tmp_path):
+    if not sys.platform.startswith("linux"):
+        pytest.skip("the headless choice is made on Linux only")
+    environ = {key: value for key, value in os.environ.items() if key not in ("DISPLAY", "WAYLAND_DISPLAY", "MUJOCO_GL")}
+    probe = "import gymnasium as g; e = g.make('InvertedPendulum-v5', render_mode='rgb_array'); e.reset(); e.render()"
+    if subprocess.run([sys.executable, "-c", probe], env={**environ, "MUJOCO_GL": "egl"}, capture_output=True).returncode:
+        pytest.skip("EGL cannot render here")
+    command = [sys.executable, "-m", "sb3_invariant_mbrl.zoo", "record-video", "--algo", "sac_svg"]
+    command += ["--env", "InvertedPendulum-v5", "-f", str(run_folder), "-n", "10", "-o", str(tmp_path)]
+    result = subprocess.run(command, env=environ, capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr[-2000:]
+    (video,) = tmp_path.glob("*sac_svg-InvertedPendulum-v5-step-0-to-step-10.mp4")
+    assert video.stat().st_size > 1000
+
+
+def test_plot_train_without_a_display_or_an_output_file_says_so(run_folder, monkeypatch):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    monkeypatch.setattr(headless.sys, "platform", "linux")
+    with pytest.raises(SystemExit, match=r"no display to show the plot: pass -o FILE"):
+        main(["plot-train", "--algo", "sac_svg", "--env", "InvertedPendulum-v5", "-f", str(run_folder)])
+
+
+def test_plot_from_file_with_a_single_run_per_algorithm_is_refused_in_one_line(tmp_path):
+    one_run = dict(timesteps=np.array([100]), mean=np.array([7.0]), std_error=np.array([0.0]), last_evals=np.float64(7.0))
+    two_runs = {**one_run, "last_evals": np.array([7.0, 8.0])}
+    results = {"InvertedPendulum-v5": {"SAC_SVG-logs": one_run, "SAC-logs": two_runs}, "results_table": {}}
+    with (tmp_path / "results.pkl").open("wb") as file:
+        pickle.dump(results, file)
+    with pytest.raises(SystemExit, match=r"a single run for SAC_SVG-logs on InvertedPendulum-v5 \(rl-zoo3's plot_from_file"):
+        main(["plot-from-file", "-i", str(tmp_path / "results"), "-o", str(tmp_path / "c.png"), "--format", "png"])
+    assert headless.single_run_entries(results, skip_keys=["SAC_SVG-logs"]) == []

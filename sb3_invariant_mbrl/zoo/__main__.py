@@ -12,7 +12,10 @@ Registers ``sac_svg``, ``invariant_sac_svg``, ``tqc_svg`` and ``invariant_tqc_sv
 - ``train`` takes ``-params preset:cpu`` as written: rl-zoo3 evaluates every ``-params`` value as Python, where
   a bare ``cpu`` is an undefined name, so a bare identifier after ``preset:`` is quoted first;
 - ``enjoy`` and ``record-video`` load our models with ``buffer_size=1`` (rl-zoo3 does so only for its own
-  off-policy algorithms), so watching an agent does not allocate a million-transition replay buffer.
+  off-policy algorithms), so watching an agent does not allocate a million-transition replay buffer;
+- without a display, ``record-video`` renders MuJoCo through EGL and refuses, in one line, an env that cannot
+  render; ``plot-train`` takes ``-o FILE`` to save its figure; ``plot-from-file`` refuses a results file with
+  a single run per algorithm, which rl-zoo3's script crashes on (:mod:`sb3_invariant_mbrl.zoo.headless`).
 """
 
 import argparse
@@ -24,7 +27,7 @@ from collections.abc import Callable, Iterator, Sequence
 from contextlib import ExitStack, contextmanager
 from typing import Any
 
-from sb3_invariant_mbrl.zoo import ALGORITHMS, default_conf_file, register
+from sb3_invariant_mbrl.zoo import ALGORITHMS, default_conf_file, headless, register
 from sb3_invariant_mbrl.zoo.nested import merging_nested_hyperparameters
 
 #: Sub-commands: rl-zoo3's functions as ``module:function``, or a script run as ``__main__`` as ``module``.
@@ -124,11 +127,19 @@ def main(argv: Sequence[str] | None = None) -> None:
     command, args = argv[0].replace("_", "-"), argv[1:]
     if command not in COMMANDS:
         raise SystemExit(f"Unknown command {argv[0]!r}.\n{USAGE}")
+    output = None
+    if command == "record-video":
+        headless.check_record_video(args)  # before anything imports MuJoCo, which reads MUJOCO_GL once
     register()
     script = _load_command(command)
     if command == "train":
         args = with_quoted_preset(with_default_conf_file(args))
         check_trial_id(args)
+    if command == "plot-train":
+        args, output = headless.split_output_argument(args)
+        headless.check_plot_train(args, output)
+    if command == "plot-from-file":
+        headless.check_plot_from_file(args)
     saved_argv = sys.argv
     sys.argv = [f"sb3-invariant-zoo {command}", *args]
     try:
@@ -137,6 +148,7 @@ def main(argv: Sequence[str] | None = None) -> None:
                 stack.enter_context(replay_free_loading())
             if command == "train":
                 stack.enter_context(merging_nested_hyperparameters(tuple(ALGORITHMS)))
+            stack.enter_context(headless.saving_shown_figures(output))
             script()
     finally:
         sys.argv = saved_argv
