@@ -193,6 +193,11 @@ def run_folder(tmp_path_factory):
     return folder
 
 
+def on_the_runs(command: str, run_folder, *extra: str) -> list[str]:
+    """The zoo command line of ``command`` on the runs of ``run_folder`` (sac_svg, InvertedPendulum-v5)."""
+    return [command, "--algo", "sac_svg", "--env", "InvertedPendulum-v5", "-f", str(run_folder), *extra]
+
+
 def test_record_video_writes_a_video_of_our_model(run_folder, tmp_path, monkeypatch):
     monkeypatch.setenv("MUJOCO_GL", __import__("os").environ.get("MUJOCO_GL", "egl"))
     try:
@@ -207,21 +212,7 @@ def test_record_video_writes_a_video_of_our_model(run_folder, tmp_path, monkeypa
     monkeypatch.setattr(
         SACSVG, "load", classmethod(lambda cls, *args, **kwargs: loaded.append(original(cls, *args, **kwargs)) or loaded[-1])
     )
-    main(
-        [
-            "record-video",
-            "--algo",
-            "sac_svg",
-            "--env",
-            "InvertedPendulum-v5",
-            "-f",
-            str(run_folder),
-            "-n",
-            "25",
-            "-o",
-            str(tmp_path),
-        ]
-    )
+    main(on_the_runs("record-video", run_folder, "-n", "25", "-o", str(tmp_path)))
     (video,) = tmp_path.glob("*sac_svg-InvertedPendulum-v5-step-0-to-step-25.mp4")
     assert video.stat().st_size > 1000
     (model,) = loaded
@@ -240,21 +231,7 @@ def test_plot_train_saves_the_monitor_returns_to_a_file(run_folder, tmp_path, mo
     monkeypatch.setattr(plt, "show", lambda *args, **kwargs: shown.append(True))
     plt.close("all")
     output = tmp_path / "train.png"
-    main(
-        [
-            "plot_train",
-            "--algo",
-            "sac_svg",
-            "--env",
-            "InvertedPendulum-v5",
-            "-f",
-            str(run_folder),
-            "-w",
-            "1",
-            "-o",
-            str(output),
-        ]
-    )
+    main(on_the_runs("plot_train", run_folder, "-w", "1", "-o", str(output)))
     assert output.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and shown == []  # saved, not shown
     assert plt.show is not None and plt.show.__name__ == "<lambda>"  # plt.show is given back after the command
     lines = {line.get_label(): line.get_ydata() for line in plt.figure("Training Episodic Reward").axes[0].get_lines()}
@@ -385,8 +362,12 @@ def test_record_video_without_a_display_or_mujoco_gl_renders_through_egl(run_fol
     probe = "import gymnasium as g; e = g.make('InvertedPendulum-v5', render_mode='rgb_array'); e.reset(); e.render()"
     if subprocess.run([sys.executable, "-c", probe], env={**environ, "MUJOCO_GL": "egl"}, capture_output=True).returncode:
         pytest.skip("EGL cannot render here")
-    command = [sys.executable, "-m", "sb3_invariant_mbrl.zoo", "record-video", "--algo", "sac_svg"]
-    command += ["--env", "InvertedPendulum-v5", "-f", str(run_folder), "-n", "10", "-o", str(tmp_path)]
+    command = [
+        sys.executable,
+        "-m",
+        "sb3_invariant_mbrl.zoo",
+        *on_the_runs("record-video", run_folder, "-n", "10", "-o", str(tmp_path)),
+    ]
     result = subprocess.run(command, env=environ, capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr[-2000:]
     (video,) = tmp_path.glob("*sac_svg-InvertedPendulum-v5-step-0-to-step-10.mp4")
@@ -398,7 +379,7 @@ def test_plot_train_without_a_display_or_an_output_file_says_so(run_folder, monk
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
     monkeypatch.setattr(headless.sys, "platform", "linux")
     with pytest.raises(SystemExit, match=r"no display to show the plot: pass -o FILE"):
-        main(["plot-train", "--algo", "sac_svg", "--env", "InvertedPendulum-v5", "-f", str(run_folder)])
+        main(on_the_runs("plot-train", run_folder))
 
 
 def test_plot_from_file_with_a_single_run_per_algorithm_is_refused_in_one_line(tmp_path):
