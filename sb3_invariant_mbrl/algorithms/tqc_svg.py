@@ -34,7 +34,7 @@ class TQCSVG(WorldModelMixin, TQC):
     truncation, as in sb3-contrib's actor loss); in the value expansion that mean is the terminal value
     ``R_{H-1}`` after ``H - 1`` model steps. With ``horizon=0`` the algorithm is sb3-contrib's TQC (same losses
     and parameters on the same batch); the world model, trainers, reward and termination models, normaliser,
-    presets, cost warning and every other world-model argument are SACSVG's (see :class:`SACSVG` for them).
+    presets, cost warning and every world-model argument are SACSVG's, with the same defaults and checks.
 
     Presets (``preset=``): SACSVG's tables, with TQC's quantile critics in ``policy_kwargs``:
 
