@@ -121,9 +121,36 @@ def test_target_grad_ratio_sets_the_weight_and_respects_the_cap():
     trainer = living(target_grad_ratio=0.2, diagnostics_every=1)
     diagnostics = run(trainer, 5)
     assert diagnostics["invariance_weight"] == pytest.approx(0.2 / diagnostics["invariance_raw_grad_ratio"])
-    assert diagnostics["invariance_grad_ratio"] == pytest.approx(0.2)
+    assert trainer.weight == diagnostics["invariance_weight"]
     capped = run(living(target_grad_ratio=1e6, max_invariance_weight=3.0), 1)
     assert capped["invariance_weight"] == 3.0 and capped["invariance_grad_ratio"] < 1e6
+
+
+def test_logged_grad_ratio_is_measured_with_the_stale_weight_not_the_re_chosen_one():
+    # between measurements the chosen weight goes stale: the logged ratio must show it, not the target it is reset to
+    trainer = living(target_grad_ratio=1.0, diagnostics_every=5)
+    sample = linear_system()
+    th.manual_seed(0)
+    measured = []
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        for _ in range(60):
+            weight_in_use = trainer.weight
+            if "invariance_grad_ratio" in trainer.update(sample):
+                measured.append((weight_in_use, dict(trainer.diagnostics)))
+    later = measured[1:]  # the first measurement sees the constructor's weight, never chosen
+    for weight_in_use, diagnostics in later:
+        assert diagnostics["invariance_grad_ratio"] == pytest.approx(weight_in_use * diagnostics["invariance_raw_grad_ratio"])
+        assert diagnostics["invariance_weight"] == pytest.approx(1.0 / diagnostics["invariance_raw_grad_ratio"])
+    ratios = np.array([diagnostics["invariance_grad_ratio"] for _, diagnostics in later])
+    assert np.abs(ratios - 1.0).max() > 0.05  # the stale weight misses the target somewhere
+    chosen = [diagnostics["invariance_weight"] for _, diagnostics in measured]
+    last = measured[-1][1]
+    assert (last["invariance_weight_min"], last["invariance_weight_max"]) == (min(chosen[-10:]), max(chosen[-10:]))
+    assert last["invariance_weight_min"] < last["invariance_weight_max"]
+    resumed = living(target_grad_ratio=1.0, diagnostics_every=5)  # the range travels with a saved trainer
+    resumed.load_state_dict(trainer.state_dict())
+    assert list(resumed.recent_weights) == list(trainer.recent_weights) and resumed.weight == trainer.weight
 
 
 def test_diagnostics_measured_every_n_updates():

@@ -151,6 +151,7 @@ def test_update_steps_the_chosen_model_and_critic_only(chosen):
     assert not same(critic_before, trainer.critic)
     assert metrics["model_loss"] == metrics[f"model_loss_{chosen}"]
     diagnostics = {"invariance_grad_ratio", "invariance_raw_grad_ratio", "invariance_weight", "critic_similarity_spread"}
+    diagnostics |= {"invariance_weight_min", "invariance_weight_max"}
     assert (
         set(metrics) == {"model_loss", "model_loss_f", "model_loss_h", "invariance_loss", "model_disagreement"} | diagnostics
     )

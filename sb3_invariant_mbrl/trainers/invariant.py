@@ -2,6 +2,7 @@
 
 import math
 import warnings
+from collections import deque
 from collections.abc import Sequence
 from typing import Any
 
@@ -26,6 +27,8 @@ INVARIANCE_MODES = ("per_variable", "per_state")
 INVARIANCE_STEPS = ("all", "last", "first")
 VARIABLE_CHOICES = ("random", "all")
 MODEL_SCHEDULES = ("random", "both")
+#: ``invariance_weight_min`` and ``_max`` are the range of the weights chosen at this many last measurements.
+WEIGHT_RANGE_MEASUREMENTS = 10
 
 #: The appendix pseudocode, option by option: what ``"invariant_literal"`` fixes, to reproduce the paper.
 LITERAL_OPTIONS: dict[str, Any] = dict(
@@ -39,9 +42,8 @@ LITERAL_OPTIONS: dict[str, Any] = dict(
 )
 
 
-#: The best living design of the selection stage (``frozen_r1``): a fixed random critic, temperature 0.1, the
-#: weight chosen so that the term's gradient equals the MLE gradient, 4 variables per step. On the testbed it
-#: lowered reliance on non-parents and in-distribution error but raised the shifted 1-step error (see the docs).
+#: What ``"invariant_living"`` fixes: a fixed random critic, temperature 0.1, the weight chosen so that the term's
+#: gradient equals the MLE gradient, 4 variables per step (how it was chosen and what it does: docs/invariant_trainer.md).
 LIVING_OPTIONS: dict[str, Any] = dict(critic_update="frozen", temperature=0.1, target_grad_ratio=1.0, variables=4)
 
 
@@ -56,13 +58,12 @@ class InvariantModelTrainer(ModelTrainer):
     weight * invariance_loss``, where the invariance term compares, through the critic ``g``, its predictions of
     a state variable with those of the other model on the same windows (the other side is a constant).
 
-    The pseudocode as written is inert: its critic collapses (see :mod:`~sb3_invariant_mbrl.trainers.critics`).
-    Options keep the term alive (:data:`LIVING_OPTIONS`, ``critic_update``, ``temperature``,
-    ``target_grad_ratio``), but none beat MLE under the testbed's policy shift at every horizon by the rule fixed
-    before the runs (``benchmarks/invariance.py``), so **the defaults keep the pseudocode's term**, with one change
-    that is not a design choice: both models are stepped every update (``update_models="both"``), so the actor's
-    model gets as many updates as an MLE trainer's. ``model_trainer="invariant_literal"`` is the pseudocode in
-    full (:data:`LITERAL_OPTIONS`). ``docs/invariant_trainer.md`` gives the measurements.
+    **The defaults are the pseudocode's term**, with one change: both models are stepped every update
+    (``update_models="both"``), so the actor's model gets as many updates as an MLE trainer's.
+    ``model_trainer="invariant_literal"`` is the pseudocode in full (:data:`LITERAL_OPTIONS`);
+    ``critic_update``, ``temperature`` and ``target_grad_ratio`` change how the critic is trained and how the
+    term is weighted (:data:`LIVING_OPTIONS`, ``model_trainer="invariant_living"``). Why these defaults, and what
+    each option did in the measurements: ``docs/invariant_trainer.md``.
 
     :param invariance_weight: Weight ``lambda`` of the invariance term (the paper gives none: 1). Ignored when
         ``target_grad_ratio`` is set.
@@ -78,14 +79,16 @@ class InvariantModelTrainer(ModelTrainer):
         two are interchangeable by construction, so ``"f"``.
     :param detach_feedback: As in :class:`MLEModelTrainer` (default True, the reference's choice); applies
         to the MLE and the invariance term alike, both computed on the same rollout of the chosen model.
-    :param critic_update: How ``g`` is trained: ``"literal"`` (the pseudocode: by the KL it measures; collapses),
+    :param critic_update: How ``g`` is trained: ``"literal"`` (the pseudocode: by the KL it measures),
         ``"relic"`` (plus ReLIC's contrastive loss), ``"frozen"`` (random, fixed) or ``"ema"`` (the KL measured
         through a moving average of ``g``). See :data:`~sb3_invariant_mbrl.trainers.critics.CRITIC_UPDATES`.
     :param temperature: Divides the cosine similarities before the softmaxes (the pseudocode: none, 1; ReLIC
         uses one).
     :param target_grad_ratio: If set, the weight is chosen at every measurement so that the invariance term's
         gradient on the model is this fraction of the MLE gradient's norm (capped at ``max_invariance_weight``),
-        instead of a raw ``lambda``. With a live critic the raw gradient grows roughly as ``1 / temperature**2``.
+        instead of a raw ``lambda``. The weight is held until the next measurement, so between measurements the
+        ratio drifts from the target: the logged ``invariance_grad_ratio`` is measured with the held weight,
+        before it is re-chosen. With a live critic the raw gradient grows roughly as ``1 / temperature**2``.
     :param max_invariance_weight: Cap on the weight that ``target_grad_ratio`` may choose.
     :param warmup_updates: Updates with the MLE term only (the critic still learns), before the invariance term.
     :param variables: ``"random"`` (the pseudocode: one random variable per update; each variable gets the term
@@ -97,15 +100,18 @@ class InvariantModelTrainer(ModelTrainer):
         update, each on its own minibatch, against the other's predictions on that minibatch).
     :param fused: With ``update_models="both"``, True runs both model steps as one batched pass: the two
         models' rollouts, and the critic's copies, stacked into batched matmuls, both steps taken from the same
-        weights. False takes them one after the other, so ``h``'s step sees ``f`` and ``g`` after ``f``'s step
-        (the code before the batched pass). Each model keeps its own minibatch, loss, gradient clip and Adam
-        moments either way, and ``g`` takes one step per model step. ``"auto"`` (default) chooses as measured:
-        batched on a GPU (half the kernel launches) and with ``compile_model`` (the compiled pass is the batched
-        one), else one after the other: on a CPU the batched pass does the same arithmetic and measured slower
-        (``docs/speed.md``).
+        weights. False takes them one after the other, so ``h``'s step sees ``f`` and ``g`` after ``f``'s step.
+        Each model keeps its own minibatch, loss, gradient clip and Adam moments either way, and ``g`` takes one
+        step per model step. ``"auto"`` (default): batched on a GPU and with ``compile_model`` (the compiled pass
+        is the batched one), else one after the other (the measurements behind the choice: ``docs/speed.md``).
     :param critic_momentum: Momentum of the ``"ema"`` critic's average.
-    :param diagnostics_every: Measure ``invariance_grad_ratio`` and ``critic_similarity_spread`` every this many
-        updates (each measurement costs two extra backward passes). ``target_grad_ratio`` re-chooses the weight there.
+    :param diagnostics_every: Measure the diagnostics every this many updates (each measurement costs two extra
+        backward passes; ``target_grad_ratio`` re-chooses the weight there): ``invariance_grad_ratio``
+        (``w * ||grad inv|| / ||grad MLE||`` on the stepped model, ``w`` the weight the steps since the previous
+        measurement used), ``invariance_raw_grad_ratio`` (the same at ``w = 1``), ``invariance_weight`` (the weight
+        from this measurement on), ``invariance_weight_min`` and ``_max`` (over the weights chosen at the last
+        :data:`WEIGHT_RANGE_MEASUREMENTS` measurements) and ``critic_similarity_spread`` (the std. of the critic's
+        cosine matrix). In the warm-up the weight counts as 0.
     :param inert_threshold: Warn once when ``invariance_grad_ratio`` stays below this ...
     :param inert_patience: ... for this many consecutive measurements (after the warm-up).
     :param kwargs: See :class:`ModelTrainer` (sizes, learning rate, batch size, gradient clip).
@@ -186,6 +192,8 @@ class InvariantModelTrainer(ModelTrainer):
         self.inert_patience = inert_patience
         self.n_updates = 0
         self.weight = invariance_weight  # re-chosen at every measurement when target_grad_ratio is set
+        #: The weights chosen at the last :data:`WEIGHT_RANGE_MEASUREMENTS` measurements (0 in the warm-up).
+        self.recent_weights: deque[float] = deque(maxlen=WEIGHT_RANGE_MEASUREMENTS)
         self.inert_measurements = 0
         self.warned_inert = False
 
@@ -223,7 +231,11 @@ class InvariantModelTrainer(ModelTrainer):
         # the update count and the chosen weight travel with the weights, so a resumed run continues exactly
         return {
             **super().state_dict(),
-            "schedule": {"n_updates": th.tensor(self.n_updates), "weight": th.tensor(self.weight, dtype=th.float64)},
+            "schedule": {
+                "n_updates": th.tensor(self.n_updates),
+                "weight": th.tensor(self.weight, dtype=th.float64),
+                "recent_weights": th.tensor(list(self.recent_weights), dtype=th.float64),
+            },
         }
 
     def load_state_dict(self, state: dict[str, Any], strict: bool = True) -> None:
@@ -234,6 +246,8 @@ class InvariantModelTrainer(ModelTrainer):
             self.n_updates = int(schedule["n_updates"])
             if self.target_grad_ratio is not None:  # a chosen weight; a raw lambda comes from the constructor
                 self.weight = float(schedule["weight"])
+                self.recent_weights.clear()  # "recent_weights" is absent in files saved before the range was logged
+                self.recent_weights.extend(float(weight) for weight in schedule.get("recent_weights", ()))
 
     def draw_variables(self) -> th.Tensor | int:
         """The state variables of one model step: an index (``"random"``) or a long tensor of indices."""
@@ -437,16 +451,21 @@ class InvariantModelTrainer(ModelTrainer):
         mle_norm = _norm(th.autograd.grad(mle, parameters, retain_graph=True, allow_unused=True))
         invariance_norm = _norm(th.autograd.grad(invariance, parameters, retain_graph=True, allow_unused=True))
         raw_ratio = invariance_norm / max(mle_norm, 1e-12)
+        in_warmup = self.n_updates < self.warmup_updates
+        # measured with the weight the steps since the last measurement used, before it is re-chosen: with
+        # target_grad_ratio, the re-chosen weight gives the target by construction, so only this shows its staleness
+        ratio = 0.0 if in_warmup else self.weight * raw_ratio
         if self.target_grad_ratio is not None:
             self.weight = min(self.target_grad_ratio / max(raw_ratio, 1e-12), self.max_invariance_weight)
-        in_warmup = self.n_updates < self.warmup_updates
-        ratio = 0.0 if in_warmup else self.weight * raw_ratio
+        self.recent_weights.append(0.0 if in_warmup else self.weight)
         with th.no_grad():
             spread = cosine_similarities(critic_chosen, critic_other).std().item()
         self.diagnostics = {
             "invariance_grad_ratio": ratio,
             "invariance_raw_grad_ratio": raw_ratio,
-            "invariance_weight": 0.0 if in_warmup else self.weight,
+            "invariance_weight": self.recent_weights[-1],
+            "invariance_weight_min": min(self.recent_weights),
+            "invariance_weight_max": max(self.recent_weights),
             "critic_similarity_spread": spread,
         }
         if in_warmup:
@@ -470,8 +489,7 @@ class LiteralInvariantModelTrainer(InvariantModelTrainer):
     """
     The appendix pseudocode as written (``model_trainer="invariant_literal"``), to reproduce the paper: the
     options of :data:`LITERAL_OPTIONS` (critic stepped by the KL alone, no temperature, ``lambda = 1``, one random
-    variable and one random model per update). Its critic collapses and the term becomes inert; other options
-    may still be given.
+    variable and one random model per update). Other options may still be given.
     """
 
     def __init__(self, **kwargs: Any) -> None:
@@ -480,9 +498,9 @@ class LiteralInvariantModelTrainer(InvariantModelTrainer):
 
 class LivingInvariantModelTrainer(InvariantModelTrainer):
     """
-    The invariant trainer with :data:`LIVING_OPTIONS` (``model_trainer="invariant_living"``): the best design of the
-    selection stage whose term stays alive (a frozen random critic, temperature 0.1, the weight matched to the MLE
-    gradient, 4 variables per step), so that experiments and yml files can name it. Other options may still be given.
+    The invariant trainer with :data:`LIVING_OPTIONS` (``model_trainer="invariant_living"``: a frozen random
+    critic, temperature 0.1, the weight matched to the MLE gradient, 4 variables per step), so that experiments
+    and yml files can name it. Other options may still be given.
     """
 
     def __init__(self, **kwargs: Any) -> None:
