@@ -35,6 +35,7 @@ from torch.utils.flop_counter import FlopCounterMode
 
 from sb3_invariant_mbrl.algorithms.presets import CPU
 from sb3_invariant_mbrl.buffers import TransitionWindows
+from sb3_invariant_mbrl.timing import synchronize, time_training_steps
 from sb3_invariant_mbrl.trainers import ModelTrainer, make_trainer
 
 #: Trainer sizes whose update cost is compared directly: the benchmark's CPU-sized model and the reference's.
@@ -67,11 +68,6 @@ RESULTS = Path(__file__).parent / "results"
 WARMUP_TRAINING_STEPS = 20
 
 
-def synchronize(device: str) -> None:
-    if th.device(device).type == "cuda":
-        th.cuda.synchronize()
-
-
 def matmul_peak(device: str, repeats: int = 50) -> float:
     """FLOP/s of the best ``512x1024 @ 1024x512`` float32 product."""
     m, k, n = PEAK_SHAPE
@@ -91,24 +87,8 @@ def seconds_per_step(
 ) -> tuple[float, float | None]:
     """Seconds per training env step with value expansion on, and seconds per model update (None without a world model)."""
     model = make_model(algorithm, env_id, seed, device=device, **extra)
-    model.learn(model.learning_starts)  # random warm-up, not timed
-    if hasattr(model, "value_expansion_starts"):
-        model.value_expansion_starts = model.num_timesteps  # every timed step uses value expansion
-    model.learn(WARMUP_TRAINING_STEPS, reset_num_timesteps=False)  # first training calls (and compilation) untimed
-    timer = getattr(model, "phase_timer", None)
-    if timer is not None:
-        timer.reset()
-        timer.synchronize = th.device(device).type == "cuda"
-    updates_before = model._n_updates
-    synchronize(device)
-    start = time.perf_counter()
-    model.learn(steps, reset_num_timesteps=False)
-    synchronize(device)
-    per_step = (time.perf_counter() - start) / steps
-    if getattr(model, "model_trainer", None) is None:
-        return per_step, None
-    model_updates = (model._n_updates - updates_before) * model.model_gradient_steps
-    return per_step, timer.seconds["model"] / model_updates
+    timed = time_training_steps(model, steps, WARMUP_TRAINING_STEPS)
+    return timed.seconds_per_step, timed.seconds_per_model_update
 
 
 def fixed_windows_trainer(

@@ -32,3 +32,13 @@ def tiny_sac_svg_kwargs(**overrides):
 @pytest.fixture
 def tiny_kwargs():
     return tiny_sac_svg_kwargs
+
+
+def pytest_collection_modifyitems(config, items):
+    """Skip the tests marked ``cuda`` where no CUDA device is (``python -m benchmarks.gpu_check`` runs them on one)."""
+    if th.cuda.is_available():
+        return
+    skip = pytest.mark.skip(reason="needs a CUDA device (python -m benchmarks.gpu_check runs these on a GPU)")
+    for item in items:
+        if "cuda" in item.keywords:
+            item.add_marker(skip)

@@ -1,7 +1,9 @@
 """The invariant trainer's batched pass of both models is the two one-model steps, computed together."""
 
 import copy
+import itertools
 
+import numpy as np
 import pytest
 import torch as th
 
@@ -14,13 +16,21 @@ SIZES = dict(encoder_hidden=(16,), latent_dim=16, gru_hidden=16, gru_layers=1)
 OBS_DIM, ACTION_DIM, BATCH, HORIZON = 5, 2, 16, 3
 
 
-def random_windows(generator: th.Generator) -> TransitionWindows:
-    return TransitionWindows(
+#: The devices each equivalence test runs on: a CUDA variant, marked, runs where a GPU is (benchmarks/gpu_check.py).
+DEVICES = ["cpu", pytest.param("cuda", marks=pytest.mark.cuda)]
+#: How far the batched and the sequential steps may end apart: the GPU's kernels sum in other orders.
+PARAMETER_TOLERANCE = {"cpu": 1e-6, "cuda": 1e-5}
+
+
+def random_windows(generator: th.Generator, device: str = "cpu") -> TransitionWindows:
+    """Random windows, drawn on the CPU (the same numbers on every device), then moved to ``device``."""
+    tensors = (
         th.randn(HORIZON + 1, BATCH, OBS_DIM, generator=generator),
         th.rand(HORIZON, BATCH, ACTION_DIM, generator=generator) * 2 - 1,
         th.zeros(HORIZON, BATCH),
         th.zeros(HORIZON, BATCH),
     )
+    return TransitionWindows(*(tensor.to(device) for tensor in tensors))
 
 
 def max_difference(module_1: th.nn.Module, module_2: th.nn.Module) -> float:
@@ -65,9 +75,10 @@ def test_split_critic_copies_give_each_slice_its_own_gradient():
     assert all(p.grad is None for p in network.parameters())  # the network itself is untouched
 
 
+@pytest.mark.parametrize("device", DEVICES)
 @pytest.mark.parametrize("critic_update", ["literal", "relic", "frozen", "ema"])
 @pytest.mark.parametrize("variables", ["random", 3])
-def test_fused_update_matches_two_one_model_steps_from_the_same_weights(critic_update, variables):
+def test_fused_update_matches_two_one_model_steps_from_the_same_weights(critic_update, variables, device):
     """
     The batched update equals the two-pass computation: ``f``'s step and ``h``'s step each taken alone from the
     weights before the update (the unfused code's ``_model_step``), on the same windows and variables; and ``g``
@@ -85,10 +96,11 @@ def test_fused_update_matches_two_one_model_steps_from_the_same_weights(critic_u
         diagnostics_every=1,
         fused=True,
     )
-    trainer.setup(OBS_DIM, ACTION_DIM)
+    trainer.setup(OBS_DIM, ACTION_DIM, device)
     generator = th.Generator().manual_seed(1)
-    windows = [random_windows(generator), random_windows(generator)]
+    windows = [random_windows(generator, device), random_windows(generator, device)]
     step_f, step_h = copy.deepcopy(trainer), copy.deepcopy(trainer)
+    tolerance = PARAMETER_TOLERANCE[device]
     feed = iter(windows)
     th.manual_seed(2)
     metrics = trainer.update(lambda n: next(feed))
@@ -97,8 +109,9 @@ def test_fused_update_matches_two_one_model_steps_from_the_same_weights(critic_u
     th.manual_seed(2)
     step_h.draw_variables()  # the second model step draws its variables second
     metrics_h = step_h._model_step(step_h.model_h, step_h.model_f, windows[1], False, "h")
-    assert max_difference(trainer.model_f, step_f.model_f) < 1e-6 and max_difference(trainer.model_f, trainer.model_h) > 1e-3
-    assert max_difference(trainer.model_h, step_h.model_h) < 1e-6
+    assert max_difference(trainer.model_f, step_f.model_f) < tolerance
+    assert max_difference(trainer.model_f, trainer.model_h) > 1e-3
+    assert max_difference(trainer.model_h, step_h.model_h) < tolerance
     assert metrics["model_loss_h"] == pytest.approx(metrics_h["model_loss_h"], rel=1e-5)
     assert metrics["invariance_loss"] == pytest.approx(
         (metrics_f["invariance_loss"] + metrics_h["invariance_loss"]) / 2, rel=1e-4, abs=1e-9
@@ -115,7 +128,7 @@ def test_fused_update_matches_two_one_model_steps_from_the_same_weights(critic_u
     for parameter, h_parameter in zip(step_f.critic.parameters(), step_h.critic.parameters()):
         parameter.grad = h_parameter.grad.clone()
     step_f.optimizer.step()
-    assert max_difference(trainer.critic, step_f.critic) < 1e-6 and max_difference(trainer.critic, critic_before) > 1e-6
+    assert max_difference(trainer.critic, step_f.critic) < tolerance and max_difference(trainer.critic, critic_before) > 1e-6
 
 
 def test_files_saved_before_the_batched_pass_load_and_train_on():
@@ -157,6 +170,18 @@ def test_fused_auto_batches_on_a_gpu_or_when_compiled_and_bad_values_are_refused
     assert trainer.uses_fused_pass
     with pytest.raises(ValueError, match="fused must be True, False or 'auto'"):
         InvariantModelTrainer(fused="yes")
+
+
+@pytest.mark.cuda
+def test_fused_auto_takes_the_batched_pass_on_a_gpu_and_trains_there():
+    th.manual_seed(0)
+    trainer = InvariantModelTrainer(dynamics_kwargs=SIZES, critic_hidden=(16,), critic_output_dim=8, batch_size=BATCH)
+    trainer.setup(OBS_DIM, ACTION_DIM, "cuda")
+    assert trainer.uses_fused_pass and next(trainer.model_f.parameters()).is_cuda
+    generator = th.Generator().manual_seed(1)
+    feed = itertools.cycle([random_windows(generator, "cuda"), random_windows(generator, "cuda")])
+    losses = [trainer.update(lambda n: next(feed))["model_loss"] for _ in range(30)]
+    assert all(np.isfinite(losses)) and np.mean(losses[-5:]) < 0.95 * np.mean(losses[:5])  # it fits the windows it sees
 
 
 def test_fused_update_skips_only_the_model_whose_loss_is_not_finite():

@@ -1,0 +1,100 @@
+"""benchmarks/gpu_check.py: it refuses without CUDA, its dry run writes the whole record; the timing script on CUDA."""
+
+import json
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch as th
+
+from benchmarks import gpu_check
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.mark.skipif(th.cuda.is_available(), reason="checks the refusal on a machine without CUDA")
+def test_refuses_in_one_line_without_cuda(tmp_path, capsys):
+    assert gpu_check.main(["--output", str(tmp_path / "record.json")]) == 2
+    error = capsys.readouterr().err
+    assert error.count("\n") == 1 and "no CUDA device" in error and "--dry-run" in error
+    assert not list(tmp_path.iterdir())  # nothing written
+
+
+def test_dry_run_runs_the_tests_and_every_row_and_writes_the_record(tmp_path, monkeypatch):
+    def refuse(*args, **kwargs):  # compiling takes minutes on a CPU: the compiled rows fall back, and must say so
+        raise RuntimeError("no compiler in this test")
+
+    monkeypatch.setattr(th, "compile", refuse)
+    output = tmp_path / "gpu_check.json"
+    assert gpu_check.main(["--dry-run", "--output", str(output)]) == 0
+    record = json.loads(output.read_text())
+    assert record["complete"] and record["dry_run"] and record["device"] == "CPU"
+    tests = record["tests"]
+    assert tests["returncode"] == 0 and tests["failed"] == tests["errors"] == 0
+    assert tests["skipped"] == len(tests["skips"]) >= 5 and tests["passed"] == 0  # without CUDA every cuda test skips
+    agents = [*gpu_check.EAGER_AGENTS, *gpu_check.COMPILED_AGENTS]
+    assert [row["agent"] for row in record["timings"]] == agents
+    for row in record["timings"]:
+        assert row["env"] == "Pendulum-v1" and row["ms_per_env_step"] > 0
+        assert (row["ms_per_model_update"] is None) == (row["agent"] == "SAC")
+    compiled = [row for row in record["timings"] if row["agent"] in gpu_check.COMPILED_AGENTS]
+    assert all("critic loss" in row["fell_back"] and "value expansion loss" in row["fell_back"] for row in compiled)
+    table = output.with_suffix(".md").read_text()
+    assert "dry run" in table and "fell back to eager" in table and "Incomplete" not in table
+    assert len(re.findall(r"^\| InvariantSACSVG-H3 fused \| \d", table, flags=re.M)) == 1
+
+
+def test_rows_past_the_time_limit_are_recorded_as_skipped(tmp_path):
+    output = tmp_path / "gpu_check.json"
+    assert gpu_check.main(["--dry-run", "--skip-tests", "--time-limit", "0", "--output", str(output)]) == 0
+    record = json.loads(output.read_text())
+    assert record["tests"] is None and all("skipped: --time-limit" in row["note"] for row in record["timings"])
+    assert len(record["timings"]) == len(gpu_check.EAGER_AGENTS) + len(gpu_check.COMPILED_AGENTS)
+
+
+def test_the_record_is_written_atomically(tmp_path, monkeypatch):
+    path = tmp_path / "record.json"
+    gpu_check.write_atomically(path, '{"first": 1}')
+
+    def fail(*args):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(os, "replace", fail)
+    with pytest.raises(OSError, match="disk full"):
+        gpu_check.write_atomically(path, '{"second": 2}')
+    assert json.loads(path.read_text()) == {"first": 1} and [p.name for p in tmp_path.iterdir()] == ["record.json"]
+
+
+def test_junit_summary_counts_every_outcome(tmp_path):
+    report = tmp_path / "junit.xml"
+    report.write_text(
+        '<?xml version="1.0"?><testsuites><testsuite name="pytest">'
+        '<testcase classname="tests.a" name="ok"/>'
+        '<testcase classname="tests.a" name="broken"><failure message="x"/></testcase>'
+        '<testcase classname="tests.b" name="crashed"><error message="y"/></testcase>'
+        '<testcase classname="tests.b" name="later"><skipped message="z"/></testcase>'
+        "</testsuite></testsuites>"
+    )
+    summary = gpu_check.junit_summary(report)
+    assert (summary["passed"], summary["failed"], summary["errors"], summary["skipped"]) == (1, 1, 1, 1)
+    assert summary["failures"] == ["tests.a::broken", "tests.b::crashed"] and summary["skips"] == ["tests.b::later"]
+
+
+def test_every_file_with_cuda_tests_is_run_by_the_check():
+    marked = {f"tests/{path.name}" for path in (REPO / "tests").glob("test_*.py") if "pytest.mark.cuda" in path.read_text()}
+    assert marked == set(gpu_check.CUDA_TEST_FILES)
+
+
+@pytest.mark.cuda
+def test_timing_script_runs_on_cuda(tmp_path):
+    output = tmp_path / "timing.md"
+    command = [sys.executable, "benchmarks/timing.py", "--env", "Pendulum-v1", "--steps", "10", "--repeats", "1"]
+    command += ["--updates", "1", "--device", "cuda", "--output", str(output)]
+    completed = subprocess.run(command, cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert completed.returncode == 0, completed.stderr[-2000:]
+    table = output.read_text()
+    assert "device cuda" in table and "| InvariantSACSVG-H3 |" in table
+    assert output.with_suffix(".csv").exists()
