@@ -44,6 +44,9 @@ ROOT = Path(__file__).resolve().parent
 RESULTS = ROOT / "results"
 RECORDS = RESULTS / "invariance" / "runs"
 HORIZONS = (1, 3, 5)
+#: The testbed stages fit every seed on the same data (``testbed_data``'s data seed 0): their records were measured
+#: so, and seeds vary only the models' initialisation and minibatches. Data varied per seed means rerunning them all.
+TESTBED_DATA_SEED = 0
 TESTBED = "SpuriousCorrelation-v0"
 CHEETAH_BUFFER = ROOT / "data" / "halfcheetah_sac_30k.pkl"
 CHEETAH_COLLECT = (
@@ -151,7 +154,7 @@ def run_stage(stage: str, progress: bool = True, only: list[str] | None = None) 
         buffer = load_offline_data(source)
         data_for_size = {size: buffer_data(buffer, size, spec["test_size"], length, 2000) for size in spec["sizes"]}
     else:
-        data = testbed_data(source, spec["sizes"], spec["test_size"], length, 2000)
+        data = testbed_data(source, spec["sizes"], spec["test_size"], length, 2000, seed=TESTBED_DATA_SEED)
         data_for_size = {size: data for size in spec["sizes"]}
     config: FitConfig = spec["config"]
     for label, size, seed in tqdm(todo, desc=stage, disable=not progress):

@@ -10,9 +10,11 @@ import torch as th
 import sb3_invariant_mbrl  # noqa: F401  (registers the testbed ids)
 from sb3_invariant_mbrl.buffers import TransitionWindows
 from sb3_invariant_mbrl.envs.spurious import TESTBED_ENVS
+from sb3_invariant_mbrl.offline import shift
 from sb3_invariant_mbrl.offline.cli import main
+from sb3_invariant_mbrl.offline.evaluate import FitConfig
 from sb3_invariant_mbrl.offline.report import read_csv
-from sb3_invariant_mbrl.offline.shift import collect_testbed_buffer, nonparent_reliance
+from sb3_invariant_mbrl.offline.shift import collect_testbed_buffer, nonparent_reliance, shift_run
 from sb3_invariant_mbrl.sensitivity import input_sensitivity
 from sb3_invariant_mbrl.world_model.normalizer import RunningNormalizer
 
@@ -133,3 +135,40 @@ def test_shift_command_bad_inputs_are_one_line_errors(tmp_path, capsys):
     assert "--trainer-kwargs" in capsys.readouterr().err
     assert main(["shift", str(tmp_path / "missing.pkl"), "--sizes", "300"]) == 2
     assert "No replay buffer" in capsys.readouterr().err
+
+
+def _testbed_arrays(data) -> list[np.ndarray]:
+    """The training transitions and both test sets' transitions of ``data``, as arrays."""
+    buffers = [data.train, *(buffer for buffer, _ in data.tests.values())]
+    return [array for buffer in buffers for array in (buffer.observations, buffer.actions)]
+
+
+def test_testbed_data_vary_with_the_seed_and_repeat_for_the_same_seed():
+    def draw(seed, fixed=None):
+        return _testbed_arrays(shift.testbed_data("SpuriousCorrelation-v0", [200], 100, 2, 50, seed=fixed).for_seed(seed))
+
+    first, again, other = draw(3), draw(3), draw(4)
+    assert all(np.array_equal(a, b) for a, b in zip(first, again))
+    assert not any(np.array_equal(a, b) for a, b in zip(first, other))  # training data and both test sets differ
+    # a fixed data seed keeps the data of every run (seed 0: the data of the results measured before they varied)
+    assert all(np.array_equal(a, b) for a, b in zip(draw(4, fixed=3), first))
+    assert all(np.array_equal(a, b) for a, b in zip(draw(0), draw(7, fixed=0)))
+
+
+def test_shift_runs_of_two_seeds_are_fit_on_different_testbed_data():
+    # the normalizer is fit on the training data alone: equal statistics would mean equal data
+    data = shift.testbed_data("SpuriousCorrelation-v0", [200], 100, 1, 50)
+    means = []
+    for seed in (0, 1, 0):
+        recorded = []
+        shift_run(
+            ("mle", {}),
+            data,
+            200,
+            seed,
+            (1,),
+            FitConfig(updates=1, batch_size=8, hidden=8),
+            on_fit=lambda done, trainer, normalizer: recorded.append(normalizer.mean.clone()),  # noqa: B023
+        )
+        means.append(recorded[-1])
+    assert not th.equal(means[0], means[1]) and th.equal(means[0], means[2])

@@ -96,16 +96,69 @@ class ShiftData:
     tests: dict[str, tuple[ReplayBuffer, tuple[np.ndarray, np.ndarray]]]
     parents: np.ndarray | None = None
 
+    def for_seed(self, seed: int) -> "ShiftData":
+        """The data of a run of ``seed``: these data, whatever the seed."""
+        return self
+
+
+#: Seed offsets of the testbed's collections for a data seed ``s``: the behaviour-policy training data is collected
+#: with seed ``s``, the in-distribution test episodes with ``s + 1000`` and the shifted ones with ``s + 2000``
+#: (env resets and policy noise alike). Runs of seeds below 1000 never share an episode.
+TESTBED_SEED_OFFSETS = {"train": 0, "in_distribution": 1000, "shifted": 2000}
+
+
+@dataclass
+class SeededTestbedData:
+    """
+    Testbed data that vary with the run's seed: ``for_seed(s)`` is ``testbed_data(..., seed=s)``, collected on
+    first use (the latest seed's data are kept, so the trainers of one seed share them).
+    """
+
+    env_id: str
+    sizes: tuple[int, ...]
+    test_size: int
+    length: int
+    max_test_windows: int
+    _cache: dict[int, ShiftData] = dataclasses.field(default_factory=dict, repr=False)
+
+    def for_seed(self, seed: int) -> ShiftData:
+        if seed not in self._cache:
+            self._cache.clear()  # one seed's data at a time
+            self._cache[seed] = collect_testbed_data(
+                self.env_id, self.sizes, self.test_size, self.length, self.max_test_windows, seed
+            )
+        return self._cache[seed]
+
+
+#: What a policy-shift run is fit and scored on: fixed data, or testbed data drawn from the run's seed.
+ShiftSource = ShiftData | SeededTestbedData
+
 
 def testbed_data(
-    env_id: str, sizes: Sequence[int], test_size: int, length: int, max_test_windows: int, seed: int = 0
+    env_id: str, sizes: Sequence[int], test_size: int, length: int, max_test_windows: int, seed: int | None = None
+) -> ShiftSource:
+    """
+    Behaviour-policy training data (the first ``N`` steps for each size), and fresh behaviour and shifted test episodes.
+
+    :param seed: The data seed (:data:`TESTBED_SEED_OFFSETS`). None (default): every run draws its data from its own
+        seed (:class:`SeededTestbedData`), so seeds vary the data as well as the models' initialisation and
+        minibatches. An integer fixes the data for every run; ``seed=0`` is the data every testbed result measured
+        before the data varied was fit and scored on (``benchmarks/invariance.py``'s stages still are).
+    """
+    if seed is None:
+        return SeededTestbedData(env_id, tuple(sizes), test_size, length, max_test_windows)
+    return collect_testbed_data(env_id, sizes, test_size, length, max_test_windows, seed)
+
+
+def collect_testbed_data(
+    env_id: str, sizes: Sequence[int], test_size: int, length: int, max_test_windows: int, seed: int
 ) -> ShiftData:
-    """Behaviour-policy training data (the first ``N`` steps for each size), and fresh behaviour and shifted test episodes."""
-    train = collect_testbed_buffer(env_id, "behaviour", max(sizes), seed)
+    """The testbed data of data seed ``seed`` (see :func:`testbed_data`)."""
+    train = collect_testbed_buffer(env_id, "behaviour", max(sizes), seed + TESTBED_SEED_OFFSETS["train"])
     tests = {}
-    for offset, name in enumerate(TESTS, start=1):
+    for name in TESTS:
         buffer = collect_testbed_buffer(
-            env_id, "behaviour" if name == "in_distribution" else "shifted", test_size, seed + 1000 * offset
+            env_id, "behaviour" if name == "in_distribution" else "shifted", test_size, seed + TESTBED_SEED_OFFSETS[name]
         )
         tests[name] = (buffer, held_out_windows(buffer, (0, test_size), length, max_test_windows))
     parents = gym.make(env_id).unwrapped.parents()  # type: ignore[attr-defined]
@@ -134,7 +187,7 @@ TrainerChoice = tuple[str | type[ModelTrainer], Mapping[str, Any]]
 
 def shift_run(
     choice: TrainerChoice,
-    data: ShiftData,
+    data: ShiftSource,
     size: int,
     seed: int,
     horizons: Sequence[int],
@@ -145,12 +198,14 @@ def shift_run(
 ) -> tuple[list[dict[str, Any]], dict[str, float] | None, ModelTrainer]:
     """
     One fit and its scores: ``(error rows without the trainer label, reliance row or None, fitted trainer)``.
-    Every model gets ``config.updates`` gradient steps whatever the trainer (updates counted per model).
+    Every model gets ``config.updates`` gradient steps whatever the trainer (updates counted per model). ``seed``
+    seeds the fit, and picks the data where they vary with it (:class:`SeededTestbedData`).
 
     :param check_every: Call ``on_fit(updates_done, trainer, normalizer)`` every this many updates (e.g. to
         record the trainer's diagnostics through training).
     """
     spec, options = choice
+    data = data.for_seed(seed)
     config = dataclasses.replace(config, updates_per_model=True)
     length = max(horizons)
     trainer, normalizer = fit_trainer(
@@ -196,7 +251,7 @@ def shift_run(
 
 
 def policy_shift_experiment(
-    data_for_size: Callable[[int], ShiftData],
+    data_for_size: Callable[[int], ShiftSource],
     trainers: Mapping[str, TrainerChoice],
     sizes: Sequence[int],
     seeds: Iterable[int],
@@ -212,7 +267,7 @@ def policy_shift_experiment(
     """
     runs = [(label, seed, size) for size in sorted(sizes) for seed in seeds for label in trainers]
     runs = [run for run in runs if done is None or not done(*run)]
-    cache: dict[int, ShiftData] = {}
+    cache: dict[int, ShiftSource] = {}
     with tqdm(
         total=len(runs) * config.updates, desc="policy shift", unit="update", disable=not progress, mininterval=2.0
     ) as bar:
