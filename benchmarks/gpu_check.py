@@ -94,6 +94,11 @@ def junit_summary(path: Path) -> dict[str, Any]:
     return summary
 
 
+def repo_environment() -> dict[str, str]:
+    """This process's environment with the repository first on ``PYTHONPATH`` (an uninstalled clone imports too)."""
+    return {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(REPO), os.environ.get("PYTHONPATH")]))}
+
+
 def run_cuda_tests(timeout: float) -> dict[str, Any]:
     """``pytest -m cuda`` on :data:`CUDA_TEST_FILES` in a subprocess: its summary, exit code and wall seconds."""
     with tempfile.TemporaryDirectory() as folder:
@@ -101,7 +106,9 @@ def run_cuda_tests(timeout: float) -> dict[str, Any]:
         command = [sys.executable, "-m", "pytest", "-m", "cuda", "-q", "-p", "no:cacheprovider", f"--junitxml={report}"]
         start = time.perf_counter()
         try:
-            completed = subprocess.run([*command, *CUDA_TEST_FILES], cwd=REPO, capture_output=True, text=True, timeout=timeout)
+            completed = subprocess.run(
+                [*command, *CUDA_TEST_FILES], cwd=REPO, env=repo_environment(), capture_output=True, text=True, timeout=timeout
+            )
         except subprocess.TimeoutExpired:
             return {"returncode": None, "seconds": time.perf_counter() - start, "note": f"timed out after {timeout:.0f} s"}
         result: dict[str, Any] = {"returncode": completed.returncode, "seconds": time.perf_counter() - start}

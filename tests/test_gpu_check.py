@@ -93,7 +93,8 @@ def test_timing_script_runs_on_cuda(tmp_path):
     output = tmp_path / "timing.md"
     command = [sys.executable, "benchmarks/timing.py", "--env", "Pendulum-v1", "--steps", "10", "--repeats", "1"]
     command += ["--updates", "1", "--device", "cuda", "--output", str(output)]
-    completed = subprocess.run(command, cwd=REPO, capture_output=True, text=True, timeout=300)
+    environment = gpu_check.repo_environment()
+    completed = subprocess.run(command, cwd=REPO, env=environment, capture_output=True, text=True, timeout=300)
     assert completed.returncode == 0, completed.stderr[-2000:]
     table = output.read_text()
     assert "device cuda" in table and "| InvariantSACSVG-H3 |" in table
