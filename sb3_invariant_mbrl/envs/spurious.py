@@ -1,7 +1,7 @@
 """
 A ground-truth testbed for spurious correlations in learned dynamics: every state variable has known parents,
-and the behaviour policy makes a non-parent predictive of a variable's next value, until a shifted policy
-breaks the correlation.
+and the behaviour policy ties a non-parent to a parent (the action to the distractor), until a shifted policy
+reverses the tie.
 
 The state holds ``n_pairs`` controlled variables ``x_k`` and ``n_pairs`` distractors ``d_k``:
 
@@ -9,10 +9,28 @@ The state holds ``n_pairs`` controlled variables ``x_k`` and ``n_pairs`` distrac
 - ``d_k' = rho * d_k + sqrt(1 - rho^2) * xi``, ``xi ~ N(0, 1)``: parents ``{d_k}`` (the distractor is autonomous).
 
 The **behaviour** policy reads the distractor, ``a_k = tanh(gain * d_k) + action_noise * eps``, so under it
-``d_k`` almost determines ``a_k`` and hence predicts ``x_k'`` although it is not a parent. The **shifted**
-policy flips the sign, ``a_k = -tanh(gain * d_k) + action_noise * eps``: the mechanism of every variable is
-unchanged, but a model that predicts ``x_k'`` from ``d_k`` instead of ``a_k`` is now wrong. The action noise
-keeps the two inputs distinguishable in the data, so an ideal learner can find the true parents.
+``d_k`` and ``a_k`` almost determine each other. The **shifted** policy flips the sign,
+``a_k = -tanh(gain * d_k) + action_noise * eps``: the mechanism of every variable is unchanged, but the
+association of ``a_k`` with ``d_k`` is reversed. The action noise keeps the two inputs distinguishable in the
+data, so an ideal learner can find the true parents.
+
+**The spurious paths a learned model takes.** A model predicts ``s' = f(s, a)`` with the recorded action as an
+input, so it needs no proxy for ``x_k'``: ``a_k`` itself is an input and a parent. What it misuses is the other
+direction, **the action as a proxy for the distractor**: under the behaviour policy ``a_k`` (about
+``tanh(2 d_k)``) predicts ``d_k'`` (``0.9 d_k`` plus fresh noise) as well as ``d_k`` does, and a model that
+reads ``a_k`` for ``d_k'`` predicts the wrong sign under the shift. In a multi-step open-loop rollout the model
+is fed the recorded actions ``a_0 .. a_{k-1}``, and each of them **leaks the true distractor** ``d_t``, which a
+causal model can only forecast from ``d_0`` (its best k-step error is ``1 - rho^(2k)`` of ``d``'s variance):
+in distribution, reading the actions *beats* that causal floor over several steps, and under the shift the
+leak points the wrong way at every step.
+
+Measured with the MLE trainer (``python -m benchmarks.testbed_paths``: the invariance benchmark's testbed
+settings, seeds 0-2 each with its own data; the tables are in ``docs/invariant_trainer.md``): on ``-v0`` its
+shifted error on ``x`` is at most 0.008 against 0.3 to 3.1 on ``d`` (``-Large-v0``: at most 0.067 against
+0.29 to 2.65); at N=4000 its in-distribution ``d`` error at ``k=3`` is below the causal floor (0.28 to 0.32
+against 0.44 on ``-v0``, 0.37 to 0.40 against 0.46 to 0.48 on ``-Large-v0``) while its shifted one is 3.6 to
+4.6 times the floor, at a 1-step reliance on non-parents of only 0.06 to 0.13. So the in-distribution
+``k >= 3`` error rewards the leak, and a small 1-step reliance does not bound the multi-step shifted error.
 """
 
 from collections.abc import Callable
