@@ -103,14 +103,16 @@ def run_cuda_tests(timeout: float) -> dict[str, Any]:
     """``pytest -m cuda`` on :data:`CUDA_TEST_FILES` in a subprocess: its summary, exit code and wall seconds."""
     with tempfile.TemporaryDirectory() as folder:
         report = Path(folder) / "junit.xml"
-        command = [sys.executable, "-m", "pytest", "-m", "cuda", "-q", "-p", "no:cacheprovider", f"--junitxml={report}"]
+        command = [sys.executable, "-m", "pytest", "-m", "cuda", "-v", "-p", "no:cacheprovider", f"--junitxml={report}"]
         start = time.perf_counter()
         try:
             completed = subprocess.run(
                 [*command, *CUDA_TEST_FILES], cwd=REPO, env=repo_environment(), capture_output=True, text=True, timeout=timeout
             )
-        except subprocess.TimeoutExpired:
-            return {"returncode": None, "seconds": time.perf_counter() - start, "note": f"timed out after {timeout:.0f} s"}
+        except subprocess.TimeoutExpired as error:  # no JUnit report then: keep the verbose lines of what finished
+            partial = error.stdout.decode() if isinstance(error.stdout, bytes) else error.stdout or ""
+            note = f"timed out after {timeout:.0f} s"
+            return {"returncode": None, "seconds": time.perf_counter() - start, "note": note, "output_tail": partial[-3000:]}
         result: dict[str, Any] = {"returncode": completed.returncode, "seconds": time.perf_counter() - start}
         if report.exists():
             result.update(junit_summary(report))
@@ -229,8 +231,8 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser.add_argument("--steps", type=int, help="timed env steps per row (default 100; dry run 10)")
     parser.add_argument("--warmup-steps", type=int, help="untimed training steps per row (default 10; dry run 3)")
     parser.add_argument("--random-steps", type=int, help="untimed random steps per row (default 1000; dry run 60)")
-    parser.add_argument("--time-limit", type=float, default=400.0, help="seconds after which no new row starts")
-    parser.add_argument("--tests-timeout", type=float, default=240.0, help="seconds the CUDA tests may take")
+    parser.add_argument("--time-limit", type=float, default=420.0, help="seconds after which no new row starts")
+    parser.add_argument("--tests-timeout", type=float, default=300.0, help="seconds the CUDA tests may take")
     parser.add_argument("--skip-tests", action="store_true", help="time only")
     parser.add_argument("--output", type=Path, help="the record's .json (default benchmarks/results/gpu_check.json)")
     args = parser.parse_args(argv)

@@ -99,3 +99,13 @@ def test_timing_script_runs_on_cuda(tmp_path):
     table = output.read_text()
     assert "device cuda" in table and "| InvariantSACSVG-H3 |" in table
     assert output.with_suffix(".csv").exists()
+
+
+def test_a_test_run_past_its_timeout_keeps_the_lines_of_the_tests_that_finished(monkeypatch):
+    def too_slow(command, timeout, **kwargs):
+        raise subprocess.TimeoutExpired(command, timeout, output=b"tests/test_a.py::test_one[cuda] PASSED\n")
+
+    monkeypatch.setattr(subprocess, "run", too_slow)
+    result = gpu_check.run_cuda_tests(timeout=7)
+    assert result["returncode"] is None and result["note"] == "timed out after 7 s"
+    assert "test_one[cuda] PASSED" in result["output_tail"]
