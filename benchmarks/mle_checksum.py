@@ -57,7 +57,14 @@ def training_digest() -> str:
     )
     model.learn(300)
     digest = hashlib.sha256()
-    for part in (model.policy, model.model_trainer.model, model.reward_model, model.termination_model, model.obs_normalizer):
+    world_model = model.world_model
+    for part in (
+        model.policy,
+        world_model.trainer.model,
+        world_model.reward_model,
+        world_model.termination_model,
+        world_model.normalizer,
+    ):
         for tensor in part.state_dict().values():
             digest.update(tensor.detach().cpu().numpy().tobytes())
     return digest.hexdigest()

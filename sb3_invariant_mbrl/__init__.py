@@ -17,6 +17,7 @@ if TYPE_CHECKING:  # what type checkers and IDEs see
     from sb3_invariant_mbrl.algorithms.sac_svg import SACSVG
     from sb3_invariant_mbrl.algorithms.tqc_svg import TQCSVG, InvariantTQCSVG
     from sb3_invariant_mbrl.callbacks import ModelTestErrorCallback
+    from sb3_invariant_mbrl.learned_world_model import WorldModel
     from sb3_invariant_mbrl.trainers import InvariantModelTrainer, MLEModelTrainer, ModelTrainer, register_trainer
 
 __version__ = "0.1.0"
@@ -33,6 +34,7 @@ _PUBLIC = {
     "InvariantModelTrainer": "sb3_invariant_mbrl.trainers",
     "register_trainer": "sb3_invariant_mbrl.trainers",
     "ModelTestErrorCallback": "sb3_invariant_mbrl.callbacks",
+    "WorldModel": "sb3_invariant_mbrl.learned_world_model",
 }
 
 __all__ = [*_PUBLIC, "__version__"]

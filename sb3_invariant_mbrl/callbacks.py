@@ -1,6 +1,5 @@
 """Callbacks for the world model of :class:`~sb3_invariant_mbrl.SACSVG`: model test-error logging."""
 
-import copy
 import warnings
 
 import numpy as np
@@ -8,10 +7,10 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.logger import Image
 
 from sb3_invariant_mbrl.buffers import all_window_starts, chronological_size, gather_windows
-from sb3_invariant_mbrl.evaluation import buffer_prediction_error, evenly_spaced
+from sb3_invariant_mbrl.evaluation import evenly_spaced
+from sb3_invariant_mbrl.learned_world_model import WorldModelSnapshot
 from sb3_invariant_mbrl.sensitivity import input_sensitivity, sensitivity_image
 from sb3_invariant_mbrl.world_model.dynamics import DynamicsModel
-from sb3_invariant_mbrl.world_model.normalizer import RunningNormalizer
 
 
 class ModelTestErrorCallback(BaseCallback):
@@ -42,8 +41,8 @@ class ModelTestErrorCallback(BaseCallback):
     ``model_`` dropped): ``model`` for the MLE trainer, ``f`` and ``h`` for the invariant one. Each window is
     a run of ``horizon`` consecutive transitions of one env within one episode, lying wholly in the new rows.
 
-    Works with any algorithm that has ``model_trainer`` and ``obs_normalizer`` attributes, such as
-    ``SACSVG`` with ``horizon >= 1``; with ``horizon=0`` (plain SAC, no world model) it warns once and logs
+    Works with any algorithm that has a ``world_model`` (a :class:`~sb3_invariant_mbrl.learned_world_model.WorldModel`),
+    such as ``SACSVG`` with ``horizon >= 1``; with ``horizon=0`` (plain SAC, no world model) it warns once and logs
     nothing, so that one yml entry serves every horizon. From an rl-zoo yml: ``callback:
     sb3_invariant_mbrl.callbacks.ModelTestErrorCallback``
     (with keyword arguments, e.g. ``- sb3_invariant_mbrl.callbacks.ModelTestErrorCallback: {eval_freq: 1000}``).
@@ -78,14 +77,13 @@ class ModelTestErrorCallback(BaseCallback):
         self.max_windows = max_windows
         self.log_sensitivity = log_sensitivity
         self.last_sensitivity: dict[str, np.ndarray] = {}
-        self._frozen: dict[str, DynamicsModel] = {}
-        self._frozen_normalizer: RunningNormalizer | None = None
+        self._frozen: WorldModelSnapshot | None = None
         self._frozen_at_call = 0
         self._inactive = False
 
     def _init_callback(self) -> None:
-        trainer = getattr(self.model, "model_trainer", None)
-        self._inactive = trainer is None and getattr(self.model, "horizon", None) == 0
+        world_model = getattr(self.model, "world_model", None)
+        self._inactive = world_model is None and getattr(self.model, "horizon", None) == 0
         if self._inactive:
             base_name = getattr(self.model, "base_name", "SAC")
             warnings.warn(
@@ -94,26 +92,24 @@ class ModelTestErrorCallback(BaseCallback):
                 stacklevel=2,
             )
             return
-        if trainer is None or getattr(self.model, "obs_normalizer", None) is None:
+        if world_model is None:
             raise ValueError(
                 f"{type(self).__name__} needs an algorithm with a world model (SACSVG or TQCSVG with horizon >= 1); "
-                f"{type(self.model).__name__} has no model_trainer."
+                f"{type(self.model).__name__} has no world_model."
             )
         if self.horizon is None:
             self.horizon = int(getattr(self.model, "_window_length", 1))
-        self._frozen = {}
+        self._frozen = None
 
     def _freeze(self) -> None:
         """Keep copies of every dynamics model and of the normalizer as they are now."""
-        models = self.model.model_trainer.dynamics_models()
-        self._frozen = {name.removeprefix("model_"): copy.deepcopy(model).eval() for name, model in models.items()}
-        self._frozen_normalizer = copy.deepcopy(self.model.obs_normalizer)
+        self._frozen = self.model.world_model.snapshot()
         self._frozen_at_call = self.n_calls
 
     def _on_step(self) -> bool:
         if self._inactive or self.n_calls % self.eval_freq != 0:
             return True
-        if self._frozen:
+        if self._frozen is not None:
             self._log_test_error()
         self._freeze()
         return True
@@ -139,18 +135,19 @@ class ModelTestErrorCallback(BaseCallback):
                 stacklevel=2,
             )
             return
+        assert self._frozen is not None
         self.logger.record("model_error/n_windows", len(starts))
-        for key, value in getattr(self.model.model_trainer, "diagnostics", {}).items():
+        for key, value in getattr(self.model.world_model.trainer, "diagnostics", {}).items():
             self.logger.record(f"model_error/{key}", float(value))
-        for name, model in self._frozen.items():
-            error = buffer_prediction_error(
-                model, self.model.replay_buffer, starts, envs, self.horizon, self._frozen_normalizer
-            )
+        device = self._frozen.normalizer.mean.device
+        errors = self._frozen.prediction_errors(gather_windows(self.model.replay_buffer, starts, envs, self.horizon, device))
+        for model_name, error in errors.items():
+            name = model_name.removeprefix("model_")
             for k in range(1, self.horizon + 1):
                 self.logger.record(f"model_error/{name}/h{k}", float(error.normalized[k - 1]))
                 self.logger.record(f"model_error_raw/{name}/h{k}", float(error.raw[k - 1]))
             if self.log_sensitivity:
-                self._log_sensitivity(name, model, starts, envs)
+                self._log_sensitivity(name, self._frozen.models[model_name], starts, envs)
             if self.verbose >= 1:
                 print(
                     f"model test error of {name} at {self.num_timesteps} steps: h1={error.normalized[0]:.4g}, "
@@ -161,8 +158,10 @@ class ModelTestErrorCallback(BaseCallback):
         self.logger.dump(self.num_timesteps)
 
     def _log_sensitivity(self, name: str, model: DynamicsModel, starts: np.ndarray, envs: np.ndarray) -> None:
-        windows = gather_windows(self.model.replay_buffer, starts, envs, 1, device=self._frozen_normalizer.mean.device)
-        matrix = input_sensitivity(model, windows, self._frozen_normalizer, of="change")
+        assert self._frozen is not None
+        normalizer = self._frozen.normalizer
+        windows = gather_windows(self.model.replay_buffer, starts, envs, 1, device=normalizer.mean.device)
+        matrix = input_sensitivity(model, windows, normalizer, of="change")
         self.last_sensitivity[name] = matrix
         image = sensitivity_image(matrix, model.obs_dim, title=f"{name} at {self.num_timesteps} steps")
         self.logger.record(

@@ -13,9 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch as th
-from stable_baselines3.common.buffers import ReplayBuffer
 
-from sb3_invariant_mbrl.buffers import TransitionWindows, gather_windows
+from sb3_invariant_mbrl.buffers import TransitionWindows
 from sb3_invariant_mbrl.world_model.dynamics import DynamicsModel
 from sb3_invariant_mbrl.world_model.normalizer import RunningNormalizer
 
@@ -74,20 +73,6 @@ def prediction_error(
     n_values = n_windows * (windows.observations.shape[-1] if variables is None else len(variables))
     errors = (squared_sums / n_values).cpu().numpy()
     return PredictionError(normalized=errors[0], raw=errors[1], n_windows=n_windows)
-
-
-def buffer_prediction_error(
-    dynamics: DynamicsModel,
-    buffer: ReplayBuffer,
-    starts: np.ndarray,
-    env_indices: np.ndarray,
-    horizon: int,
-    normalizer: RunningNormalizer,
-    variables: Sequence[int] | None = None,
-) -> PredictionError:
-    """:func:`prediction_error` on the buffer's windows at the given chronological starts and env columns."""
-    windows = gather_windows(buffer, starts, env_indices, horizon, device=normalizer.mean.device)
-    return prediction_error(dynamics, windows, normalizer, variables=variables)
 
 
 def evenly_spaced(n_items: int, at_most: int) -> np.ndarray:

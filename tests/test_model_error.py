@@ -23,7 +23,7 @@ from sb3_invariant_mbrl.callbacks import ModelTestErrorCallback
 from sb3_invariant_mbrl.evaluation import prediction_error
 from sb3_invariant_mbrl.offline import ReplayBufferError, joint_observation_indices, load_replay_buffer, summarize, time_split
 from sb3_invariant_mbrl.offline.cli import main
-from sb3_invariant_mbrl.offline.evaluate import fit_normalizer, window_sampler
+from sb3_invariant_mbrl.offline.evaluate import FitConfig, fresh_world_model
 from sb3_invariant_mbrl.offline.mask import HUMANOID_SCHEMES, mask_dynamics_inputs, masked_indices
 from sb3_invariant_mbrl.world_model.dynamics import RecurrentDynamics
 from sb3_invariant_mbrl.world_model.normalizer import RunningNormalizer
@@ -192,10 +192,10 @@ def test_termination_and_time_limit_truncation_are_told_apart(tmp_path):
 
 def test_training_windows_and_normalizer_use_only_the_training_rows():
     buffer = step_buffer(100, 1, 100)
-    normalizer = fit_normalizer(buffer, (0, 10))
+    world_model = fresh_world_model("mle", buffer, (0, 10), 0, FitConfig(hidden=8), 3)
+    normalizer = world_model.normalizer
     assert normalizer.mean[0].item() == pytest.approx(4.5)
-    sample = window_sampler(buffer, normalizer, 3, (0, 10), np.random.default_rng(0))
-    steps = normalizer.denormalize(sample(500).observations)[..., 0]
+    steps = normalizer.denormalize(world_model.sample(500).observations)[..., 0]
     assert steps.max().item() == pytest.approx(10.0)  # the next state of row 9, the last training row
 
 

@@ -14,7 +14,7 @@ from torch import nn
 from sb3_invariant_mbrl.buffers import sample_windows
 from sb3_invariant_mbrl.offline.cli import main
 from sb3_invariant_mbrl.offline.errors import OfflineInputError
-from sb3_invariant_mbrl.offline.evaluate import FitConfig, evaluate_trainers, fit_normalizer, window_sampler
+from sb3_invariant_mbrl.offline.evaluate import FitConfig, evaluate_trainers, fresh_world_model
 from sb3_invariant_mbrl.trainers.mle import MLEModelTrainer
 
 ACTION_SPACE = spaces.Box(-1, 1, shape=(1,), dtype=np.float32)
@@ -147,9 +147,9 @@ def test_training_rows_with_few_valid_windows_are_sampled_from_the_valid_ones():
     # training's sampler completes a short rejection round from the enumerated valid windows (no retry loop)
     drawn = sample_windows(buffer, 64, 3, time_range=(0, 3000), rng=np.random.default_rng(0)).observations[0, :, 0].numpy()
     assert np.isin(drawn, buffer.observations[100:108, 0, 0]).all() and len(set(drawn)) > 1
-    normalizer = fit_normalizer(buffer, (0, 3000))
-    windows = window_sampler(buffer, normalizer, 3, (0, 3000), np.random.default_rng(0))(64)
-    first = normalizer.denormalize(windows.observations[0]).numpy()
+    world_model = fresh_world_model("mle", buffer, (0, 3000), 0, FitConfig(hidden=8), 3)
+    windows = world_model.sample(64)
+    first = world_model.denormalize(windows.observations[0]).numpy()
     starts = [int(np.flatnonzero(np.all(np.isclose(buffer.observations[:, 0], row, atol=1e-5), axis=1))[0]) for row in first]
     assert set(starts) <= set(range(100, 108)) and len(set(starts)) > 1
 

@@ -177,8 +177,8 @@ def test_callback_logs_the_frozen_models_sensitivity_image_at_each_evaluation(tm
 
     def recording_log():
         frozen_before_scoring[callback.num_timesteps] = (
-            callback._frozen["model"],
-            callback._frozen_normalizer,
+            callback._frozen.models["model"],
+            callback._frozen.normalizer,
             callback._held_out_windows(),
         )
         log()

@@ -41,8 +41,8 @@ def built_sizes(model: SACSVG) -> dict:
         encoder=widths(dynamics.encoder),
         gru=(dynamics.gru.hidden_size, dynamics.gru.num_layers),
         decoder=widths(dynamics.decoder)[:-1],
-        reward=widths(model.reward_model)[:-1],
-        termination=widths(model.termination_model)[:-1],
+        reward=widths(model.world_model.reward_model)[:-1],
+        termination=widths(model.world_model.termination_model)[:-1],
     )
 
 

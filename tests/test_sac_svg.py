@@ -101,7 +101,7 @@ def test_model_trainer_can_be_a_name_a_class_or_an_instance():
     assert by_instance.model_trainer.model.gru_hidden == 8 and not instance.is_setup
     # the instance's own settings are what the algorithm reports (and its learning rate drives the heads)
     assert (by_instance.model_batch_size, by_instance.dynamics_kwargs["gru_hidden"]) == (8, 8)
-    assert by_instance.head_optimizer.param_groups[0]["lr"] == instance.learning_rate
+    assert by_instance.world_model.head_optimizer.param_groups[0]["lr"] == instance.learning_rate
 
 
 # ---------------------------------------------------------------- horizon 0 is SAC
@@ -112,7 +112,7 @@ def test_horizon_0_has_no_world_model_and_gives_sb3_sac_losses_on_the_same_batch
     policy_kwargs = dict(net_arch=[32, 32], features_extractor_class=extractor)
     svg = SACSVG("Pendulum-v1", **tiny_sac_svg_kwargs(horizon=0, learning_starts=300, policy_kwargs=policy_kwargs))
     svg.learn(300)  # collects 300 random steps, no gradient step yet
-    assert svg.model_trainer is None and not hasattr(svg, "reward_model")
+    assert svg.model_trainer is None and svg.world_model is None
     svg._sync_input_statistics()
 
     sac = SAC(
@@ -189,14 +189,14 @@ def test_non_finite_model_loss_skips_the_update_and_keeps_the_weights():
     model = SACSVG("Pendulum-v1", **tiny_sac_svg_kwargs())
     model.learn(150)
     before = {k: v.clone() for k, v in model.model_trainer.model.state_dict().items()}
-    real_sampler = model._sample_model_windows
+    real_sampler = model.world_model.sampler
 
     def corrupted_sampler(batch_size):
         windows = real_sampler(batch_size)
         windows.observations[-1, 0, 0] = np.nan  # one bad value is enough to poison the loss
         return windows
 
-    model._sample_model_windows = corrupted_sampler
+    model.world_model.sampler = corrupted_sampler
     with pytest.warns(RuntimeWarning, match="skipped a model update"):
         model.train(gradient_steps=2, batch_size=16)
     for key, value in model.model_trainer.model.state_dict().items():

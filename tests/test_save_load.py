@@ -30,18 +30,11 @@ def test_save_load_round_trip_gives_identical_predictions_and_training_continues
     np.testing.assert_array_equal(
         model.predict(observations, deterministic=True)[0], loaded.predict(observations, deterministic=True)[0]
     )
-    for name in (
-        "obs_normalizer",
-        "reward_model",
-        "termination_model",
-        "head_optimizer",
-        "model_trainer",
-        "policy",
-        "actor.optimizer",
-    ):
-        ours = model.get_parameters()[name] if name in model.get_parameters() else None
-        assert ours is not None, name
-        assert state_equal(ours, loaded.get_parameters()[name]), name
+    saved = model.get_parameters()
+    assert set(saved["world_model"]) == {"normalizer", "trainer", "reward_model", "termination_model", "head_optimizer"}
+    for name in ("world_model", "policy", "actor.optimizer"):
+        assert name in saved, name
+        assert state_equal(saved[name], loaded.get_parameters()[name]), name
     x0 = th.as_tensor(observations)
     actions = th.zeros(3, 8, 1)
     np.testing.assert_array_equal(
@@ -62,6 +55,8 @@ def test_horizon_0_model_saves_and_loads_without_world_model(tmp_path):
     model = SACSVG("Pendulum-v1", **tiny_sac_svg_kwargs(horizon=0)).learn(150)
     model.save(tmp_path / "sac.zip")
     loaded = SACSVG.load(tmp_path / "sac.zip")
-    assert loaded.horizon == 0 and loaded.model_trainer is None
+    assert loaded.horizon == 0 and loaded.model_trainer is None and loaded.world_model is None
+    assert set(model.get_parameters()) >= {"obs_normalizer"} and "world_model" not in model.get_parameters()
+    assert state_equal(model.get_parameters()["obs_normalizer"], loaded.get_parameters()["obs_normalizer"])
     obs = np.zeros(3, dtype=np.float32)
     np.testing.assert_array_equal(model.predict(obs, deterministic=True)[0], loaded.predict(obs, deterministic=True)[0])

@@ -50,7 +50,7 @@ def test_horizon_0_gives_sb3_contrib_tqc_losses_and_parameters_on_the_same_batch
     policy_kwargs = dict(net_arch=[32, 32], features_extractor_class=extractor, **QUANTILES)
     svg = TQCSVG("Pendulum-v1", **tiny(horizon=0, learning_starts=300, policy_kwargs=policy_kwargs))
     svg.learn(300)  # 300 random steps, no gradient step yet
-    assert svg.model_trainer is None and not hasattr(svg, "reward_model")
+    assert svg.model_trainer is None and svg.world_model is None
     svg._sync_input_statistics()
 
     tqc = TQC(
@@ -89,12 +89,11 @@ def test_value_expansion_ends_on_the_mean_of_all_quantiles_of_all_critics():
     model = TQCSVG("Pendulum-v1", **tiny(horizon=1))
     model.learn(150)
     data = model.replay_buffer.sample(64)
-    states = model.obs_normalizer.normalize(data.observations)
     actions, log_prob = model.actor.action_log_prob(data.observations)
     alpha = th.tensor(0.3)
     quantiles = model.critic(data.observations, actions)  # batch x critics x quantiles
     expected = sac_actor_loss(log_prob.reshape(-1, 1), quantiles.mean(dim=(1, 2)).reshape(-1, 1), alpha)
-    got = model._value_expansion_loss(states, actions, log_prob, alpha)
+    got = model._value_expansion_loss(data.observations, actions, log_prob, alpha)
     assert th.allclose(got, expected, atol=1e-5)
     # a terminal value of the truncated mean or of the lowest critic would differ
     truncated = th.sort(quantiles.reshape(64, -1)).values[:, : quantiles.shape[1] * (quantiles.shape[2] - 1)].mean(dim=1)
@@ -211,17 +210,10 @@ def test_save_and_load_keep_the_trainer_state_and_the_predictions(tmp_path):
     assert type(loaded) is InvariantTQCSVG and type(loaded.model_trainer).__name__ == "InvariantModelTrainer"
     assert (loaded.top_quantiles_to_drop_per_net, loaded.critic.n_quantiles, loaded.horizon) == (1, 5, 3)
     saved, restored = model.get_parameters(), loaded.get_parameters()
-    for part in (
-        "model_trainer",
-        "reward_model",
-        "termination_model",
-        "head_optimizer",
-        "obs_normalizer",
-        "policy",
-        "critic.optimizer",
-    ):
+    assert set(saved["world_model"]) == {"normalizer", "trainer", "reward_model", "termination_model", "head_optimizer"}
+    for part in ("world_model", "policy", "critic.optimizer"):
         assert part in saved and state_equal(saved[part], restored[part]), part
-    assert saved["model_trainer"]["optimizer"]["state"], "the trainer's Adam state is part of what is saved"
+    assert saved["world_model"]["trainer"]["optimizer"]["state"], "the trainer's Adam state is part of what is saved"
     observations = np.stack([gym.make("Pendulum-v1").reset(seed=s)[0] for s in range(4)])
     np.testing.assert_array_equal(
         model.predict(observations, deterministic=True)[0], loaded.predict(observations, deterministic=True)[0]

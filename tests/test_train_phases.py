@@ -93,8 +93,8 @@ def prepared_model(
     for critic, values in ((model.critic, CRITIC), (model.critic_target, TARGET)):
         for q_net, value in zip(critic.q_networks, values):
             set_output(q_net, value, constant_critics)
-    set_output(model.reward_model, REWARD, constant_heads)
-    set_output(model.termination_model, TERMINATION_LOGIT, constant_heads)
+    set_output(model.world_model.reward_model, REWARD, constant_heads)
+    set_output(model.world_model.termination_model, TERMINATION_LOGIT, constant_heads)
     batch = fixed_batch()
     model.replay_buffer.sample = lambda batch_size, env=None: batch  # type: ignore[method-assign]
     return model, batch
@@ -151,8 +151,8 @@ def test_reward_termination_and_target_phases_match_hand_computation():
     states = model.obs_normalizer.normalize(batch.observations)  # the heads see normalized states
     assert not th.allclose(states, batch.observations)
     with th.no_grad():
-        predicted_reward = model.reward_model(states, batch.actions).numpy()
-        logits = model.termination_model(states, batch.actions).numpy()
+        predicted_reward = model.world_model.reward_model(states, batch.actions).numpy()
+        logits = model.world_model.termination_model(states, batch.actions).numpy()
     logged = train_once(model)
     rewards, labels = batch.rewards.numpy().ravel(), batch.dones.numpy().ravel()
     assert logged["train/reward_loss"] == pytest.approx(np.mean((predicted_reward - rewards) ** 2), rel=1e-5)
@@ -187,10 +187,31 @@ def test_value_expansion_of_one_model_step_matches_hand_computation():
     first_action, *_ = replayed_actions(model, batch)
     states = model.obs_normalizer.normalize(batch.observations)
     with th.no_grad():
-        reward = model.reward_model(states, first_action).numpy()
-        continuation = 1 / (1 + np.exp(model.termination_model(states, first_action).numpy()))
+        reward = model.world_model.reward_model(states, first_action).numpy()
+        continuation = 1 / (1 + np.exp(model.world_model.termination_model(states, first_action).numpy()))
     logged = train_once(model)
     expected = -np.mean(reward + GAMMA * continuation * min(CRITIC)) / 2
+    assert logged["train/actor_loss"] == pytest.approx(expected, rel=1e-5)
+
+
+def test_value_expansion_feeds_the_actor_and_critic_observations_of_the_predicted_state():
+    # H = 2 with every network input-dependent (alpha = 0): J = r(x_0, u_0) + gamma * c(x_0, u_0) * min Q(o_1, u_1),
+    # where o_1 is the model's predicted state de-normalized and u_1 ~ pi(.|o_1): an actor or critic fed the
+    # normalized state (normalized a second time by its input layer) gets other values
+    model, batch = prepared_model(horizon=2, value_expansion_starts=0, ent_coef=0.0)
+    world_model = model.world_model
+    first_action, *_ = replayed_actions(model, batch)  # u_0, then the critic step's draw at x'
+    with th.no_grad():
+        states = world_model.normalize(batch.observations)
+        predicted = world_model.dynamics.rollout(states, 1, actions=first_action.unsqueeze(0)).states[1]
+        observations = world_model.denormalize(predicted)
+        assert not th.allclose(observations, predicted, atol=0.1)  # the two spaces differ here
+        next_action, _ = model.actor.action_log_prob(observations)  # u_1: the next draw after th.manual_seed(SEED)
+        reward = world_model.reward_model(states, first_action)
+        continuation = th.sigmoid(-world_model.termination_model(states, first_action))
+        q_value = th.min(*model.critic(observations, next_action)).reshape(-1)
+    logged = train_once(model)
+    expected = -(reward + GAMMA * continuation * q_value).mean().item() / 2
     assert logged["train/actor_loss"] == pytest.approx(expected, rel=1e-5)
 
 
@@ -214,7 +235,7 @@ def test_a_terminating_env_gives_termination_labels_and_terminal_values_that_sto
     with th.no_grad():
         q = th.min(*model.critic(states, actions)).squeeze(-1).numpy()
         normalized = model.obs_normalizer.normalize(states)
-        termination = th.sigmoid(model.termination_model(normalized, actions)).numpy()
+        termination = th.sigmoid(model.world_model.termination_model(normalized, actions)).numpy()
     # the last step's value is its reward alone: a critic that bootstrapped through the end would exceed it
     assert q[-1] == pytest.approx(1.0, abs=0.15)
     assert q[0] > q[-1] + 0.25  # earlier steps add (discounted) future rewards
@@ -240,7 +261,12 @@ def test_a_nan_reward_skips_the_steps_it_would_poison_and_leaves_every_weight_fi
     with pytest.warns(RuntimeWarning, match="skipped a critic update because of a non-finite loss"):
         model.learn(300)
     assert np.isnan(model.replay_buffer.rewards[119, 0])
-    networks = [model.policy, model.reward_model, model.termination_model, *model.model_trainer.components().values()]
+    networks = [
+        model.policy,
+        model.world_model.reward_model,
+        model.world_model.termination_model,
+        *model.model_trainer.components().values(),
+    ]
     for network in networks:
         if isinstance(network, nn.Module):
             for name, parameter in network.named_parameters():

@@ -1,8 +1,11 @@
 """The world-model networks and the MLE trainer on problems with known answers."""
 
+import copy
+
 import numpy as np
 import pytest
 import torch as th
+from torch import nn
 
 from sb3_invariant_mbrl.buffers import TransitionWindows
 from sb3_invariant_mbrl.trainers import MLEModelTrainer, make_trainer
@@ -70,6 +73,34 @@ def test_detached_feedback_stops_gradients_through_predicted_states_only():
     model.rollout(x0, 2, actions=actions, detach_feedback=False).states[-1].sum().backward()
     # with detached feedback, x0 reaches x2 only through the GRU state (and not via the x1 residual path)
     assert not th.allclose(detached_grad, x0.grad)
+
+
+def one_adam_step_by_hand(model: RecurrentDynamics, windows: TransitionWindows, detach_feedback: bool) -> list[th.Tensor]:
+    """The parameters of a copy of ``model`` after one clipped Adam step on the multi-step MSE of ``windows``."""
+    model = copy.deepcopy(model)
+    optimizer = th.optim.Adam(model.parameters(), lr=1e-2)
+    rollout = model.rollout(windows.observations[0], windows.length, actions=windows.actions, detach_feedback=detach_feedback)
+    multistep_mse(rollout.states[1:], windows.observations[1:]).backward()
+    nn.utils.clip_grad_norm_(list(model.parameters()), 1.0)
+    optimizer.step()
+    return [parameter.detach() for parameter in model.parameters()]
+
+
+@pytest.mark.parametrize("detach_feedback", [True, False])
+def test_mle_update_backpropagates_through_predicted_states_only_without_detach_feedback(detach_feedback):
+    th.manual_seed(0)
+    windows = linear_system_sampler(length=4)(32)
+    trainer = MLEModelTrainer(
+        dynamics_kwargs=TINY_DYNAMICS, batch_size=32, learning_rate=1e-2, detach_feedback=detach_feedback
+    )
+    trainer.setup(obs_dim=3, action_dim=2)
+    expected = {flag: one_adam_step_by_hand(trainer.model, windows, flag) for flag in (True, False)}
+    trainer.update(lambda batch_size: windows)
+    after = [parameter.detach() for parameter in trainer.model.parameters()]
+    for ours, theirs in zip(after, expected[detach_feedback]):
+        th.testing.assert_close(ours, theirs)
+    # the other choice moves the weights elsewhere, so the check above tells the two apart
+    assert any(not th.allclose(ours, theirs, atol=1e-5) for ours, theirs in zip(after, expected[not detach_feedback]))
 
 
 def test_normalizer_floors_std_and_round_trips():

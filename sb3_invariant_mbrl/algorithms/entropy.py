@@ -43,3 +43,24 @@ class TargetEntropySchedule:
             "target_entropy must be 'auto', a float, or a schedule (init, final[, decay[, total_steps]]) / "
             f"dict(init=, final=, decay=, total_steps=); got {value!r}."
         )
+
+
+def parse_target_entropy(
+    spec: "str | float | TargetEntropySchedule | tuple | list | dict",
+    action_dim: int,
+    num_timesteps: int = 0,
+    progress_remaining: float = 1.0,
+) -> tuple[float, TargetEntropySchedule | None]:
+    """
+    The constructor's ``target_entropy`` as ``(target now, schedule or None)``: ``"auto"`` is ``-action_dim``, a
+    number stands, and a schedule's target now is its value at ``num_timesteps`` (its start when new, where training
+    stopped after a load).
+    """
+    if isinstance(spec, str):
+        if spec != "auto":
+            raise ValueError(f"target_entropy must be 'auto', a float or a schedule, got {spec!r}.")
+        return float(-action_dim), None
+    if isinstance(spec, (int, float)):
+        return float(spec), None
+    schedule = TargetEntropySchedule.parse(spec)
+    return schedule.at(num_timesteps, progress_remaining), schedule

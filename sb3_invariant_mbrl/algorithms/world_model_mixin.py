@@ -1,11 +1,11 @@
 """
-The world-model half of SAC-SVG, shared by :class:`SACSVG` (on SB3's SAC) and :class:`TQCSVG` (on sb3-contrib's TQC).
+The SB3 side of SAC-SVG, shared by :class:`SACSVG` (on SB3's SAC) and :class:`TQCSVG` (on sb3-contrib's TQC).
 
 :class:`WorldModelMixin` goes before the SB3 algorithm in the bases (``class SACSVG(WorldModelMixin, SAC)``). It
-owns the constructor's checks and world-model arguments, the running observation normaliser, the trainer
-(dynamics model), the reward and termination models, the training windows, the ``train()`` loop with its
-model phase and value-expansion actor loss, the learn-boundary marks, the VecNormalize refusal, the
-cost estimate, ``set_env`` / ``load`` and the saved state. The algorithm supplies three things:
+owns the constructor's checks and world-model arguments, builds the one
+:class:`~sb3_invariant_mbrl.learned_world_model.WorldModel` (normaliser, trainer, heads, windows) from them, and runs
+the ``train()`` phases through it, the learn-boundary marks, the VecNormalize refusal, the cost estimate, ``set_env``
+/ ``load`` and the saved state. The algorithm supplies three things:
 
 - ``_critic_loss(replay_data, ent_coef)``: its critic loss on a real batch, exactly as its SB3 class computes it;
 - ``_actor_q_value(observations, actions)``: the value its actor maximizes, ``(batch, 1)`` (SAC: the min of
@@ -23,17 +23,15 @@ import warnings
 from collections.abc import Callable
 from typing import Any, ClassVar, TypeVar
 
-import gymnasium as gym
 import numpy as np
 import torch as th
-from gymnasium import spaces
-from stable_baselines3.common.base_class import maybe_make_env
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 from stable_baselines3.common.utils import polyak_update
-from stable_baselines3.common.vec_env import VecEnv, unwrap_vec_normalize
+from stable_baselines3.common.vec_env import unwrap_vec_normalize
 
 from sb3_invariant_mbrl.algorithms.arguments import (
     check_buffer_holds_a_window,
@@ -41,15 +39,16 @@ from sb3_invariant_mbrl.algorithms.arguments import (
     check_world_model_arguments,
 )
 from sb3_invariant_mbrl.algorithms.cost_estimate import DEFAULT_WARNING_HOURS, with_cost_estimate
-from sb3_invariant_mbrl.algorithms.entropy import TargetEntropySchedule
+from sb3_invariant_mbrl.algorithms.entropy import TargetEntropySchedule, parse_target_entropy
+from sb3_invariant_mbrl.algorithms.environment import check_horizon_and_replay_options, check_spaces, resolve_policy_and_env
 from sb3_invariant_mbrl.algorithms.policies import NormalizedFlattenExtractor
 from sb3_invariant_mbrl.algorithms.presets import uses_presets
 from sb3_invariant_mbrl.algorithms.value_expansion import sac_actor_loss, value_expansion_loss
 from sb3_invariant_mbrl.buffers import TransitionWindows, chronological_size, mark_episode_break, sample_windows
 from sb3_invariant_mbrl.compilation import COMPILED_METHODS, compile_algorithm
+from sb3_invariant_mbrl.learned_world_model import WorldModel, upgrade_legacy_parameters
 from sb3_invariant_mbrl.timing import PhaseTimer
 from sb3_invariant_mbrl.trainers import ModelTrainer, make_trainer
-from sb3_invariant_mbrl.world_model.heads import RewardModel, TerminationModel
 from sb3_invariant_mbrl.world_model.normalizer import ObservationStatistics, RunningNormalizer
 
 SelfWorldModel = TypeVar("SelfWorldModel", bound="WorldModelMixin")
@@ -142,23 +141,12 @@ class WorldModelMixin:
         _init_setup_model: bool = True,
         **kwargs: Any,
     ):
-        policy, env = self._resolve_policy_and_env(policy, env, verbose)
+        policy, env = resolve_policy_and_env(type(self).__name__, self.policy_aliases, policy, env, verbose)
         if env is None and _init_setup_model:
             raise ValueError(
                 f"{type(self).__name__} needs an environment: pass env=... (an id such as 'Pendulum-v1' or an env)."
             )
-        if not isinstance(horizon, (int, np.integer)) or horizon < 0:
-            raise ValueError(f"horizon must be an integer >= 0 (0 is plain {self.base_name}), got {horizon!r}.")
-        if optimize_memory_usage and horizon > 0:
-            raise ValueError(
-                "optimize_memory_usage=True drops next_observations, which the world model's training "
-                f"windows need; use optimize_memory_usage=False (or horizon=0 for plain {self.base_name})."
-            )
-        if kwargs.get("n_steps", 1) != 1 and horizon > 0:
-            raise ValueError(
-                f"n_steps={kwargs['n_steps']} gives n-step returns as rewards, which the reward model would learn as one-step "
-                f"rewards; use n_steps=1 (or horizon=0 for plain {self.base_name})."
-            )
+        check_horizon_and_replay_options(horizon, optimize_memory_usage, kwargs.get("n_steps", 1), self.base_name)
         trainer_settings = check_world_model_arguments(
             horizon,
             model_trainer,
@@ -234,82 +222,59 @@ class WorldModelMixin:
 
     # ------------------------------------------------------------------ construction
 
-    @classmethod
-    def _resolve_policy_and_env(cls, policy: Any, env: Any, verbose: int) -> tuple[Any, Any]:
-        """Accept ``Algo("Env-v0")`` or ``Algo(env)`` besides SB3's ``Algo(policy, env)``; check the spaces early."""
-        lone_env = isinstance(policy, (gym.Env, VecEnv)) or (isinstance(policy, str) and policy not in cls.policy_aliases)
-        if env is None and lone_env:
-            policy, env = "MlpPolicy", policy
-        if env is None:
-            return policy, env  # SB3's load() builds the object without an env
-        env = maybe_make_env(env, verbose)
-        cls._check_spaces(env.observation_space, env.action_space)
-        return policy, env
-
-    @classmethod
-    def _check_spaces(cls, observation_space: spaces.Space, action_space: spaces.Space) -> None:
-        name = cls.__name__
-        if not isinstance(action_space, spaces.Box):
-            raise ValueError(
-                f"{name} supports continuous (gymnasium.spaces.Box) actions only; this env has "
-                f"{type(action_space).__name__} actions. Use DQN/PPO from SB3 for discrete actions."
-            )
-        if isinstance(observation_space, (spaces.Dict, spaces.Tuple)):
-            raise ValueError(
-                f"{name} needs flat vector observations; got a {type(observation_space).__name__} space. "
-                "Wrap the env with gymnasium.wrappers.FlattenObservation."
-            )
-        if not isinstance(observation_space, spaces.Box) or len(observation_space.shape) != 1:
-            shape = getattr(observation_space, "shape", None)
-            raise ValueError(
-                f"{name} needs 1-D Box observations (a state vector), got {observation_space} with shape {shape}; "
-                "image observations are not supported by its world model."
-            )
-
     def _setup_model(self) -> None:
         super()._setup_model()
-        self._check_spaces(self.observation_space, self.action_space)
+        check_spaces(type(self).__name__, self.observation_space, self.action_space)
         self._setup_target_entropy()
-        obs_dim = int(self.observation_space.shape[0])
-        action_dim = int(self.action_space.shape[0])
-        self.obs_normalizer = RunningNormalizer(obs_dim, *self.obs_std_bounds).to(self.device)
         self._input_statistics = [m for m in self.policy.modules() if isinstance(m, ObservationStatistics)]
         if not self._input_statistics and self.verbose >= 1:
             print(
                 f"{type(self).__name__}: the policy has no NormalizedFlattenExtractor; actor and critic see raw observations."
             )
         self.phase_timer = PhaseTimer()
-        self.model_trainer: ModelTrainer | None = None
         self._check_env(self._vec_normalize_env)
         if self.compile_model:
             compile_algorithm(self)
-        if self.horizon == 0:
-            return  # plain SAC (or TQC): no world model at all
-        spec = (
-            copy.deepcopy(self.model_trainer_spec)
-            if isinstance(self.model_trainer_spec, ModelTrainer)
-            else self.model_trainer_spec
+        # plain SAC (or TQC) at horizon 0: no world model at all, only the statistics of the input layers
+        self.world_model: WorldModel | None = self._build_world_model() if self.horizon > 0 else None
+        self.obs_normalizer = (
+            self.world_model.normalizer
+            if self.world_model is not None
+            else RunningNormalizer(int(self.observation_space.shape[0]), *self.obs_std_bounds).to(self.device)
         )
-        trainer_kwargs = (
-            {}
-            if isinstance(spec, ModelTrainer)
-            else {
-                "dynamics_kwargs": self.dynamics_kwargs,
-                "learning_rate": self.model_learning_rate,
-                "batch_size": self.model_batch_size,
-                "max_grad_norm": self.model_max_grad_norm,
+
+    def _build_world_model(self) -> WorldModel:
+        """The world model of the constructor's arguments, drawing its windows from the replay buffer."""
+        if isinstance(self.model_trainer_spec, ModelTrainer):
+            trainer = make_trainer(copy.deepcopy(self.model_trainer_spec))  # the spec stays a fresh instance, for load()
+        else:
+            trainer = make_trainer(
+                self.model_trainer_spec,
+                dynamics_kwargs=self.dynamics_kwargs,
+                learning_rate=self.model_learning_rate,
+                batch_size=self.model_batch_size,
+                max_grad_norm=self.model_max_grad_norm,
                 **self.model_trainer_kwargs,
-            }
+            )
+        world_model = WorldModel(
+            trainer,
+            int(self.observation_space.shape[0]),
+            int(self.action_space.shape[0]),
+            sampler=self._sample_windows,
+            reward_net_arch=self.reward_net_arch,
+            termination_net_arch=self.termination_net_arch,
+            obs_std_bounds=self.obs_std_bounds,
+            device=self.device,
         )
-        self.model_trainer = make_trainer(spec, **trainer_kwargs)
-        self.model_trainer.setup(obs_dim, action_dim, self.device)
         if self.compile_model:
-            self.model_trainer.enable_compilation()
-        self.reward_model = RewardModel(obs_dim, action_dim, self.reward_net_arch).to(self.device)
-        self.termination_model = TerminationModel(obs_dim, action_dim, self.termination_net_arch).to(self.device)
-        self.head_optimizer = th.optim.Adam(
-            [*self.reward_model.parameters(), *self.termination_model.parameters()], lr=self.model_learning_rate
-        )
+            trainer.enable_compilation()
+        return world_model
+
+    @property
+    def model_trainer(self) -> ModelTrainer | None:
+        """The world model's dynamics trainer (``world_model.trainer``); None at ``horizon=0``."""
+        world_model = getattr(self, "world_model", None)
+        return None if world_model is None else world_model.trainer
 
     def _check_env(self, normalize_vec: Any) -> None:
         check_no_observation_normalization(
@@ -323,18 +288,10 @@ class WorldModelMixin:
         super().set_env(env, force_reset=force_reset)
 
     def _setup_target_entropy(self) -> None:
-        spec = self._target_entropy_spec
-        self.target_entropy_schedule: TargetEntropySchedule | None = None
-        if isinstance(spec, str):
-            if spec != "auto":
-                raise ValueError(f"target_entropy must be 'auto', a float or a schedule, got {spec!r}.")
-            self.target_entropy = float(-np.prod(self.action_space.shape))
-        elif isinstance(spec, (int, float)):
-            self.target_entropy = float(spec)
-        else:
-            self.target_entropy_schedule = TargetEntropySchedule.parse(spec)
-            # the value train() would use now: the schedule's start when new, where training stopped after a load
-            self.target_entropy = self.target_entropy_schedule.at(self.num_timesteps, self._current_progress_remaining)
+        action_dim, progress = int(np.prod(self.action_space.shape)), self._current_progress_remaining
+        self.target_entropy, self.target_entropy_schedule = parse_target_entropy(
+            self._target_entropy_spec, action_dim, self.num_timesteps, progress
+        )
 
     # ------------------------------------------------------------------ data
 
@@ -352,11 +309,9 @@ class WorldModelMixin:
     def _window_length(self) -> int:
         return self.model_horizon or self.horizon
 
-    def _sample_model_windows(self, batch_size: int) -> TransitionWindows:
-        """Normalized windows of ``model_horizon`` real transitions for the trainer."""
-        windows = sample_windows(self.replay_buffer, batch_size, self._window_length, device=self.device)  # type: ignore[arg-type]
-        windows.observations = self.obs_normalizer.normalize(windows.observations)
-        return windows
+    def _sample_windows(self, batch_size: int) -> TransitionWindows:
+        """Raw windows of ``model_horizon`` real transitions from the replay buffer (the world model normalizes them)."""
+        return sample_windows(self.replay_buffer, batch_size, self._window_length, device=self.device)  # type: ignore[arg-type]
 
     # ------------------------------------------------------------------ training
 
@@ -373,19 +328,18 @@ class WorldModelMixin:
         metrics: dict[str, list[float]] = {}
         timer = self.phase_timer
 
+        world_model = self.world_model
         for gradient_step in range(gradient_steps):
-            if self.model_trainer is not None and chronological_size(self.replay_buffer) >= self._window_length:  # type: ignore[arg-type]
+            if world_model is not None and chronological_size(self.replay_buffer) >= self._window_length:  # type: ignore[arg-type]
                 with timer.measure("model"):
                     for _ in range(self.model_gradient_steps):
-                        for key, value in self.model_trainer.update(self._sample_model_windows).items():
+                        for key, value in world_model.update().items():
                             metrics.setdefault(key, []).append(value)
 
             with timer.measure("critic"):
                 replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
                 if self.use_sde:
                     self.actor.reset_noise()
-                # normalized x_0 for the world-model parts, computed once; none of it at horizon 0
-                states = self.obs_normalizer.normalize(replay_data.observations) if self.model_trainer is not None else None
                 # u_0 ~ pi(.|x_0) first, as SB3 does: the critic step does not change the actor.
                 actions_pi, log_prob = self.actor.action_log_prob(replay_data.observations)
                 log_prob = log_prob.reshape(-1, 1)
@@ -395,7 +349,7 @@ class WorldModelMixin:
 
             with timer.measure("actor"):
                 if use_expansion:
-                    actor_loss = self._value_expansion_loss(states, actions_pi, log_prob, ent_coef)
+                    actor_loss = self._value_expansion_loss(replay_data.observations, actions_pi, log_prob, ent_coef)
                 else:
                     actor_loss = sac_actor_loss(log_prob, self._actor_q_value(replay_data.observations, actions_pi), ent_coef)
                 self._finite_step("actor", actor_loss, self.actor.optimizer, inputs=list(self.actor.parameters()))
@@ -406,9 +360,16 @@ class WorldModelMixin:
                     self._finite_step("temperature", ent_coef_loss, self.ent_coef_optimizer)
                     metrics.setdefault("ent_coef_loss", []).append(ent_coef_loss.item())
 
-            if self.model_trainer is not None:
+            if world_model is not None:
                 with timer.measure("reward_termination"):
-                    for key, value in self._update_reward_and_termination(states, replay_data).items():
+                    head_loss, head_metrics = world_model.head_loss(
+                        replay_data.observations,
+                        replay_data.actions,
+                        replay_data.rewards.reshape(-1),
+                        replay_data.dones.reshape(-1),
+                    )
+                    self._finite_step("reward_termination", head_loss, world_model.head_optimizer)  # type: ignore[arg-type]
+                    for key, value in head_metrics.items():
                         metrics.setdefault(key, []).append(value)
 
             with timer.measure("target"):
@@ -428,8 +389,8 @@ class WorldModelMixin:
             self.logger.record(f"train/{key}", float(np.mean(values)))
         for part, count in self.skipped_updates.items():
             self.logger.record(f"train/{part}_skipped_updates", count)
-        if self.model_trainer is not None:
-            self.logger.record("train/model_skipped_updates", self.model_trainer.skipped_updates)
+        if world_model is not None:
+            self.logger.record("train/model_skipped_updates", world_model.trainer.skipped_updates)
 
     def _finite_step(
         self, part: str, loss: th.Tensor, optimizer: th.optim.Optimizer, inputs: list[th.Tensor] | None = None
@@ -465,38 +426,21 @@ class WorldModelMixin:
         raise NotImplementedError
 
     def _value_expansion_loss(
-        self, x0: th.Tensor, actions_pi: th.Tensor, log_prob: th.Tensor, ent_coef: th.Tensor
+        self, observations: th.Tensor, actions_pi: th.Tensor, log_prob: th.Tensor, ent_coef: th.Tensor
     ) -> th.Tensor:
-        """The actor's value expansion through the trainer's rollout model (see ``value_expansion_loss``)."""
-        normalizer = self.obs_normalizer
-        assert self.model_trainer is not None
-
-        def policy(states: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
-            return self.actor.action_log_prob(normalizer.denormalize(states))
-
-        def terminal_value(states: th.Tensor, actions: th.Tensor) -> th.Tensor:
-            return self._actor_q_value(normalizer.denormalize(states), actions).reshape(-1)
-
+        """The actor's value expansion from real ``observations`` through the world model (see ``value_expansion_loss``)."""
+        assert self.world_model is not None
         return value_expansion_loss(
-            x0=x0,
-            first_action=actions_pi,
-            first_log_prob=log_prob.reshape(-1),
+            self.actor.action_log_prob,
+            self._actor_q_value,
+            self.world_model,
+            observations,
+            actions_pi,
+            log_prob.reshape(-1),
             horizon=self.horizon,
-            policy=policy,
-            dynamics=self.model_trainer.rollout_model,
-            reward_fn=self.reward_model,
-            continuation_fn=self.termination_model.continuation_probability,
-            terminal_value_fn=terminal_value,
             alpha=ent_coef,
             gamma=self.gamma,
         )
-
-    def _update_reward_and_termination(self, states: th.Tensor, replay_data: Any) -> dict[str, float]:
-        """One step of the reward (MSE) and termination (weighted BCE) models on the SAC batch (``states`` normalized)."""
-        reward_loss = self.reward_model.loss(states, replay_data.actions, replay_data.rewards.reshape(-1))
-        termination_loss = self.termination_model.loss(states, replay_data.actions, replay_data.dones.reshape(-1))
-        self._finite_step("reward_termination", reward_loss + termination_loss, self.head_optimizer)
-        return {"reward_loss": reward_loss.item(), "termination_loss": termination_loss.item()}
 
     # ------------------------------------------------------------------ SB3 plumbing
 
@@ -574,10 +518,7 @@ class WorldModelMixin:
     def _excluded_save_params(self) -> list[str]:
         return [
             *super()._excluded_save_params(),
-            "model_trainer",
-            "reward_model",
-            "termination_model",
-            "head_optimizer",
+            "world_model",
             "obs_normalizer",
             "_input_statistics",
             "phase_timer",
@@ -586,7 +527,12 @@ class WorldModelMixin:
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts, variables = super()._get_torch_save_params()
-        state_dicts = [*state_dicts, "obs_normalizer"]
-        if self.model_trainer is not None:
-            state_dicts += ["model_trainer", "reward_model", "termination_model", "head_optimizer"]
-        return state_dicts, variables
+        return [*state_dicts, "obs_normalizer" if self.world_model is None else "world_model"], variables
+
+    def set_parameters(
+        self, load_path_or_dict: str | dict[str, Any], exact_match: bool = True, device: th.device | str = "auto"
+    ) -> None:
+        """See SB3's ``set_parameters``; files saved before the world model was one object load too."""
+        if not isinstance(load_path_or_dict, dict):
+            _, load_path_or_dict, _ = load_from_zip_file(load_path_or_dict, device=device, load_data=False)  # type: ignore[assignment]
+        super().set_parameters(upgrade_legacy_parameters(load_path_or_dict), exact_match=exact_match, device=device)  # type: ignore[arg-type]

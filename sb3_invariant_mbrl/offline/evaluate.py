@@ -14,10 +14,11 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from tqdm import tqdm
 
 from sb3_invariant_mbrl.buffers import TransitionWindows, all_window_starts, chronological_rows, gather_windows, sample_windows
-from sb3_invariant_mbrl.evaluation import PredictionError, buffer_prediction_error, evenly_spaced
+from sb3_invariant_mbrl.evaluation import PredictionError, evenly_spaced
+from sb3_invariant_mbrl.learned_world_model import RawWindowSampler, WorldModel
 from sb3_invariant_mbrl.offline.errors import OfflineInputError
 from sb3_invariant_mbrl.offline.replay import ReplayBufferError, TimeSplit, time_split
-from sb3_invariant_mbrl.trainers import TRAINERS, ModelTrainer, WindowSampler, make_trainer
+from sb3_invariant_mbrl.trainers import TRAINERS, ModelTrainer, make_trainer
 from sb3_invariant_mbrl.world_model.normalizer import RunningNormalizer
 
 #: Columns of the ``evaluate`` CSV.
@@ -101,15 +102,6 @@ def resolve_trainer(name: str) -> str | type[ModelTrainer]:
     return cls
 
 
-def fit_normalizer(
-    buffer: ReplayBuffer, time_range: tuple[int, int], std_bounds: tuple[float, float] = (0.1, 10.0)
-) -> RunningNormalizer:
-    """Observation statistics of the chronological rows ``time_range`` only (every env column)."""
-    normalizer = RunningNormalizer(int(buffer.obs_shape[0]), *std_bounds)
-    normalizer.update(buffer.observations[chronological_rows(buffer, *time_range)].reshape(-1, buffer.obs_shape[0]))
-    return normalizer
-
-
 #: Below this share of valid windows among the candidates, rejection sampling (as in training) would need
 #: too many draws; windows are then drawn uniformly from the list of valid ones (the same distribution).
 MIN_VALID_SHARE = 0.05
@@ -134,14 +126,13 @@ def training_windows(buffer: ReplayBuffer, length: int, time_range: tuple[int, i
 
 
 def window_sampler(
-    buffer: ReplayBuffer, normalizer: RunningNormalizer, length: int, time_range: tuple[int, int], rng: np.random.Generator
-) -> WindowSampler:
+    buffer: ReplayBuffer, length: int, time_range: tuple[int, int], rng: np.random.Generator, device: str = "cpu"
+) -> RawWindowSampler:
     """
-    ``sample(batch_size)``: fresh normalized windows drawn only from ``time_range``, as trainers expect.
+    ``sample(batch_size)``: fresh raw windows drawn only from ``time_range`` (the world model normalizes them).
 
     :raise ReplayBufferError: When ``time_range`` holds no valid window.
     """
-    device = normalizer.mean.device
     valid_starts, valid_envs = training_windows(buffer, length, time_range)
     candidates = max(time_range[1] - time_range[0] - length + 1, 1) * buffer.n_envs
     by_rejection = len(valid_starts) >= MIN_VALID_SHARE * candidates
@@ -152,7 +143,6 @@ def window_sampler(
         else:
             picked = rng.integers(0, len(valid_starts), size=batch_size)
             windows = gather_windows(buffer, valid_starts[picked], valid_envs[picked], length, device=device)
-        windows.observations = normalizer.normalize(windows.observations)
         return windows
 
     return sample
@@ -199,11 +189,31 @@ def check_trainer(name: str, spec: str | type[ModelTrainer], buffer: ReplayBuffe
     calls_per_update(trainer, config)
 
 
-def run_updates(trainer: ModelTrainer, sample: WindowSampler, n_updates: int, bar: Any = None) -> None:
-    for _ in range(n_updates):
-        trainer.update(sample)
-        if bar is not None:
-            bar.update(1)
+def fresh_world_model(
+    spec: str | type[ModelTrainer],
+    buffer: ReplayBuffer,
+    train_range: tuple[int, int],
+    seed: int,
+    config: FitConfig,
+    length: int,
+    **trainer_extra: Any,
+) -> WorldModel:
+    """
+    A freshly initialized world model (dynamics only, no heads) to fit on the chronological rows ``train_range``: its
+    normalizer holds the statistics of those rows (every env column), and it draws its windows of ``length``
+    transitions only there, from ``seed``.
+    """
+    world_model = WorldModel(
+        build_trainer(spec, buffer, seed, config, **trainer_extra),
+        int(buffer.obs_shape[0]),
+        int(buffer.action_dim),
+        sampler=window_sampler(buffer, length, train_range, np.random.default_rng(seed), config.device),
+        with_heads=False,
+        obs_std_bounds=config.obs_std_bounds,
+        device=config.device,
+    )
+    world_model.observe(buffer.observations[chronological_rows(buffer, *train_range)].reshape(-1, buffer.obs_shape[0]))
+    return world_model
 
 
 def held_out_windows(
@@ -220,6 +230,37 @@ def held_out_windows(
     return starts[keep], envs[keep]
 
 
+def fit_world_model(
+    world_model: WorldModel,
+    config: FitConfig,
+    bar: Any = None,
+    score_every: int | None = None,
+    on_fit: Callable[[int, WorldModel], None] | None = None,
+) -> WorldModel:
+    """
+    Fit ``world_model`` (a :func:`fresh_world_model`) for ``config.updates`` updates (see :class:`FitConfig`).
+
+    :param score_every: Call ``on_fit(updates_done, world_model)`` every this many updates and at the end.
+    :return: The fitted world model.
+    """
+    calls = calls_per_update(world_model.trainer, config)
+    if bar is not None and calls > 1:
+        bar.total += config.updates * (calls - 1)
+        bar.refresh()
+    step = score_every or config.updates
+    done = 0
+    while done < config.updates:
+        chunk = min(step, config.updates - done)
+        for _ in range(chunk * calls):
+            world_model.update()
+            if bar is not None:
+                bar.update(1)
+        done += chunk
+        if on_fit is not None:
+            on_fit(done, world_model)
+    return world_model
+
+
 def fit_trainer(
     spec: str | type[ModelTrainer],
     buffer: ReplayBuffer,
@@ -233,28 +274,19 @@ def fit_trainer(
     **trainer_extra: Any,
 ) -> tuple[ModelTrainer, RunningNormalizer]:
     """
-    Fit a fresh trainer on the chronological rows ``train_range`` (normalizer fit there too, windows of
-    ``length`` sampled only there) for ``config.updates`` updates (see :class:`FitConfig`).
+    :func:`fit_world_model` on a :func:`fresh_world_model`, for callers that work with its trainer and normalizer:
+    ``on_fit(updates_done, trainer, normalizer)``.
 
-    :param score_every: Call ``on_fit(updates_done, trainer, normalizer)`` every this many updates and at the end.
     :return: The fitted trainer and its normalizer.
     """
-    normalizer = fit_normalizer(buffer, train_range, config.obs_std_bounds).to(config.device)
-    trainer = build_trainer(spec, buffer, seed, config, **trainer_extra)
-    sample = window_sampler(buffer, normalizer, length, train_range, np.random.default_rng(seed))
-    calls = calls_per_update(trainer, config)
-    if bar is not None and calls > 1:
-        bar.total += config.updates * (calls - 1)
-        bar.refresh()
-    step = score_every or config.updates
-    done = 0
-    while done < config.updates:
-        chunk = min(step, config.updates - done)
-        run_updates(trainer, sample, chunk * calls, bar)
-        done += chunk
+
+    def report(done: int, world_model: WorldModel) -> None:
         if on_fit is not None:
-            on_fit(done, trainer, normalizer)
-    return trainer, normalizer
+            on_fit(done, world_model.trainer, world_model.normalizer)
+
+    world_model = fresh_world_model(spec, buffer, train_range, seed, config, length, **trainer_extra)
+    fit_world_model(world_model, config, bar=bar, score_every=score_every, on_fit=report)
+    return world_model.trainer, world_model.normalizer
 
 
 def fit_and_score(
@@ -272,24 +304,22 @@ def fit_and_score(
     **trainer_extra: Any,
 ) -> PredictionError:
     """
-    :func:`fit_trainer` on ``split.train``, then score its rollout model on the held-out windows.
+    Fit a :func:`fresh_world_model` on ``split.train``, then score its rollout model on the held-out windows.
 
     :param score_every: Also score every this many updates, passing ``(updates_done, error)`` to ``on_score``.
     :return: The error after the last update.
     """
+    test_windows = gather_windows(buffer, *test_starts, length, device=config.device)
     scores: list[PredictionError] = []
 
-    def score(done: int, trainer: ModelTrainer, normalizer: RunningNormalizer) -> None:
+    def score(done: int, world_model: WorldModel) -> None:
         if on_score is not None or done == config.updates:
-            scores.append(
-                buffer_prediction_error(trainer.rollout_model, buffer, *test_starts, length, normalizer, variables=variables)
-            )
+            scores.append(world_model.prediction_error(test_windows, variables=variables))
             if on_score is not None:
                 on_score(done, scores[-1])
 
-    fit_trainer(
-        spec, buffer, split.train, seed, config, length, bar=bar, score_every=score_every, on_fit=score, **trainer_extra
-    )
+    world_model = fresh_world_model(spec, buffer, split.train, seed, config, length, **trainer_extra)
+    fit_world_model(world_model, config, bar=bar, score_every=score_every, on_fit=score)
     return scores[-1]
 
 

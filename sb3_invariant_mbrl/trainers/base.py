@@ -152,12 +152,22 @@ class ModelTrainer(ABC):
         return {name: part.state_dict() for name, part in self.components().items()}
 
     def load_state_dict(self, state: dict[str, Any], strict: bool = True) -> None:
-        components = self.components()
-        if strict and set(state) != set(components):
-            raise ValueError(f"{type(self).__name__} state has parts {sorted(state)}, expected {sorted(components)}.")
-        for name, part in components.items():
-            if name in state:
-                if isinstance(part, nn.Module):
-                    part.load_state_dict(state[name], strict=strict)
-                else:
-                    part.load_state_dict(state[name])
+        load_part_states(type(self).__name__, self.components(), state, strict)
+
+
+def load_part_states(owner: str, parts: dict[str, Any], state: dict[str, Any], strict: bool = True) -> None:
+    """
+    Load ``state[name]`` into each of ``parts`` (modules, trainers, optimizers) by name; ``strict`` requires exactly
+    their names (and of a module or trainer, its own), else only the parts present are loaded.
+
+    :param owner: Whose state it is, for the error.
+    """
+    if strict and set(state) != set(parts):
+        raise ValueError(f"{owner} state has parts {sorted(state)}, expected {sorted(parts)}.")
+    for name, part in parts.items():
+        if name not in state:
+            continue
+        if isinstance(part, (nn.Module, ModelTrainer)):
+            part.load_state_dict(state[name], strict=strict)
+        else:  # an optimizer
+            part.load_state_dict(state[name])
