@@ -37,7 +37,7 @@ class ModelTestErrorCallback(BaseCallback):
       ``invariance_grad_ratio``, ``invariance_raw_grad_ratio``, ``invariance_weight``,
       ``critic_similarity_spread``), so that a dead invariance term shows next to the error it should change.
 
-    ``<name>`` is each dynamics model of the trainer (``model_trainer.dynamics_models()``, a leading
+    ``<name>`` is each dynamics model of the trainer (``world_model.dynamics_models()``, a leading
     ``model_`` dropped): ``model`` for the MLE trainer, ``f`` and ``h`` for the invariant one. Each window is
     a run of ``horizon`` consecutive transitions of one env within one episode, lying wholly in the new rows.
 
