@@ -610,6 +610,7 @@ def run_shift(args: argparse.Namespace) -> None:
         RELIANCE_FIELDS,
         SHIFT_FIELDS,
         TESTS,
+        SeededTestbedData,
         buffer_data,
         policy_shift_experiment,
         testbed_data,
@@ -623,7 +624,8 @@ def run_shift(args: argparse.Namespace) -> None:
     if testbed:
         data = testbed_data(args.source, args.sizes, args.test_size, length, args.max_test_windows)
         data_for_size = lambda size: data  # noqa: E731  (one behaviour-policy run holds every size)
-        reference = data.train
+        # the trainers are checked on the first seed's data (cached: its first run fits on the same data)
+        reference = (data.for_seed(args.seeds[0]) if isinstance(data, SeededTestbedData) else data).train
     else:
         reference = buffer = load_source(args.source, "shift", sorted(TESTBED_ENVS))
         data_for_size = lambda size: buffer_data(buffer, size, args.test_size, length, args.max_test_windows)  # noqa: E731
