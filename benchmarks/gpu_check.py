@@ -25,6 +25,7 @@ Pendulum-v1, a few steps, the record in a temporary folder unless ``--output`` i
 """
 
 import argparse
+import copy
 import datetime
 import json
 import os
@@ -130,7 +131,9 @@ def make_agent(label: str, env_id: str, device: str, preset: str, random_steps: 
     algorithm, kwargs = {**EAGER_AGENTS, **COMPILED_AGENTS}[label]
     common = dict(learning_starts=random_steps, buffer_size=buffer_size, seed=0, device=device)
     if algorithm == "SAC":
-        return SAC("MlpPolicy", env_id, **{key: SAC_SVG_PRESETS[preset][key] for key in SAC_SETTINGS}, **common)
+        # copies: SB3 writes use_sde into the policy_kwargs it is given, which would change the preset table itself
+        settings = {key: copy.deepcopy(SAC_SVG_PRESETS[preset][key]) for key in SAC_SETTINGS}
+        return SAC("MlpPolicy", env_id, **settings, **common)
     cls = InvariantSACSVG if algorithm == "InvariantSACSVG" else SACSVG
     return cls(env_id, preset=preset, **kwargs, **common)
 

@@ -1,5 +1,6 @@
 """benchmarks/gpu_check.py: it refuses without CUDA, its dry run writes the whole record; the timing script on CUDA."""
 
+import copy
 import json
 import os
 import re
@@ -109,3 +110,12 @@ def test_a_test_run_past_its_timeout_keeps_the_lines_of_the_tests_that_finished(
     result = gpu_check.run_cuda_tests(timeout=7)
     assert result["returncode"] is None and result["note"] == "timed out after 7 s"
     assert "test_one[cuda] PASSED" in result["output_tail"]
+
+
+def test_the_sac_baseline_leaves_the_preset_tables_as_they_were():
+    from sb3_invariant_mbrl.algorithms.presets import SAC_SVG_PRESETS
+
+    before = copy.deepcopy(SAC_SVG_PRESETS)
+    model = gpu_check.make_agent("SAC", "Pendulum-v1", "cpu", "cpu", random_steps=10, buffer_size=100)
+    assert type(model).__name__ == "SAC" and model.policy_kwargs["use_sde"] is False  # SB3 wrote into its own copy
+    assert SAC_SVG_PRESETS == before
