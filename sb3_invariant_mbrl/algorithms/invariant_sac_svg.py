@@ -1,7 +1,7 @@
 """InvariantSACSVG: SACSVG whose world model is fit by the model-invariant trainer (Tomar et al., 2021)."""
 
 from sb3_invariant_mbrl.algorithms.sac_svg import SACSVG
-from sb3_invariant_mbrl.algorithms.world_model_mixin import with_default_model_trainer
+from sb3_invariant_mbrl.algorithms.signatures import with_default_model_trainer
 
 
 class InvariantSACSVG(SACSVG):

@@ -4,12 +4,20 @@ from typing import Any, ClassVar
 
 import torch as th
 from stable_baselines3 import SAC
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv, Schedule
 from stable_baselines3.sac.policies import SACPolicy
 from torch.nn import functional as F
 
-from sb3_invariant_mbrl.algorithms.presets import SAC_SVG_PRESETS, TRAINER_PRESETS
-from sb3_invariant_mbrl.algorithms.world_model_mixin import DEFAULT_TOTAL_TIMESTEPS, WorldModelMixin
+from sb3_invariant_mbrl.algorithms.cost_estimate import DEFAULT_WARNING_HOURS
+from sb3_invariant_mbrl.algorithms.entropy import TargetEntropySchedule
+from sb3_invariant_mbrl.algorithms.learning import DEFAULT_TOTAL_TIMESTEPS
+from sb3_invariant_mbrl.algorithms.presets import PAPER, SAC_SVG_PRESETS, TRAINER_PRESETS, uses_presets
+from sb3_invariant_mbrl.algorithms.signatures import named_arguments
+from sb3_invariant_mbrl.algorithms.world_model_mixin import WorldModelMixin
+from sb3_invariant_mbrl.trainers import ModelTrainer
 
 __all__ = ["DEFAULT_TOTAL_TIMESTEPS", "SACSVG"]
 
@@ -81,6 +89,57 @@ class SACSVG(WorldModelMixin, SAC):
     presets: ClassVar[dict[str, dict[str, Any]]] = SAC_SVG_PRESETS
     trainer_presets: ClassVar[dict[str, dict[str, dict[str, Any]]]] = TRAINER_PRESETS
     base_name: ClassVar[str] = "SAC"
+
+    @uses_presets
+    def __init__(
+        self,
+        policy: str | type[SACPolicy] = "MlpPolicy",
+        env: GymEnv | str | None = None,
+        learning_rate: float | Schedule = PAPER["learning_rate"],
+        buffer_size: int = 1_000_000,
+        learning_starts: int = 1000,
+        batch_size: int = PAPER["batch_size"],
+        tau: float = 0.005,
+        gamma: float = 0.99,
+        train_freq: int | tuple[int, str] = 1,
+        gradient_steps: int = 1,
+        action_noise: ActionNoise | None = None,
+        replay_buffer_class: type[ReplayBuffer] | None = None,
+        replay_buffer_kwargs: dict[str, Any] | None = None,
+        optimize_memory_usage: bool = False,
+        ent_coef: str | float = PAPER["ent_coef"],
+        target_update_interval: int = 1,
+        target_entropy: str | float | TargetEntropySchedule | tuple | dict = "auto",
+        horizon: int = 3,
+        model_trainer: str | type[ModelTrainer] | ModelTrainer = "mle",
+        model_trainer_kwargs: dict[str, Any] | None = None,
+        dynamics_kwargs: dict[str, Any] | None = None,
+        reward_net_arch: list[int] | tuple[int, ...] = PAPER["reward_net_arch"],
+        termination_net_arch: list[int] | tuple[int, ...] = PAPER["termination_net_arch"],
+        model_learning_rate: float | None = None,
+        model_batch_size: int | None = None,
+        model_gradient_steps: int = PAPER["model_gradient_steps"],
+        model_horizon: int | None = None,
+        model_max_grad_norm: float | None = None,
+        value_expansion_starts: int = PAPER["value_expansion_starts"],
+        obs_std_bounds: tuple[float, float] = (0.1, 10.0),
+        preset: str = "paper",
+        cost_warning_hours: float | None = DEFAULT_WARNING_HOURS,
+        compile_model: bool = False,
+        use_sde: bool = False,
+        sde_sample_freq: int = -1,
+        use_sde_at_warmup: bool = False,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+        **kwargs: Any,
+    ):
+        # every argument above goes on unchanged, by name, to WorldModelMixin (then to SAC)
+        super().__init__(**named_arguments(locals()), **kwargs)
 
     def _critic_loss(self, replay_data: Any, ent_coef: th.Tensor) -> th.Tensor:
         """SAC's double-Q loss on real transitions, exactly as SB3 computes it."""

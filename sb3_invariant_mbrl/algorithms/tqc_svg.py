@@ -16,7 +16,8 @@ from sb3_invariant_mbrl.algorithms.arguments import is_integer
 from sb3_invariant_mbrl.algorithms.cost_estimate import DEFAULT_WARNING_HOURS
 from sb3_invariant_mbrl.algorithms.entropy import TargetEntropySchedule
 from sb3_invariant_mbrl.algorithms.presets import PAPER, TQC_SVG_PRESETS, TRAINER_PRESETS, uses_presets
-from sb3_invariant_mbrl.algorithms.world_model_mixin import WorldModelMixin, with_default_model_trainer
+from sb3_invariant_mbrl.algorithms.signatures import named_arguments, with_default_model_trainer
+from sb3_invariant_mbrl.algorithms.world_model_mixin import WorldModelMixin
 from sb3_invariant_mbrl.trainers import ModelTrainer
 
 #: sb3-contrib's ``TQCPolicy`` default number of quantiles per critic, where ``policy_kwargs`` gives none.
@@ -176,8 +177,7 @@ class TQCSVG(WorldModelMixin, TQC):
     ):
         check_quantile_critics(top_quantiles_to_drop_per_net, policy_kwargs or {})
         # every argument above goes on unchanged, by name, to WorldModelMixin (then to TQC)
-        arguments = {name: value for name, value in locals().items() if name not in ("self", "kwargs", "__class__")}
-        super().__init__(**arguments, **kwargs)
+        super().__init__(**named_arguments(locals()), **kwargs)
 
     def _setup_model(self) -> None:
         super()._setup_model()

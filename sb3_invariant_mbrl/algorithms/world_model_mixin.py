@@ -4,8 +4,10 @@ The SB3 side of SAC-SVG, shared by :class:`SACSVG` (on SB3's SAC) and :class:`TQ
 :class:`WorldModelMixin` goes before the SB3 algorithm in the bases (``class SACSVG(WorldModelMixin, SAC)``). It
 owns the constructor's checks and world-model arguments, builds the one
 :class:`~sb3_invariant_mbrl.learned_world_model.WorldModel` (normaliser, trainer, heads, windows) from them, and runs
-the ``train()`` phases through it, the learn-boundary marks, the VecNormalize refusal, the cost estimate, ``set_env``
-/ ``load`` and the saved state. The algorithm supplies three things:
+the ``train()`` phases through it, the VecNormalize refusal and ``set_env``. Its bases add the rest of the SB3 side:
+``learn()``'s defaults, cost estimate and episode-break marks (:class:`~sb3_invariant_mbrl.algorithms.learning.LearnMixin`),
+``load`` and the saved state (:class:`~sb3_invariant_mbrl.algorithms.saving.SaveLoadMixin`). The algorithm supplies
+its explicit constructor signature (decorated with ``uses_presets``) and three things:
 
 - ``_critic_loss(replay_data, ent_coef)``: its critic loss on a real batch, exactly as its SB3 class computes it;
 - ``_actor_q_value(observations, actions)``: the value its actor maximizes, ``(batch, 1)`` (SAC: the min of
@@ -15,21 +17,14 @@ the ``train()`` phases through it, the learn-boundary marks, the VecNormalize re
 """
 
 import copy
-import functools
-import inspect
-import io
-import pathlib
 import warnings
-from collections.abc import Callable
-from typing import Any, ClassVar, TypeVar
+from typing import Any, ClassVar
 
 import numpy as np
 import torch as th
 from stable_baselines3.common.buffers import ReplayBuffer
-from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.save_util import load_from_zip_file
-from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.type_aliases import GymEnv
 from stable_baselines3.common.utils import polyak_update
 from stable_baselines3.common.vec_env import unwrap_vec_normalize
 
@@ -38,53 +33,27 @@ from sb3_invariant_mbrl.algorithms.arguments import (
     check_no_observation_normalization,
     check_world_model_arguments,
 )
-from sb3_invariant_mbrl.algorithms.cost_estimate import DEFAULT_WARNING_HOURS, with_cost_estimate
 from sb3_invariant_mbrl.algorithms.entropy import TargetEntropySchedule, parse_target_entropy
 from sb3_invariant_mbrl.algorithms.environment import check_horizon_and_replay_options, check_spaces, resolve_policy_and_env
+from sb3_invariant_mbrl.algorithms.learning import LearnMixin
 from sb3_invariant_mbrl.algorithms.policies import NormalizedFlattenExtractor
-from sb3_invariant_mbrl.algorithms.presets import PAPER, explicit_arguments, uses_presets
-from sb3_invariant_mbrl.algorithms.save_files import check_loadable
+from sb3_invariant_mbrl.algorithms.presets import explicit_arguments
+from sb3_invariant_mbrl.algorithms.saving import SaveLoadMixin
 from sb3_invariant_mbrl.algorithms.value_expansion import sac_actor_loss, value_expansion_loss
-from sb3_invariant_mbrl.buffers import TransitionWindows, chronological_size, mark_episode_break, sample_windows
-from sb3_invariant_mbrl.compilation import COMPILED_METHODS, compile_algorithm
-from sb3_invariant_mbrl.learned_world_model import WorldModel, upgrade_legacy_parameters
+from sb3_invariant_mbrl.buffers import TransitionWindows, chronological_size, sample_windows
+from sb3_invariant_mbrl.compilation import compile_algorithm
+from sb3_invariant_mbrl.learned_world_model import WorldModel
 from sb3_invariant_mbrl.timing import PhaseTimer
 from sb3_invariant_mbrl.trainers import ModelTrainer, make_trainer
 from sb3_invariant_mbrl.world_model.normalizer import ObservationStatistics, RunningNormalizer
 
-SelfWorldModel = TypeVar("SelfWorldModel", bound="WorldModelMixin")
 
-#: Steps ``learn()`` runs when called without ``total_timesteps``: the paper reports its tables at 200k steps.
-DEFAULT_TOTAL_TIMESTEPS = 200_000
-
-
-InitT = TypeVar("InitT", bound=Callable[..., None])
-
-
-def with_default_model_trainer(init: InitT, model_trainer: str) -> InitT:
+class WorldModelMixin(SaveLoadMixin, LearnMixin):
     """
-    ``init`` with ``model_trainer`` defaulting to ``model_trainer`` (for a subclass such as InvariantTQCSVG that
-    changes only that default). The signature ``inspect`` shows is ``init``'s with the new default, so rl-zoo3's
-    preset handling and the yml checks see it.
-    """
-    signature = inspect.signature(init)
-
-    @functools.wraps(init)
-    def wrapper(self: Any, *args: Any, **kwargs: Any) -> None:
-        bound = signature.bind(self, *args, **kwargs)  # model_trainer may also come positionally
-        bound.arguments.setdefault("model_trainer", model_trainer)
-        init(*bound.args, **bound.kwargs)
-
-    parameters = [p.replace(default=model_trainer) if p.name == "model_trainer" else p for p in signature.parameters.values()]
-    wrapper.__signature__ = signature.replace(parameters=parameters)  # type: ignore[attr-defined]
-    return wrapper  # type: ignore[return-value]
-
-
-class WorldModelMixin:
-    """
-    Everything of SAC-SVG(H) that is not the critic: see the module docstring. The constructor's arguments are
-    documented on :class:`SACSVG`; ``kwargs`` are the base algorithm's own arguments (e.g. TQC's
-    ``top_quantiles_to_drop_per_net``), passed to it unchanged.
+    Everything of SAC-SVG(H) that is not the critic: see the module docstring. The constructor takes the
+    world-model arguments by keyword, from the algorithm's own ``__init__`` (whose signature and docstring, as
+    :class:`SACSVG`'s, give their defaults and meaning); ``kwargs`` are the base algorithm's own arguments
+    (``learning_rate``, ..., TQC's ``top_quantiles_to_drop_per_net``), passed to it unchanged.
     """
 
     #: The SB3 algorithm that ``horizon=0`` is, for messages.
@@ -93,52 +62,32 @@ class WorldModelMixin:
     presets: ClassVar[dict[str, dict[str, Any]]]
     trainer_presets: ClassVar[dict[str, dict[str, dict[str, Any]]]]
 
-    @uses_presets
     def __init__(
         self,
-        policy: str | type[BasePolicy] = "MlpPolicy",
-        env: GymEnv | str | None = None,
-        learning_rate: float | Schedule = PAPER["learning_rate"],
-        buffer_size: int = 1_000_000,
-        learning_starts: int = 1000,
-        batch_size: int = PAPER["batch_size"],
-        tau: float = 0.005,
-        gamma: float = 0.99,
-        train_freq: int | tuple[int, str] = 1,
-        gradient_steps: int = 1,
-        action_noise: ActionNoise | None = None,
-        replay_buffer_class: type[ReplayBuffer] | None = None,
-        replay_buffer_kwargs: dict[str, Any] | None = None,
-        optimize_memory_usage: bool = False,
-        ent_coef: str | float = PAPER["ent_coef"],
-        target_update_interval: int = 1,
-        target_entropy: str | float | TargetEntropySchedule | tuple | dict = "auto",
-        horizon: int = 3,
-        model_trainer: str | type[ModelTrainer] | ModelTrainer = "mle",
-        model_trainer_kwargs: dict[str, Any] | None = None,
-        dynamics_kwargs: dict[str, Any] | None = None,
-        reward_net_arch: list[int] | tuple[int, ...] = PAPER["reward_net_arch"],
-        termination_net_arch: list[int] | tuple[int, ...] = PAPER["termination_net_arch"],
-        model_learning_rate: float | None = None,
-        model_batch_size: int | None = None,
-        model_gradient_steps: int = PAPER["model_gradient_steps"],
-        model_horizon: int | None = None,
-        model_max_grad_norm: float | None = None,
-        value_expansion_starts: int = PAPER["value_expansion_starts"],
-        obs_std_bounds: tuple[float, float] = (0.1, 10.0),
-        preset: str = "paper",
-        cost_warning_hours: float | None = DEFAULT_WARNING_HOURS,
-        compile_model: bool = False,
-        use_sde: bool = False,
-        sde_sample_freq: int = -1,
-        use_sde_at_warmup: bool = False,
-        stats_window_size: int = 100,
-        tensorboard_log: str | None = None,
-        policy_kwargs: dict[str, Any] | None = None,
-        verbose: int = 0,
-        seed: int | None = None,
-        device: th.device | str = "auto",
-        _init_setup_model: bool = True,
+        policy: str | type[BasePolicy],
+        env: GymEnv | str | None,
+        *,
+        horizon: int,
+        model_trainer: str | type[ModelTrainer] | ModelTrainer,
+        model_trainer_kwargs: dict[str, Any] | None,
+        dynamics_kwargs: dict[str, Any] | None,
+        reward_net_arch: list[int] | tuple[int, ...],
+        termination_net_arch: list[int] | tuple[int, ...],
+        model_learning_rate: float | None,
+        model_batch_size: int | None,
+        model_gradient_steps: int,
+        model_horizon: int | None,
+        model_max_grad_norm: float | None,
+        value_expansion_starts: int,
+        obs_std_bounds: tuple[float, float],
+        preset: str,
+        cost_warning_hours: float | None,
+        compile_model: bool,
+        target_entropy: str | float | TargetEntropySchedule | tuple | dict,
+        optimize_memory_usage: bool,
+        policy_kwargs: dict[str, Any] | None,
+        verbose: int,
+        _init_setup_model: bool,
         **kwargs: Any,
     ):
         policy, env = resolve_policy_and_env(type(self).__name__, self.policy_aliases, policy, env, verbose)
@@ -165,30 +114,10 @@ class WorldModelMixin:
         super().__init__(
             policy,
             env,  # type: ignore[arg-type]
-            learning_rate=learning_rate,
-            buffer_size=buffer_size,
-            learning_starts=learning_starts,
-            batch_size=batch_size,
-            tau=tau,
-            gamma=gamma,
-            train_freq=train_freq,
-            gradient_steps=gradient_steps,
-            action_noise=action_noise,
-            replay_buffer_class=replay_buffer_class,
-            replay_buffer_kwargs=replay_buffer_kwargs,
             optimize_memory_usage=optimize_memory_usage,
-            ent_coef=ent_coef,
-            target_update_interval=target_update_interval,
             target_entropy="auto",
-            use_sde=use_sde,
-            sde_sample_freq=sde_sample_freq,
-            use_sde_at_warmup=use_sde_at_warmup,
-            stats_window_size=stats_window_size,
-            tensorboard_log=tensorboard_log,
             policy_kwargs=policy_kwargs,
             verbose=verbose,
-            seed=seed,
-            device=device,
             _init_setup_model=False,
             **kwargs,
         )
@@ -438,99 +367,3 @@ class WorldModelMixin:
             alpha=ent_coef,
             gamma=self.gamma,
         )
-
-    # ------------------------------------------------------------------ SB3 plumbing
-
-    def learn(
-        self: SelfWorldModel,
-        total_timesteps: int = DEFAULT_TOTAL_TIMESTEPS,
-        callback: MaybeCallback = None,
-        log_interval: int = 4,
-        tb_log_name: str | None = None,
-        reset_num_timesteps: bool = True,
-        progress_bar: bool = False,
-    ) -> SelfWorldModel:
-        """
-        See SB3's ``learn``; ``total_timesteps`` defaults to ``DEFAULT_TOTAL_TIMESTEPS`` (200k). On a CPU, with a
-        preset sized for a GPU, it warns once when its first training steps project a long run (``cost_warning_hours``).
-        """
-        return super().learn(
-            total_timesteps=total_timesteps,
-            callback=with_cost_estimate(self, callback),
-            log_interval=log_interval,
-            tb_log_name=tb_log_name or type(self).__name__,
-            reset_num_timesteps=reset_num_timesteps,
-            progress_bar=progress_bar,
-        )
-
-    def _setup_learn(
-        self,
-        total_timesteps: int,
-        callback: MaybeCallback = None,
-        reset_num_timesteps: bool = True,
-        tb_log_name: str = "run",
-        progress_bar: bool = False,
-    ) -> tuple[int, Any]:
-        if self.replay_buffer is not None and (reset_num_timesteps or self._last_obs is None):
-            mark_episode_break(self.replay_buffer)  # SB3 is about to reset the envs mid-episode
-        return super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
-
-    @classmethod
-    def load(  # type: ignore[override]
-        cls: type[SelfWorldModel],
-        path: str | pathlib.Path | io.BufferedIOBase,
-        env: GymEnv | None = None,
-        device: th.device | str = "auto",
-        custom_objects: dict[str, Any] | None = None,
-        print_system_info: bool = False,
-        force_reset: bool = True,
-        **kwargs: Any,
-    ) -> SelfWorldModel:
-        """
-        See SB3's ``load``. Overrides in ``kwargs`` take effect as constructor arguments would, ``target_entropy``
-        and ``model_trainer`` included (the saved state of the world model must fit the trainer given).
-        """
-        check_loadable(path, cls)  # a file of another algorithm, or a damaged one: one line saying what it is
-        if "target_entropy" in kwargs:
-            kwargs["_target_entropy_spec"] = kwargs.pop("target_entropy")
-        if "model_trainer" in kwargs:
-            spec = kwargs.pop("model_trainer")
-            kwargs["model_trainer_spec"] = copy.deepcopy(spec) if isinstance(spec, ModelTrainer) else spec
-        try:
-            return super().load(
-                path,
-                env=env,
-                device=device,
-                custom_objects=custom_objects,
-                print_system_info=print_system_info,
-                force_reset=force_reset,
-                **kwargs,
-            )
-        except KeyError as error:
-            # SB3 answers a ValueError of set_parameters (e.g. a trainer whose parts differ) with a KeyError of its
-            # DQN compatibility patch; surface the original
-            if isinstance(error.__context__, ValueError):
-                raise error.__context__ from None
-            raise
-
-    def _excluded_save_params(self) -> list[str]:
-        return [
-            *super()._excluded_save_params(),
-            "world_model",
-            "obs_normalizer",
-            "_input_statistics",
-            "phase_timer",
-            *COMPILED_METHODS,
-        ]
-
-    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
-        state_dicts, variables = super()._get_torch_save_params()
-        return [*state_dicts, "obs_normalizer" if self.world_model is None else "world_model"], variables
-
-    def set_parameters(
-        self, load_path_or_dict: str | dict[str, Any], exact_match: bool = True, device: th.device | str = "auto"
-    ) -> None:
-        """See SB3's ``set_parameters``; files saved before the world model was one object load too."""
-        if not isinstance(load_path_or_dict, dict):
-            _, load_path_or_dict, _ = load_from_zip_file(load_path_or_dict, device=device, load_data=False)  # type: ignore[assignment]
-        super().set_parameters(upgrade_legacy_parameters(load_path_or_dict), exact_match=exact_match, device=device)  # type: ignore[arg-type]
