@@ -1,7 +1,5 @@
 """The model-invariant trainer of Tomar et al. (2021): two dynamics models made invariant to each other."""
 
-import math
-import warnings
 from collections import deque
 from collections.abc import Sequence
 from typing import Any
@@ -12,23 +10,21 @@ from torch import nn
 from sb3_invariant_mbrl.buffers import TransitionWindows
 from sb3_invariant_mbrl.trainers.base import ModelTrainer, WindowSampler
 from sb3_invariant_mbrl.trainers.critics import CRITIC_UPDATES, EMACritic, InvarianceCritic
+from sb3_invariant_mbrl.trainers.fused_invariant import FusedModelSteps
+from sb3_invariant_mbrl.trainers.invariance_strength import WEIGHT_RANGE_MEASUREMENTS, InvarianceStrength
 from sb3_invariant_mbrl.trainers.losses import (
     all_variables_critic_input,
-    cosine_similarities,
     invariance_loss,
     multistep_mse,
     variable_critic_input,
 )
 from sb3_invariant_mbrl.world_model.dynamics import RecurrentDynamics
 from sb3_invariant_mbrl.world_model.mlp import build_mlp
-from sb3_invariant_mbrl.world_model.stacked import StackedDynamics, StackedMLP
 
 INVARIANCE_MODES = ("per_variable", "per_state")
 INVARIANCE_STEPS = ("all", "last", "first")
 VARIABLE_CHOICES = ("random", "all")
 MODEL_SCHEDULES = ("random", "both")
-#: ``invariance_weight_min`` and ``_max`` are the range of the weights chosen at this many last measurements.
-WEIGHT_RANGE_MEASUREMENTS = 10
 
 #: The appendix pseudocode, option by option: what ``"invariant_literal"`` fixes, to reproduce the paper.
 LITERAL_OPTIONS: dict[str, Any] = dict(
@@ -47,11 +43,7 @@ LITERAL_OPTIONS: dict[str, Any] = dict(
 LIVING_OPTIONS: dict[str, Any] = dict(critic_update="frozen", temperature=0.1, target_grad_ratio=1.0, variables=4)
 
 
-def _norm(gradients: Sequence[th.Tensor | None]) -> float:
-    return math.sqrt(sum(float((g.detach() ** 2).sum()) for g in gradients if g is not None))
-
-
-class InvariantModelTrainer(ModelTrainer):
+class InvariantModelTrainer(FusedModelSteps, InvarianceStrength, ModelTrainer):
     """
     Fits two independently initialized recurrent dynamics models ``f`` and ``h`` (paper Section 6 and the
     appendix pseudocode). A model step takes ``L = multi-step MSE on its own freshly sampled windows +
@@ -339,150 +331,6 @@ class InvariantModelTrainer(ModelTrainer):
         if critic_loss is not None:
             metrics["invariance_critic_loss"] = critic_loss.item()
         return metrics
-
-    def _fused_steps(self, windows: list[TransitionWindows], measure: bool) -> list[dict[str, float]]:
-        """
-        One gradient step of each model (and of ``g`` per model step) on its own windows, computed as one batched
-        pass: the same losses as two :meth:`_model_step` calls taken from the same weights.
-        """
-        models = [self.model_f, self.model_h]
-        x0 = th.stack([window.observations[0] for window in windows])  # (2, batch, obs_dim): f's windows, h's windows
-        actions = th.stack([window.actions for window in windows])
-        targets = th.stack([window.observations[1:] for window in windows])
-        indices = [self.draw_variables() for _ in models]
-        if self.compile_model:  # tensors, not ints, so that the compiled pass does not specialize on the variable
-            indices = [th.as_tensor([index], device=self.device) if isinstance(index, int) else index for index in indices]
-        # per-model copies of a trained g, so that each model step gets its own gradient on g
-        critic = StackedMLP.split_copies(self.critic, len(models)) if self.critic_rule.trains_network else None
-        passes = self.compiled(self._fused_pass, "invariant model losses")(x0, actions, targets, indices, critic)
-        predicted, other_predicted, mle, invariance, critic_loss, critic_chosen, critic_other = passes
-        if measure:
-            self._measure(mle[0], invariance[0], list(self.model_f.parameters()), critic_chosen[0], critic_other[0])
-        weight = 0.0 if self.n_updates < self.warmup_updates else self.weight
-        losses = mle + weight * invariance
-        if critic_loss is not None:
-            losses = losses + critic_loss
-        self._step_each(losses, models, critic)
-        with th.no_grad():
-            other_mle = ((other_predicted - targets) ** 2).reshape(len(models), -1).mean(dim=1)
-            disagreement = ((predicted - other_predicted) ** 2).reshape(len(models), -1).mean(dim=1)
-            columns = [mle, other_mle, invariance, disagreement, *([] if critic_loss is None else [critic_loss])]
-            values = th.stack([column.detach() for column in columns], dim=1).tolist()
-        steps = []
-        for name, other_name, row in zip("fh", "hf", values):
-            steps.append(
-                {
-                    "model_loss": row[0],
-                    f"model_loss_{name}": row[0],
-                    f"model_loss_{other_name}": row[1],
-                    "invariance_loss": row[2],
-                    "model_disagreement": row[3],
-                }
-            )
-            if critic_loss is not None:
-                steps[-1]["invariance_critic_loss"] = row[4]
-        return steps
-
-    def _fused_pass(
-        self, x0: th.Tensor, actions: th.Tensor, targets: th.Tensor, indices: list[th.Tensor | int], critic: StackedMLP | None
-    ) -> tuple[Any, ...]:
-        """
-        The batched forward pass of :meth:`_fused_steps`: both models' rollouts on their own windows, the other
-        model's on the same windows (no graph), the critic on both, and the per-model loss terms.
-        """
-        models = [self.model_f, self.model_h]
-        predicted = StackedDynamics(models).rollout(x0, actions, detach_feedback=self.detach_feedback)
-        with th.no_grad():
-            other_predicted = StackedDynamics(models[::-1]).rollout(x0, actions)  # h on f's windows, f on h's
-            other_inputs = self._stacked_critic_inputs(other_predicted, indices)
-        with th.set_grad_enabled(self.critic_rule.uses_other_graph):
-            critic_other = self.critic_rule.measure(other_inputs, critic)
-        chosen_inputs = self._stacked_critic_inputs(predicted, indices)
-        critic_chosen = self.critic_rule.measure(chosen_inputs, critic)
-        mle = ((predicted - targets) ** 2).reshape(len(models), -1).mean(dim=1)
-        invariance = invariance_loss(critic_chosen, critic_other, self.temperature, per_first_axis=True)
-        critic_loss = self.critic_rule.critic_loss(
-            chosen_inputs, other_inputs, critic_other, network=critic, per_first_axis=True
-        )
-        return predicted, other_predicted, mle, invariance, critic_loss, critic_chosen, critic_other
-
-    def _step_each(self, losses: th.Tensor, models: list[RecurrentDynamics], critic: StackedMLP | None) -> None:
-        """
-        One backward pass for every model's loss, then one optimizer step per model on its own gradient (and
-        ``g``'s gradient from that model's loss), each clipped on its own; a model whose loss or gradient is not
-        finite skips its step, as in :meth:`ModelTrainer.optimizer_step`.
-        """
-        self.optimizer.zero_grad(set_to_none=True)
-        finite = th.isfinite(losses).tolist()
-        if any(finite):
-            sum(loss for loss, ok in zip(losses, finite) if ok).backward()
-        gradients = [[parameter.grad for parameter in model.parameters()] for model in models]
-        critic_parameters = self.critic_rule.parameters()
-        for index, model in enumerate(models):
-            for other, model_gradients in zip(models, gradients):
-                for parameter, gradient in zip(other.parameters(), model_gradients):
-                    parameter.grad = gradient if other is model else None
-            if critic is not None:
-                for parameter, gradient in zip(self.critic.parameters(), critic.gradients(index)):
-                    parameter.grad = gradient
-            if not finite[index]:
-                self._skip(self.optimizer, f"non-finite model loss ({float(losses[index].detach())})")
-                continue
-            if self.clipped_step(self.optimizer, list(model.parameters()), critic_parameters):
-                self.critic_rule.after_step()
-        self.optimizer.zero_grad(set_to_none=True)
-
-    def _stacked_critic_inputs(self, predictions: th.Tensor, indices: list[th.Tensor | int]) -> th.Tensor:
-        """The critic's inputs of every model's predictions ``(K, T, batch, obs_dim)``, each with its own variables."""
-        return th.stack([self.critic_inputs(prediction, index) for prediction, index in zip(predictions, indices)])
-
-    def _measure(
-        self,
-        mle: th.Tensor,
-        invariance: th.Tensor,
-        parameters: list[nn.Parameter],
-        critic_chosen: th.Tensor,
-        critic_other: th.Tensor,
-    ) -> None:
-        """
-        Gradient norms of both terms on the stepped model's parameters; re-choose the weight when it is
-        normalized; warn once when the term has stayed inert.
-        """
-        mle_norm = _norm(th.autograd.grad(mle, parameters, retain_graph=True, allow_unused=True))
-        invariance_norm = _norm(th.autograd.grad(invariance, parameters, retain_graph=True, allow_unused=True))
-        raw_ratio = invariance_norm / max(mle_norm, 1e-12)
-        in_warmup = self.n_updates < self.warmup_updates
-        # measured with the weight the steps since the last measurement used, before it is re-chosen: with
-        # target_grad_ratio, the re-chosen weight gives the target by construction, so only this shows its staleness
-        ratio = 0.0 if in_warmup else self.weight * raw_ratio
-        if self.target_grad_ratio is not None:
-            self.weight = min(self.target_grad_ratio / max(raw_ratio, 1e-12), self.max_invariance_weight)
-        self.recent_weights.append(0.0 if in_warmup else self.weight)
-        with th.no_grad():
-            spread = cosine_similarities(critic_chosen, critic_other).std().item()
-        self.diagnostics = {
-            "invariance_grad_ratio": ratio,
-            "invariance_raw_grad_ratio": raw_ratio,
-            "invariance_weight": self.recent_weights[-1],
-            "invariance_weight_min": min(self.recent_weights),
-            "invariance_weight_max": max(self.recent_weights),
-            "critic_similarity_spread": spread,
-        }
-        if in_warmup:
-            return
-        self.inert_measurements = self.inert_measurements + 1 if ratio < self.inert_threshold else 0
-        if self.inert_measurements >= self.inert_patience and not self.warned_inert:
-            self.warned_inert = True
-            warnings.warn(
-                "InvariantModelTrainer: the invariance term is inert: its gradient has stayed below "
-                f"{self.inert_threshold:g} of the "
-                f"MLE gradient for {self.inert_measurements} measurements (now {ratio:.2e}, critic similarity spread "
-                f"{spread:.2e}). "
-                f"critic_update={self.critic_update!r} may have collapsed; use critic_update='relic' or 'frozen', or "
-                "target_grad_ratio.",
-                RuntimeWarning,
-                stacklevel=4,
-            )
 
 
 class LiteralInvariantModelTrainer(InvariantModelTrainer):
