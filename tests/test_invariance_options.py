@@ -347,6 +347,17 @@ def test_schedule_survives_state_dict_round_trip():
     living(critic_update="ema").load_state_dict(old_file)  # files saved before the schedule existed
 
 
+def test_a_raw_weight_keeps_the_logged_weight_range_across_a_round_trip():
+    # with a raw lambda (no target_grad_ratio) the range of the last weights travels with the trainer too, so a
+    # resumed run logs the range the uninterrupted one logs (here it still holds the warm-up's zeros)
+    options = dict(target_grad_ratio=None, invariance_weight=0.5, warmup_updates=2, diagnostics_every=1)
+    trainer = living(**options)
+    run(trainer, 4)
+    resumed = living(**options)
+    resumed.load_state_dict(trainer.state_dict())
+    assert list(resumed.recent_weights) == list(trainer.recent_weights) == [0.0, 0.0, 0.5, 0.5]
+
+
 # ---------------------------------------------------------------------- equal update counts in the RL agents
 
 

@@ -238,8 +238,8 @@ class InvariantModelTrainer(FusedModelSteps, InvarianceStrength, ModelTrainer):
             self.n_updates = int(schedule["n_updates"])
             if self.target_grad_ratio is not None:  # a chosen weight; a raw lambda comes from the constructor
                 self.weight = float(schedule["weight"])
-                self.recent_weights.clear()  # "recent_weights" is absent in files saved before the range was logged
-                self.recent_weights.extend(float(weight) for weight in schedule.get("recent_weights", ()))
+            self.recent_weights.clear()  # "recent_weights" is absent in files saved before the range was logged
+            self.recent_weights.extend(float(weight) for weight in schedule.get("recent_weights", ()))
 
     def draw_variables(self) -> th.Tensor | int:
         """The state variables of one model step: an index (``"random"``) or a long tensor of indices."""
