@@ -1,0 +1,95 @@
+"""
+A factored delta dynamics model: one small MLP per predicted state variable, each reading ``[x_t, u_t]`` through
+a binary parent mask, all of them run as one batched pass (one ``baddbmm`` per layer, as :mod:`stacked`).
+
+``x_{t+1}[i] = x_t[i] + f_i(mask[i] * [x_t, u_t])``. A masked input is set to 0 (its mean, on normalized
+states) before ``f_i`` sees it, so ``f_i``'s output cannot depend on it. The model is memoryless: its hidden state
+is an empty tensor, so the shared :meth:`DynamicsModel.rollout` steps it like any other dynamics model.
+"""
+
+from collections.abc import Sequence
+
+import numpy as np
+import torch as th
+from torch import nn
+
+from sb3_invariant_mbrl.world_model.dynamics import DynamicsModel
+from sb3_invariant_mbrl.world_model.mlp import concat_state_action
+
+
+class FactoredDynamics(DynamicsModel):
+    """
+    One MLP per state variable (widths ``hidden``, one output), predicting that variable's delta on normalized
+    states from its parents among ``[state, action]``.
+
+    The parent mask is the registered buffer ``parent_mask`` (``(obs_dim, obs_dim + action_dim)``, 0/1 floats; row
+    ``i`` is the inputs variable ``i`` reads), so it is saved and loaded with the state dict. It starts dense.
+
+    :param obs_dim: Size of the observation vector (the number of per-variable networks).
+    :param action_dim: Size of the action vector.
+    :param hidden: Hidden widths of each variable's MLP. The default ``(64, 64)`` is the width the issue's oracle
+        measurement used; per sample it costs about ``obs_dim`` times one such MLP, which is cheap on a CPU for
+        the testbed and MuJoCo's state sizes (see ``docs/causal_model.md`` for the measured cost).
+    :param activation: Activation class after every hidden layer.
+    """
+
+    def __init__(
+        self, obs_dim: int, action_dim: int, hidden: Sequence[int] = (64, 64), activation: type[nn.Module] = nn.ReLU
+    ) -> None:
+        super().__init__()
+        self.obs_dim, self.action_dim = obs_dim, action_dim
+        self.n_inputs = obs_dim + action_dim
+        widths = [self.n_inputs, *hidden, 1]
+        self.weights = nn.ParameterList()
+        self.biases = nn.ParameterList()
+        for fan_in, fan_out in zip(widths[:-1], widths[1:]):
+            weight = th.empty(obs_dim, fan_in, fan_out)
+            for i in range(obs_dim):  # orthogonal per variable, as nn.Linear's (out, in) weight in orthogonal_init_
+                weight[i] = nn.init.orthogonal_(th.empty(fan_out, fan_in)).T
+            self.weights.append(nn.Parameter(weight))
+            self.biases.append(nn.Parameter(th.zeros(obs_dim, 1, fan_out)))
+        self.activation = activation()
+        self.register_buffer("parent_mask", th.ones(obs_dim, self.n_inputs))
+
+    def set_parent_mask(self, mask: np.ndarray | th.Tensor) -> None:
+        """Replace the parent mask by ``mask`` (``(obs_dim, obs_dim + action_dim)``, boolean or 0/1)."""
+        mask = th.as_tensor(np.asarray(mask, dtype=np.float32) if not isinstance(mask, th.Tensor) else mask)
+        if tuple(mask.shape) != tuple(self.parent_mask.shape):
+            raise ValueError(
+                f"A parent mask of this model has shape {tuple(self.parent_mask.shape)} (state variables x [state, action]), "
+                f"got {tuple(mask.shape)}."
+            )
+        self.parent_mask.copy_((mask != 0).to(self.parent_mask))
+
+    def delta(self, inputs: th.Tensor, input_mask: th.Tensor | None = None) -> th.Tensor:
+        """
+        The predicted deltas ``f_i(mask[i] * inputs)`` for every variable ``i``.
+
+        :param inputs: ``[x, u]``, ``(..., obs_dim + action_dim)``.
+        :param input_mask: An extra mask multiplied into the parent mask (random drops or gates during discovery),
+            broadcastable to ``(obs_dim, ..., obs_dim + action_dim)``.
+        :return: ``(..., obs_dim)``.
+        """
+        lead = inputs.shape[:-1]
+        mask = self.parent_mask.view(self.obs_dim, *([1] * len(lead)), self.n_inputs)
+        if input_mask is not None:
+            mask = mask * input_mask
+        x = (inputs.unsqueeze(0) * mask).reshape(self.obs_dim, -1, self.n_inputs)
+        last = len(self.weights) - 1
+        for layer, (weight, bias) in enumerate(zip(self.weights, self.biases)):
+            x = th.baddbmm(bias, x, weight)
+            if layer < last:
+                x = self.activation(x)
+        return x.squeeze(-1).transpose(0, 1).reshape(*lead, self.obs_dim)
+
+    def predict(self, states: th.Tensor, actions: th.Tensor, input_mask: th.Tensor | None = None) -> th.Tensor:
+        """``x + delta([x, u])``: the next normalized states (see :meth:`delta` for ``input_mask``)."""
+        return states + self.delta(concat_state_action(states, actions), input_mask)
+
+    def initial_hidden(self, batch_size: int) -> th.Tensor:
+        """An empty tensor: the model carries no state between steps."""
+        return self.parent_mask.new_zeros(0)
+
+    def step(self, states: th.Tensor, actions: th.Tensor, hidden: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """One model step: ``(x_t, u_t, h) -> (x_t + delta, h)``."""
+        return self.predict(states, actions), hidden
