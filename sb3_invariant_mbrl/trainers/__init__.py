@@ -3,6 +3,7 @@
 from typing import Any
 
 from sb3_invariant_mbrl.trainers.base import ModelTrainer, WindowSampler
+from sb3_invariant_mbrl.trainers.causal import CausalModelTrainer
 from sb3_invariant_mbrl.trainers.invariant import (
     InvariantModelTrainer,
     LiteralInvariantModelTrainer,
@@ -16,6 +17,7 @@ TRAINERS: dict[str, type[ModelTrainer]] = {
     "invariant": InvariantModelTrainer,
     "invariant_literal": LiteralInvariantModelTrainer,
     "invariant_living": LivingInvariantModelTrainer,
+    "causal": CausalModelTrainer,
 }
 
 
@@ -52,6 +54,7 @@ def make_trainer(spec: str | type[ModelTrainer] | ModelTrainer, **kwargs: Any) -
 
 __all__ = [
     "TRAINERS",
+    "CausalModelTrainer",
     "InvariantModelTrainer",
     "LiteralInvariantModelTrainer",
     "LivingInvariantModelTrainer",

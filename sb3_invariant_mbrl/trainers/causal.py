@@ -1,0 +1,214 @@
+"""
+The causal model trainer: a factored dynamics model (one network per state variable, each reading only its parents)
+whose parent mask is found from the data, then fit by multi-step MSE as the MLE trainer fits its model.
+
+The schedule runs on :meth:`~CausalModelTrainer.update` calls alone (as SACSVG and the offline commands drive a
+trainer): the first ``warmup_updates`` updates are the discovery rule's warm-up
+(:mod:`~sb3_invariant_mbrl.trainers.discovery`), the next update fixes the mask, and every later update fits the
+masked model by multi-step MSE. ``docs/causal_model.md`` describes the options and the measurements.
+"""
+
+from collections.abc import Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+from torch import nn
+
+from sb3_invariant_mbrl.buffers import TransitionWindows
+from sb3_invariant_mbrl.trainers.base import WindowSampler
+from sb3_invariant_mbrl.trainers.discovery import DISCOVERY_RULES, ParentDiscovery, one_step_errors
+from sb3_invariant_mbrl.trainers.losses import multistep_mse
+from sb3_invariant_mbrl.trainers.mle import MLEModelTrainer
+from sb3_invariant_mbrl.world_model.factored import FactoredDynamics
+
+#: Sizes of ``RecurrentDynamics`` that the presets and the offline fit configuration pass in ``dynamics_kwargs``;
+#: the factored model has no such parts and ignores them (its size is ``hidden``).
+RECURRENT_SIZE_KEYS = frozenset({"encoder_hidden", "latent_dim", "gru_hidden", "gru_layers", "decoder_hidden"})
+#: What the warm-up fits: every transition of a window from its real state, or the open-loop window as after it.
+WARMUP_LOSSES = ("one_step", "multi_step")
+
+#: A parent mask as the user gives it: a boolean array-like, or the id of an env whose ``unwrapped.parents()`` is it.
+MaskSpec = str | np.ndarray | Sequence[Sequence[bool]]
+
+
+def resolve_mask(spec: MaskSpec, obs_dim: int, action_dim: int, name: str) -> np.ndarray:
+    """
+    A boolean ``(obs_dim, obs_dim + action_dim)`` mask from ``spec`` (see :data:`MaskSpec`).
+
+    :param name: The argument's name, for the error message.
+    """
+    if isinstance(spec, str):
+        import sb3_invariant_mbrl.envs  # noqa: F401  (registers the testbed ids)
+
+        env = gym.make(spec)
+        if not hasattr(env.unwrapped, "parents"):
+            raise ValueError(f"{name}={spec!r}: that env has no parents() method; give the mask as a boolean array.")
+        spec = env.unwrapped.parents()  # type: ignore[attr-defined]
+        env.close()
+    mask = np.asarray(spec, dtype=bool)
+    expected = (obs_dim, obs_dim + action_dim)
+    if mask.shape != expected:
+        raise ValueError(
+            f"{name} has shape {mask.shape}; this model needs {expected} (state variables x [state, action] inputs)."
+        )
+    return mask
+
+
+def edge_agreement(learned: np.ndarray, reference: np.ndarray) -> dict[str, float]:
+    """Precision, recall and F1 of the learned edges against a reference mask, over every entry of the masks."""
+    true_positive = float((learned & reference).sum())
+    precision = true_positive / max(float(learned.sum()), 1.0)
+    recall = true_positive / max(float(reference.sum()), 1.0)
+    f1 = 2 * precision * recall / (precision + recall) if precision + recall > 0 else 0.0
+    return {"precision": precision, "recall": recall, "f1": f1}
+
+
+class CausalModelTrainer(MLEModelTrainer):
+    """
+    Fits a :class:`~sb3_invariant_mbrl.world_model.factored.FactoredDynamics` model and its parent mask.
+
+    :param discovery: How the parents are found: ``"drop"`` (the drop-one-input test), ``"gated"`` (hard-concrete
+        gates with an L0 price), ``"oracle"`` (the mask given as ``mask``) or ``"dense"`` (every edge). See
+        :data:`~sb3_invariant_mbrl.trainers.discovery.DISCOVERY_RULES`.
+    :param mask: The oracle's mask (only with ``discovery="oracle"``): a boolean ``(obs_dim, obs_dim + action_dim)``
+        array in the layout of the testbed's ``parents()``, or the id of an env with ``parents()``
+        (e.g. ``"SpuriousCorrelation-v0"``).
+    :param reference_mask: A ground-truth mask (same forms as ``mask``): ``update()`` then reports the precision,
+        recall and F1 of the current mask against it.
+    :param warmup_updates: Updates of the rule's warm-up before the mask is fixed (not used by ``"dense"`` and
+        ``"oracle"``). 500 leaves 500 to 1000 updates of fine-tuning in an offline fit of 1000 to 1500 updates;
+        online, the mask is fixed 500 model updates after the first, on the data collected by then.
+    :param keep_self_edges: Always keep ``x_i -> x_i'``: the delta model carries ``x_i`` anyway, and the drop test
+        cannot judge these edges. False lets the rule decide them too.
+    :param warmup_loss: ``"one_step"`` (default): the warm-up fits each transition of a window from its real state,
+        the question the parent tests ask (in open-loop rollouts the recorded actions leak unmodelled state, which
+        rewards spurious edges); ``"multi_step"``: the open-loop multi-step MSE, as after the warm-up.
+    :param discovery_kwargs: Options of the rule (e.g. ``keep_probability``, ``drop_threshold``, ``score_windows``
+        for ``"drop"``; ``dense_updates``, ``sparsity_price``, ``initial_logit`` for ``"gated"``).
+    :param gate_learning_rate: Adam learning rate of the gates' logits (``"gated"`` only).
+    :param detach_feedback: As in :class:`MLEModelTrainer` (default True); applies to the multi-step fits.
+    :param kwargs: See :class:`~sb3_invariant_mbrl.trainers.base.ModelTrainer`. ``dynamics_kwargs`` are
+        :class:`FactoredDynamics`'s (``hidden``, ``activation``); the recurrent sizes the presets pass
+        (:data:`RECURRENT_SIZE_KEYS`) are ignored.
+    """
+
+    def __init__(
+        self,
+        discovery: str = "drop",
+        mask: MaskSpec | None = None,
+        reference_mask: MaskSpec | None = None,
+        warmup_updates: int = 500,
+        keep_self_edges: bool = True,
+        warmup_loss: str = "one_step",
+        discovery_kwargs: dict[str, Any] | None = None,
+        gate_learning_rate: float = 1e-2,
+        detach_feedback: bool = True,
+        **kwargs: Any,
+    ) -> None:
+        super().__init__(detach_feedback=detach_feedback, **kwargs)
+        if discovery not in DISCOVERY_RULES:
+            raise ValueError(f"Unknown discovery {discovery!r}: use one of {sorted(DISCOVERY_RULES)}.")
+        if (mask is not None) != (discovery == "oracle"):
+            raise ValueError("discovery='oracle' needs mask= (the parents to use), and mask= is only for discovery='oracle'.")
+        if warmup_loss not in WARMUP_LOSSES:
+            raise ValueError(f"Unknown warmup_loss {warmup_loss!r}: use one of {WARMUP_LOSSES}.")
+        self.discovery_name, self.mask_spec, self.reference_spec = discovery, mask, reference_mask
+        self.warmup_updates, self.keep_self_edges, self.warmup_loss = warmup_updates, keep_self_edges, warmup_loss
+        self.discovery_kwargs = dict(discovery_kwargs or {})
+        self.gate_learning_rate = gate_learning_rate
+        self.reference: np.ndarray | None = None
+        self._mask_cache: np.ndarray | None = None
+
+    def make_dynamics(self) -> FactoredDynamics:  # type: ignore[override]
+        sizes = {key: value for key, value in self.dynamics_kwargs.items() if key not in RECURRENT_SIZE_KEYS}
+        return FactoredDynamics(self.obs_dim, self.action_dim, **sizes).to(self.device)
+
+    def _build(self) -> None:
+        self.model = self.make_dynamics()
+        options: dict[str, Any] = dict(warmup_updates=self.warmup_updates, keep_self_edges=self.keep_self_edges)
+        if self.mask_spec is not None:
+            options["mask"] = th.as_tensor(resolve_mask(self.mask_spec, self.obs_dim, self.action_dim, "mask"))
+        self.discovery: ParentDiscovery = DISCOVERY_RULES[self.discovery_name](
+            self.obs_dim, self.action_dim, **options, **self.discovery_kwargs
+        ).to(self.device)
+        if self.reference_spec is not None:
+            self.reference = resolve_mask(self.reference_spec, self.obs_dim, self.action_dim, "reference_mask")
+        groups: list[dict[str, Any]] = [{"params": list(self.model.parameters())}]
+        if list(self.discovery.parameters()):
+            groups.append({"params": list(self.discovery.parameters()), "lr": self.gate_learning_rate})
+        self.optimizer = th.optim.Adam(groups, lr=self.learning_rate)
+        if not self.discovery.has_warmup:
+            self._fix_mask(None)  # type: ignore[arg-type]  (these rules do not sample)
+
+    @property
+    def rollout_model(self) -> FactoredDynamics:
+        return self.model
+
+    def components(self) -> dict[str, nn.Module | th.optim.Optimizer]:
+        return {"model": self.model, "discovery": self.discovery, "optimizer": self.optimizer}
+
+    def load_state_dict(self, state: dict[str, Any], strict: bool = True) -> None:
+        super().load_state_dict(state, strict)
+        self._mask_cache = None
+
+    @property
+    def mask_fixed(self) -> bool:
+        """Whether the warm-up is over and the mask fixed."""
+        return bool(self.discovery.mask_fixed)
+
+    def parent_mask(self) -> np.ndarray:
+        """
+        The model's parent mask, boolean ``(obs_dim, obs_dim + action_dim)`` in the layout of the testbed's
+        ``parents()`` (rows: predicted state variables; columns: state variables, then action dimensions). Every
+        edge until the mask is fixed.
+        """
+        if self._mask_cache is None:
+            self._mask_cache = self.model.parent_mask.detach().cpu().numpy() > 0.5
+        return self._mask_cache.copy()
+
+    def fix_mask(self, sample: WindowSampler) -> None:
+        """End the warm-up now: choose the mask with the rule (drawing its windows from ``sample``) and fix it."""
+        self._fix_mask(sample)
+
+    def _fix_mask(self, sample: WindowSampler) -> None:
+        self.model.set_parent_mask(self.discovery.choose_mask(self.model, sample))
+        self.discovery.mask_fixed.fill_(True)
+        self._mask_cache = None
+
+    def warmup_loss_of(self, windows: TransitionWindows, input_mask: th.Tensor | None) -> th.Tensor:
+        """The warm-up's fit loss (see ``warmup_loss``) through the rule's input mask of this update."""
+        if self.warmup_loss == "one_step":
+            errors = one_step_errors(self.model, windows, input_mask)
+            return 0.5 * errors.clamp_min(1e-12).log().mean() if self.discovery.log_likelihood else errors.mean()
+        current, predicted = windows.observations[0], []
+        for t in range(windows.actions.shape[0]):
+            feed = current.detach() if self.detach_feedback else current
+            current = self.model.predict(feed, windows.actions[t], input_mask)
+            predicted.append(current)
+        return multistep_mse(th.stack(predicted), windows.observations[1:])
+
+    def update(self, sample: WindowSampler) -> dict[str, float]:
+        discovery = self.discovery
+        updates_done = int(discovery.updates_done)
+        if not self.mask_fixed and updates_done >= discovery.warmup_updates:
+            self._fix_mask(sample)
+        windows = sample(self.batch_size)
+        metrics: dict[str, float] = {}
+        if self.mask_fixed:
+            loss = total = self.compiled(self.model_loss, "model loss")(windows.observations, windows.actions)
+        else:
+            loss = total = self.warmup_loss_of(windows, discovery.warmup_mask(windows.actions.shape[1], updates_done))
+            penalty = discovery.penalty(updates_done)
+            if penalty is not None:
+                total = loss + penalty
+                metrics["sparsity_penalty"] = penalty.item()
+            metrics.update(discovery.metrics(updates_done))
+        self.optimizer_step(total, self.optimizer, list(self.model.parameters()), list(discovery.parameters()))
+        discovery.updates_done.add_(1)
+        mask = self.parent_mask()
+        metrics.update(model_loss=loss.item(), n_edges=float(mask.sum()), mask_fixed=float(self.mask_fixed))
+        if self.reference is not None:
+            metrics.update(edge_agreement(mask, self.reference))
+        return metrics

@@ -1,0 +1,255 @@
+"""
+How the causal trainer finds each state variable's parents: one small strategy per rule, so the trainer's update
+reads the same whatever the rule. Each rule is an ``nn.Module`` whose buffers (and the gates' logits) hold its
+state, so it is saved with the trainer.
+
+A rule has a warm-up of ``warmup_updates`` updates (none for ``"dense"`` and ``"oracle"``), during which the
+trainer fits the model through :meth:`ParentDiscovery.warmup_mask` (random drops, gates) plus
+:meth:`ParentDiscovery.penalty`; then :meth:`ParentDiscovery.choose_mask` returns the mask, which is fixed for the
+rest of training.
+
+- ``"dense"``: every edge (the architecture control).
+- ``"oracle"``: a mask given by the user (e.g. the testbed's ``parents()``; the upper bound).
+- ``"drop"``: the drop-one-input test, in the manner of Causal Dynamics Learning (Wang et al., ICML 2022): the
+  warm-up drops each input of each variable with probability ``1 - keep_probability``, fresh per window and
+  variable, so each network learns to predict without any one input; then edge ``j -> i`` scores variable
+  ``i``'s one-step MSE with input ``j`` dropped over its MSE with every input, and is kept above
+  ``drop_threshold``. With a Gaussian likelihood of variance equal to the MSE, the CDL conditional mutual
+  information is ``0.5 log(ratio)``, so the ratio threshold 1.5 is a CMI threshold of 0.20 nats.
+- ``"gated"``: a learnable logit per edge drives a hard-concrete gate (Louizos et al., 2018), sampled per window
+  and variable, with an L0 price per open edge; after ``dense_updates`` updates without gates (a dense warm-up),
+  the gates and the model learn together; at the end of the warm-up an edge is kept where its deterministic gate
+  is above 1/2 (logit above 0).
+
+Self-edges (``x_i -> x_i'``): the model predicts deltas, so it carries ``x_i`` into ``x_i'`` whatever its mask, and
+the drop test cannot judge them (the notes' measurement). With ``keep_self_edges`` (the default) they are never
+dropped, gated nor priced, and always kept; without it they are treated like every other edge.
+"""
+
+import math
+from collections.abc import Callable
+from typing import ClassVar
+
+import torch as th
+from torch import nn
+
+from sb3_invariant_mbrl.buffers import TransitionWindows
+from sb3_invariant_mbrl.world_model.factored import FactoredDynamics
+
+#: Hard-concrete stretch interval and temperature (Louizos et al., 2018).
+GATE_STRETCH = (-0.1, 1.1)
+GATE_TEMPERATURE = 2.0 / 3.0
+
+
+def self_edges(obs_dim: int, action_dim: int, device: th.device | str = "cpu") -> th.Tensor:
+    """Boolean ``(obs_dim, obs_dim + action_dim)``: true at ``x_i -> x_i'``."""
+    return th.eye(obs_dim, obs_dim + action_dim, dtype=th.bool, device=device)
+
+
+def one_step_errors(model: FactoredDynamics, windows: TransitionWindows, input_mask: th.Tensor | None = None) -> th.Tensor:
+    """
+    Per state variable, the mean squared one-step error of every transition of ``windows`` from its real state
+    (teacher-forced), ``(obs_dim,)``.
+
+    :param input_mask: As :meth:`FactoredDynamics.delta`; per window it is ``(obs_dim, batch, inputs)``, the same mask
+        for every step of a window (it is broadcast over the steps).
+    """
+    if input_mask is not None and input_mask.dim() == 3:
+        input_mask = input_mask.unsqueeze(1)  # (obs_dim, 1, batch, inputs): one mask per window, for every step
+    predicted = model.predict(windows.observations[:-1], windows.actions, input_mask)
+    return ((predicted - windows.observations[1:]) ** 2).mean(dim=(0, 1))
+
+
+class ParentDiscovery(nn.Module):
+    """
+    A parent-discovery rule and its state (see the module docstring).
+
+    :param obs_dim: Number of state variables.
+    :param action_dim: Number of action dimensions.
+    :param warmup_updates: Updates before the mask is fixed (ignored by the rules without a warm-up).
+    :param keep_self_edges: Always keep ``x_i -> x_i'`` (see the module docstring).
+    """
+
+    #: Whether the rule has a warm-up before its mask is fixed.
+    has_warmup: ClassVar[bool] = True
+    #: Whether the one-step warm-up fits the Gaussian negative log-likelihood per variable (variance = its MSE,
+    #: ``0.5 log MSE_i``) instead of the MSE, so that a price is in nats whatever a variable's error scale.
+    log_likelihood: ClassVar[bool] = False
+
+    def __init__(self, obs_dim: int, action_dim: int, warmup_updates: int = 500, keep_self_edges: bool = True) -> None:
+        super().__init__()
+        if self.has_warmup and warmup_updates < 1:
+            raise ValueError(f"warmup_updates must be >= 1 for the {type(self).__name__} rule, got {warmup_updates}.")
+        self.obs_dim, self.action_dim = obs_dim, action_dim
+        self.warmup_updates = warmup_updates if self.has_warmup else 0
+        self.keep_self_edges = keep_self_edges
+        #: The last edge scores (drop: the error ratios; gated: the gate logits), for diagnostics.
+        self.register_buffer("scores", th.zeros(obs_dim, obs_dim + action_dim))
+        #: Updates done so far, and whether the mask is fixed: the schedule survives save/load.
+        self.register_buffer("updates_done", th.zeros((), dtype=th.long))
+        self.register_buffer("mask_fixed", th.zeros((), dtype=th.bool))
+
+    @property
+    def free_edges(self) -> th.Tensor:
+        """Boolean: the edges the rule decides on (every edge, or every edge but the self-edges)."""
+        free = th.ones(self.obs_dim, self.obs_dim + self.action_dim, dtype=th.bool, device=self.scores.device)
+        return free & ~self_edges(self.obs_dim, self.action_dim, free.device) if self.keep_self_edges else free
+
+    def warmup_mask(self, batch_size: int, updates_done: int) -> th.Tensor | None:
+        """The input mask of one warm-up update, ``(obs_dim, batch_size, inputs)``, or None for every input."""
+        return None
+
+    def penalty(self, updates_done: int) -> th.Tensor | None:
+        """A price added to the warm-up loss (the gates' L0 price), or None."""
+        return None
+
+    def choose_mask(self, model: FactoredDynamics, sample: Callable[[int], TransitionWindows]) -> th.Tensor:
+        """The mask fixed after the warm-up: boolean ``(obs_dim, obs_dim + action_dim)``."""
+        raise NotImplementedError
+
+    def metrics(self, updates_done: int) -> dict[str, float]:
+        """What the rule logs during its warm-up."""
+        return {}
+
+
+class DenseDiscovery(ParentDiscovery):
+    """Every edge: the factored architecture with nothing masked."""
+
+    has_warmup = False
+
+    def choose_mask(self, model: FactoredDynamics, sample: Callable[[int], TransitionWindows]) -> th.Tensor:
+        return th.ones_like(self.scores, dtype=th.bool)
+
+
+class OracleDiscovery(ParentDiscovery):
+    """
+    A mask given by the user (``mask=``), e.g. a testbed's true parents.
+
+    :param mask: Boolean ``(obs_dim, obs_dim + action_dim)``.
+    """
+
+    has_warmup = False
+
+    def __init__(self, obs_dim: int, action_dim: int, mask: th.Tensor, **kwargs: float) -> None:
+        super().__init__(obs_dim, action_dim, **kwargs)  # type: ignore[arg-type]
+        self.register_buffer("given_mask", mask.to(th.bool).clone())
+
+    def choose_mask(self, model: FactoredDynamics, sample: Callable[[int], TransitionWindows]) -> th.Tensor:
+        return self.given_mask.clone()  # exactly as given: keep_self_edges does not apply
+
+
+class DropDiscovery(ParentDiscovery):
+    """
+    The drop-one-input test (see the module docstring).
+
+    :param keep_probability: Probability that an input is kept in a warm-up window (the notes: 0.8).
+    :param drop_threshold: An edge is kept when the one-step MSE ratio (dropped / every input) exceeds this (1.5).
+    :param score_windows: Fresh windows the test is scored on.
+    :param error_floor: Added to both MSEs of the ratio (normalized units), so a variable fit almost exactly does not
+        turn a negligible change into a large ratio.
+    """
+
+    def __init__(
+        self,
+        obs_dim: int,
+        action_dim: int,
+        keep_probability: float = 0.8,
+        drop_threshold: float = 1.5,
+        score_windows: int = 1024,
+        error_floor: float = 1e-6,
+        **kwargs: float,
+    ) -> None:
+        super().__init__(obs_dim, action_dim, **kwargs)  # type: ignore[arg-type]
+        if not 0.0 < keep_probability < 1.0:
+            raise ValueError(f"keep_probability must be in (0, 1), got {keep_probability}.")
+        self.keep_probability, self.drop_threshold = keep_probability, drop_threshold
+        self.score_windows, self.error_floor = score_windows, error_floor
+
+    def warmup_mask(self, batch_size: int, updates_done: int) -> th.Tensor:
+        device = self.scores.device
+        kept = th.rand(self.obs_dim, batch_size, self.obs_dim + self.action_dim, device=device) < self.keep_probability
+        return (kept | ~self.free_edges.unsqueeze(1)).to(self.scores.dtype)
+
+    @th.no_grad()
+    def choose_mask(self, model: FactoredDynamics, sample: Callable[[int], TransitionWindows]) -> th.Tensor:
+        windows = sample(self.score_windows)
+        full = one_step_errors(model, windows)
+        n_inputs = self.obs_dim + self.action_dim
+        dropped = th.empty_like(self.scores)
+        for j in range(n_inputs):
+            column = th.ones(n_inputs, device=full.device, dtype=full.dtype)
+            column[j] = 0.0
+            dropped[:, j] = one_step_errors(model, windows, column)
+        self.scores.copy_((dropped + self.error_floor) / (full.unsqueeze(1) + self.error_floor))
+        return (self.scores > self.drop_threshold) | ~self.free_edges
+
+
+class GatedDiscovery(ParentDiscovery):
+    """
+    Hard-concrete gates with an L0 price (see the module docstring). The gated warm-up fits the per-variable
+    Gaussian log-likelihood, so the price is in the same units for every variable.
+
+    :param dense_updates: Warm-up updates without gates before the gates learn (the dense warm-up).
+    :param sparsity_price: Price of one open edge in nats of its variable's one-step Gaussian log-likelihood (variance
+        = MSE): an edge stays open when it raises ``-0.5 log MSE_i`` by more than this. The default 1.0 (an edge
+        must cut that MSE by a factor e**2) was the best of 0.1, 0.5, 1.0 on a selection seed (100) of the small
+        testbed at N=1000.
+    :param initial_logit: Starting gate logit (3: open with probability about 0.95).
+    """
+
+    log_likelihood = True
+
+    def __init__(
+        self,
+        obs_dim: int,
+        action_dim: int,
+        dense_updates: int = 100,
+        sparsity_price: float = 1.0,
+        initial_logit: float = 3.0,
+        **kwargs: float,
+    ) -> None:
+        super().__init__(obs_dim, action_dim, **kwargs)  # type: ignore[arg-type]
+        if not 0 <= dense_updates < self.warmup_updates:
+            raise ValueError(f"dense_updates must be in [0, warmup_updates={self.warmup_updates}), got {dense_updates}.")
+        self.dense_updates, self.sparsity_price = dense_updates, sparsity_price
+        self.log_alpha = nn.Parameter(th.full((obs_dim, obs_dim + action_dim), float(initial_logit)))
+
+    def _gating(self, updates_done: int) -> bool:
+        return updates_done >= self.dense_updates
+
+    def warmup_mask(self, batch_size: int, updates_done: int) -> th.Tensor | None:
+        if not self._gating(updates_done):
+            return None
+        low, high = GATE_STRETCH
+        noise = th.rand(self.obs_dim, batch_size, self.obs_dim + self.action_dim, device=self.log_alpha.device)
+        noise = noise.clamp(1e-6, 1.0 - 1e-6)
+        concrete = th.sigmoid((noise.log() - (-noise).log1p() + self.log_alpha.unsqueeze(1)) / GATE_TEMPERATURE)
+        gates = (concrete * (high - low) + low).clamp(0.0, 1.0)
+        return th.where(self.free_edges.unsqueeze(1), gates, th.ones_like(gates))
+
+    def open_probability(self) -> th.Tensor:
+        """``P(gate > 0)`` per edge, the expected L0 norm's terms."""
+        low, high = GATE_STRETCH
+        return th.sigmoid(self.log_alpha - GATE_TEMPERATURE * math.log(-low / high))
+
+    def penalty(self, updates_done: int) -> th.Tensor | None:
+        if not self._gating(updates_done):
+            return None
+        return self.sparsity_price * (self.open_probability() * self.free_edges).sum() / self.obs_dim
+
+    def choose_mask(self, model: FactoredDynamics, sample: Callable[[int], TransitionWindows]) -> th.Tensor:
+        self.scores.copy_(self.log_alpha.detach())
+        return (self.log_alpha.detach() > 0.0) | ~self.free_edges
+
+    def metrics(self, updates_done: int) -> dict[str, float]:
+        open_edges = ((self.log_alpha.detach() > 0.0) | ~self.free_edges).sum()
+        return {"gate_open_edges": float(open_edges)}
+
+
+#: Names accepted by ``CausalModelTrainer(discovery=...)``.
+DISCOVERY_RULES: dict[str, type[ParentDiscovery]] = {
+    "dense": DenseDiscovery,
+    "oracle": OracleDiscovery,
+    "drop": DropDiscovery,
+    "gated": GatedDiscovery,
+}

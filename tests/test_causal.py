@@ -1,0 +1,168 @@
+"""The factored dynamics model and the causal trainer: the mask cuts inputs, discovery finds the testbed's parents."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+
+from sb3_invariant_mbrl import SACSVG, TQCSVG
+from sb3_invariant_mbrl.offline import shift
+from sb3_invariant_mbrl.offline.evaluate import FitConfig
+from sb3_invariant_mbrl.trainers import TRAINERS, CausalModelTrainer, make_trainer
+from sb3_invariant_mbrl.trainers.causal import edge_agreement
+from sb3_invariant_mbrl.world_model.factored import FactoredDynamics
+from tests.conftest import tiny_sac_svg_kwargs
+
+SMALL = "SpuriousCorrelation-v0"
+
+
+def small_parents() -> np.ndarray:
+    return gym.make(SMALL).unwrapped.parents()
+
+
+def masked_model(seed: int = 0) -> FactoredDynamics:
+    th.manual_seed(seed)
+    model = FactoredDynamics(3, 2, hidden=(8, 8))
+    mask = np.array([[1, 0, 1, 1, 0], [0, 1, 0, 0, 1], [1, 1, 1, 0, 0]], dtype=bool)
+    model.set_parent_mask(mask)
+    return model
+
+
+def test_the_mask_cuts_inputs_and_keeps_the_others():
+    model = masked_model()
+    mask = model.parent_mask.numpy() > 0
+    inputs = th.randn(16, 5)
+    base = model.delta(inputs).detach()
+    for j in range(5):
+        changed = inputs.clone()
+        changed[:, j] += 3.0
+        moved = (model.delta(changed).detach() - base).abs().amax(dim=0).numpy()
+        for i in range(3):
+            if mask[i, j]:
+                assert moved[i] > 1e-4, f"variable {i} ignores its parent {j}"
+            else:
+                assert moved[i] == 0.0, f"variable {i} reads its masked input {j}"
+
+
+def test_batched_pass_equals_one_network_per_variable():
+    model = masked_model(seed=1)
+    inputs = th.randn(7, 5)
+    expected = []
+    for i in range(3):
+        x = inputs * model.parent_mask[i]
+        for layer, (weight, bias) in enumerate(zip(model.weights, model.biases)):
+            x = x @ weight[i] + bias[i, 0]
+            if layer < len(model.weights) - 1:
+                x = th.relu(x)
+        expected.append(x[:, 0])
+    th.testing.assert_close(model.delta(inputs), th.stack(expected, dim=1))
+    states, actions = inputs[:, :3], inputs[:, 3:]
+    th.testing.assert_close(model.step(states, actions, model.initial_hidden(7))[0], states + th.stack(expected, dim=1))
+
+
+def test_rollout_is_memoryless_and_the_mask_is_saved():
+    model = masked_model()
+    assert model.initial_hidden(4).numel() == 0
+    rollout = model.rollout(th.zeros(4, 3), 3, actions=th.ones(3, 4, 2))
+    assert rollout.states.shape == (4, 4, 3)
+    np.testing.assert_allclose(rollout.states[2].detach(), model.predict(rollout.states[1], th.ones(4, 2)).detach())
+    copy = FactoredDynamics(3, 2, hidden=(8, 8))
+    copy.load_state_dict(model.state_dict())
+    assert th.equal(copy.parent_mask, model.parent_mask) and not th.all(copy.parent_mask == 1)
+    with pytest.raises(ValueError, match="shape"):
+        model.set_parent_mask(np.ones((3, 4), dtype=bool))
+
+
+@pytest.fixture(scope="module")
+def small_data():
+    return shift.testbed_data(SMALL, [1000], 1000, 3, 300, seed=100)
+
+
+def fit(small_data, updates: int, **options):
+    config = FitConfig(updates=updates, batch_size=64)
+    return shift.shift_run(("causal", options), small_data, 1000, 0, (1, 3), config)
+
+
+def test_oracle_beats_dense_under_the_shift(small_data):
+    def shifted_error(rows):
+        return next(row["error"] for row in rows if row["test"] == "shifted" and row["horizon"] == 1)
+
+    oracle_rows, _, oracle = fit(small_data, 300, discovery="oracle", mask=SMALL)
+    dense_rows, _, dense = fit(small_data, 300, discovery="dense")
+    np.testing.assert_array_equal(oracle.parent_mask(), small_parents())
+    assert dense.parent_mask().all()
+    assert shifted_error(oracle_rows) < 0.6 * shifted_error(dense_rows)
+
+
+def test_drop_recovers_the_true_graph_on_the_small_testbed(small_data):
+    _, _, trainer = fit(small_data, 400, discovery="drop", warmup_updates=250, reference_mask=SMALL)
+    assert trainer.mask_fixed
+    np.testing.assert_array_equal(trainer.parent_mask(), small_parents())
+
+
+def test_gated_keeps_the_true_edges_and_closes_gates(small_data):
+    _, _, trainer = fit(small_data, 600, discovery="gated", warmup_updates=450)
+    learned = trainer.parent_mask()
+    scores = edge_agreement(learned, small_parents())
+    assert scores["recall"] == 1.0
+    assert learned.sum() <= 10, f"{learned.sum()} of 24 edges kept"
+
+
+def test_defaults_through_update_alone_give_the_testbed_layout_and_metrics(small_data):
+    from sb3_invariant_mbrl.offline.evaluate import fit_normalizer, window_sampler
+
+    th.manual_seed(0)
+    trainer = make_trainer("causal", batch_size=64, reference_mask=SMALL)
+    trainer.setup(4, 2)
+    normalizer = fit_normalizer(small_data.train, (0, 1000))
+    sample = window_sampler(small_data.train, normalizer, 3, (0, 1000), np.random.default_rng(0))
+    metrics = [trainer.update(sample) for _ in range(trainer.warmup_updates + 1)]
+    assert metrics[0]["n_edges"] == 24 and metrics[0]["mask_fixed"] == 0.0
+    assert metrics[-1]["mask_fixed"] == 1.0
+    learned = trainer.parent_mask()
+    assert learned.dtype == bool and learned.shape == small_parents().shape
+    assert metrics[-1]["n_edges"] == learned.sum()
+    assert metrics[-1]["f1"] == pytest.approx(edge_agreement(learned, small_parents())["f1"])
+    np.testing.assert_array_equal(learned, small_parents())
+
+
+def test_edge_agreement_by_hand():
+    reference = np.array([[True, False, True], [False, True, False]])
+    learned = np.array([[True, True, False], [False, True, False]])
+    scores = edge_agreement(learned, reference)
+    assert scores["precision"] == pytest.approx(2 / 3) and scores["recall"] == pytest.approx(2 / 3)
+    assert scores["f1"] == pytest.approx(2 / 3)
+
+
+def test_bad_options_say_what_to_do():
+    with pytest.raises(ValueError, match="needs mask"):
+        CausalModelTrainer(discovery="oracle")
+    with pytest.raises(ValueError, match="only for discovery='oracle'"):
+        CausalModelTrainer(mask=SMALL)
+    with pytest.raises(ValueError, match="Unknown discovery"):
+        CausalModelTrainer(discovery="icp")
+    trainer = CausalModelTrainer(discovery="oracle", mask=np.ones((2, 2), dtype=bool))
+    with pytest.raises(ValueError, match="needs \\(4, 6\\)"):
+        trainer.setup(4, 2)
+    assert TRAINERS["causal"] is CausalModelTrainer
+
+
+@pytest.mark.parametrize("algorithm", [SACSVG, TQCSVG])
+def test_svg_learns_with_the_causal_trainer_and_save_load_keeps_the_mask(tmp_path, algorithm):
+    kwargs = tiny_sac_svg_kwargs(model_trainer_kwargs=dict(warmup_updates=40, reference_mask=SMALL))
+    if algorithm is TQCSVG:
+        kwargs["policy_kwargs"] = dict(net_arch=[32, 32], n_quantiles=5, n_critics=2)
+    model = algorithm(SMALL, model_trainer="causal", horizon=2, **kwargs).learn(250)
+    trainer = model.model_trainer
+    assert isinstance(trainer, CausalModelTrainer) and trainer.mask_fixed
+    assert int(trainer.discovery.updates_done) == 150
+    assert trainer.parent_mask().sum() < trainer.parent_mask().size
+    model.save(tmp_path / "model.zip")
+    loaded = algorithm.load(tmp_path / "model.zip", env=gym.make(SMALL), device="cpu")
+    np.testing.assert_array_equal(loaded.model_trainer.parent_mask(), trainer.parent_mask())
+    assert loaded.model_trainer.mask_fixed and int(loaded.model_trainer.discovery.updates_done) == 150
+    x0, actions = th.zeros(5, 4), th.ones(2, 5, 2)
+    th.testing.assert_close(
+        loaded.model_trainer.rollout_model.rollout(x0, 2, actions=actions).states,
+        trainer.rollout_model.rollout(x0, 2, actions=actions).states,
+    )
