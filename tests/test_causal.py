@@ -44,20 +44,31 @@ def test_the_mask_cuts_inputs_and_keeps_the_others():
                 assert moved[i] == 0.0, f"variable {i} reads its masked input {j}"
 
 
-def test_batched_pass_equals_one_network_per_variable():
-    model = masked_model(seed=1)
-    inputs = th.randn(7, 5)
-    expected = []
-    for i in range(3):
-        x = inputs * model.parent_mask[i]
+def per_variable_deltas(model: FactoredDynamics, inputs: th.Tensor, masks: th.Tensor) -> th.Tensor:
+    """The deltas computed one variable at a time, ``masks`` ``(obs_dim, batch, inputs)`` the masks each network sees."""
+    deltas = []
+    for i in range(model.obs_dim):
+        x = inputs * masks[i]
         for layer, (weight, bias) in enumerate(zip(model.weights, model.biases)):
-            x = x @ weight[i] + bias[i, 0]
+            x = x @ weight[i] + bias[i, 0] + (masks[i] @ model.indicator_weight[i] if layer == 0 else 0.0)
             if layer < len(model.weights) - 1:
                 x = th.relu(x)
-        expected.append(x[:, 0])
-    th.testing.assert_close(model.delta(inputs), th.stack(expected, dim=1))
+        deltas.append(x[:, 0])
+    return th.stack(deltas, dim=1)
+
+
+def test_batched_pass_equals_one_network_per_variable():
+    model = masked_model(seed=1)
+    with th.no_grad():
+        model.indicator_weight.normal_()  # zero at initialization: make the mask bits' term count
+    inputs = th.randn(7, 5)
+    fixed = model.parent_mask.unsqueeze(1).expand(3, 7, 5)
+    expected = per_variable_deltas(model, inputs, fixed)
+    th.testing.assert_close(model.delta(inputs), expected)
     states, actions = inputs[:, :3], inputs[:, 3:]
-    th.testing.assert_close(model.step(states, actions, model.initial_hidden(7))[0], states + th.stack(expected, dim=1))
+    th.testing.assert_close(model.step(states, actions, model.initial_hidden(7))[0], states + expected)
+    drops = (th.rand(3, 7, 5) < 0.6).float()
+    th.testing.assert_close(model.delta(inputs, drops), per_variable_deltas(model, inputs, fixed * drops))
 
 
 def test_rollout_is_memoryless_and_the_mask_is_saved():
@@ -75,12 +86,12 @@ def test_rollout_is_memoryless_and_the_mask_is_saved():
 
 @pytest.fixture(scope="module")
 def small_data():
-    return shift.testbed_data(SMALL, [1000], 1000, 3, 300, seed=100)
+    return shift.testbed_data(SMALL, [1000], 1000, 5, 300, seed=100)
 
 
 def fit(small_data, updates: int, **options):
-    config = FitConfig(updates=updates, batch_size=64)
-    return shift.shift_run(("causal", options), small_data, 1000, 0, (1, 3), config)
+    config = FitConfig(updates=updates, batch_size=128)
+    return shift.shift_run(("causal", options), small_data, 1000, 0, (1, 5), config)
 
 
 def test_oracle_beats_dense_under_the_shift(small_data):
@@ -95,17 +106,16 @@ def test_oracle_beats_dense_under_the_shift(small_data):
 
 
 def test_drop_recovers_the_true_graph_on_the_small_testbed(small_data):
-    _, _, trainer = fit(small_data, 400, discovery="drop", warmup_updates=250, reference_mask=SMALL)
+    _, _, trainer = fit(small_data, 600, discovery="drop", warmup_updates=500, reference_mask=SMALL)
     assert trainer.mask_fixed
     np.testing.assert_array_equal(trainer.parent_mask(), small_parents())
 
 
-def test_gated_keeps_the_true_edges_and_closes_gates(small_data):
-    _, _, trainer = fit(small_data, 600, discovery="gated", warmup_updates=450)
-    learned = trainer.parent_mask()
-    scores = edge_agreement(learned, small_parents())
-    assert scores["recall"] == 1.0
-    assert learned.sum() <= 10, f"{learned.sum()} of 24 edges kept"
+def test_gated_keeps_the_true_edges_and_closes_the_distractors_gates(small_data):
+    _, _, trainer = fit(small_data, 600, discovery="gated", warmup_updates=500)
+    learned, parents = trainer.parent_mask(), small_parents()
+    assert edge_agreement(learned, parents)["recall"] == 1.0
+    np.testing.assert_array_equal(learned[2:], parents[2:])  # the distractors' rows: only their own past
 
 
 def test_defaults_through_update_alone_give_the_testbed_layout_and_metrics(small_data):
@@ -115,7 +125,7 @@ def test_defaults_through_update_alone_give_the_testbed_layout_and_metrics(small
     trainer = make_trainer("causal", batch_size=64, reference_mask=SMALL)
     trainer.setup(4, 2)
     normalizer = fit_normalizer(small_data.train, (0, 1000))
-    sample = window_sampler(small_data.train, normalizer, 3, (0, 1000), np.random.default_rng(0))
+    sample = window_sampler(small_data.train, normalizer, 5, (0, 1000), np.random.default_rng(0))
     metrics = [trainer.update(sample) for _ in range(trainer.warmup_updates + 1)]
     assert metrics[0]["n_edges"] == 24 and metrics[0]["mask_fixed"] == 0.0
     assert metrics[-1]["mask_fixed"] == 1.0

@@ -88,6 +88,8 @@ class CausalModelTrainer(MLEModelTrainer):
     :param discovery_kwargs: Options of the rule (e.g. ``keep_probability``, ``drop_threshold``, ``score_windows``
         for ``"drop"``; ``dense_updates``, ``sparsity_price``, ``initial_logit`` for ``"gated"``).
     :param gate_learning_rate: Adam learning rate of the gates' logits (``"gated"`` only).
+    :param variable_hidden: Hidden widths of each variable's network, overriding ``dynamics_kwargs``' ``hidden`` (the
+        offline commands fill ``dynamics_kwargs`` with recurrent sizes, so ``--trainer-kwargs`` sizes the model here).
     :param detach_feedback: As in :class:`MLEModelTrainer` (default True); applies to the multi-step fits.
     :param kwargs: See :class:`~sb3_invariant_mbrl.trainers.base.ModelTrainer`. ``dynamics_kwargs`` are
         :class:`FactoredDynamics`'s (``hidden``, ``activation``); the recurrent sizes the presets pass
@@ -104,6 +106,7 @@ class CausalModelTrainer(MLEModelTrainer):
         warmup_loss: str = "one_step",
         discovery_kwargs: dict[str, Any] | None = None,
         gate_learning_rate: float = 1e-2,
+        variable_hidden: Sequence[int] | None = None,
         detach_feedback: bool = True,
         **kwargs: Any,
     ) -> None:
@@ -118,11 +121,14 @@ class CausalModelTrainer(MLEModelTrainer):
         self.warmup_updates, self.keep_self_edges, self.warmup_loss = warmup_updates, keep_self_edges, warmup_loss
         self.discovery_kwargs = dict(discovery_kwargs or {})
         self.gate_learning_rate = gate_learning_rate
+        self.variable_hidden = None if variable_hidden is None else tuple(variable_hidden)
         self.reference: np.ndarray | None = None
         self._mask_cache: np.ndarray | None = None
 
     def make_dynamics(self) -> FactoredDynamics:  # type: ignore[override]
         sizes = {key: value for key, value in self.dynamics_kwargs.items() if key not in RECURRENT_SIZE_KEYS}
+        if self.variable_hidden is not None:
+            sizes["hidden"] = self.variable_hidden
         return FactoredDynamics(self.obs_dim, self.action_dim, **sizes).to(self.device)
 
     def _build(self) -> None:

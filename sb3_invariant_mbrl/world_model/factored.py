@@ -27,14 +27,23 @@ class FactoredDynamics(DynamicsModel):
 
     :param obs_dim: Size of the observation vector (the number of per-variable networks).
     :param action_dim: Size of the action vector.
-    :param hidden: Hidden widths of each variable's MLP. The default ``(64, 64)`` is the width the issue's oracle
-        measurement used; per sample it costs about ``obs_dim`` times one such MLP, which is cheap on a CPU for
-        the testbed and MuJoCo's state sizes (see ``docs/causal_model.md`` for the measured cost).
+    :param hidden: Hidden widths of each variable's MLP. The default ``(32, 32)`` keeps one update of the causal
+        trainer near an MLE update at the CPU preset's size (HalfCheetah's sizes, batch 256, windows of 3: 1.04x,
+        where ``(64, 64)`` measured 2.07x and ``(64,)`` 1.12x; ``docs/causal_model.md``), and on the testbed it
+        matched ``(64, 64)``'s error and graph on a selection seed.
     :param activation: Activation class after every hidden layer.
+    :param mask_indicators: Each network also reads its mask bits (through first-layer weights of their own), so
+        an input dropped during discovery is told apart from an input whose value is 0. With a fixed mask the bits
+        are constants, folded into the first layer's bias.
     """
 
     def __init__(
-        self, obs_dim: int, action_dim: int, hidden: Sequence[int] = (64, 64), activation: type[nn.Module] = nn.ReLU
+        self,
+        obs_dim: int,
+        action_dim: int,
+        hidden: Sequence[int] = (32, 32),
+        activation: type[nn.Module] = nn.ReLU,
+        mask_indicators: bool = True,
     ) -> None:
         super().__init__()
         self.obs_dim, self.action_dim = obs_dim, action_dim
@@ -50,6 +59,9 @@ class FactoredDynamics(DynamicsModel):
             self.biases.append(nn.Parameter(th.zeros(obs_dim, 1, fan_out)))
         self.activation = activation()
         self.register_buffer("parent_mask", th.ones(obs_dim, self.n_inputs))
+        self.indicator_weight = (
+            nn.Parameter(th.zeros(obs_dim, self.n_inputs, widths[1])) if mask_indicators and len(widths) > 2 else None
+        )
 
     def set_parent_mask(self, mask: np.ndarray | th.Tensor) -> None:
         """Replace the parent mask by ``mask`` (``(obs_dim, obs_dim + action_dim)``, boolean or 0/1)."""
@@ -71,12 +83,20 @@ class FactoredDynamics(DynamicsModel):
         :return: ``(..., obs_dim)``.
         """
         lead = inputs.shape[:-1]
-        mask = self.parent_mask.view(self.obs_dim, *([1] * len(lead)), self.n_inputs)
-        if input_mask is not None:
-            mask = mask * input_mask
-        x = (inputs.unsqueeze(0) * mask).reshape(self.obs_dim, -1, self.n_inputs)
-        last = len(self.weights) - 1
-        for layer, (weight, bias) in enumerate(zip(self.weights, self.biases)):
+        weights, biases = list(self.weights), list(self.biases)
+        if input_mask is None:  # the parent mask zeroes the first layer's rows of the masked inputs: the same product
+            weights[0] = weights[0] * self.parent_mask.unsqueeze(-1)
+            x = inputs.reshape(1, -1, self.n_inputs).expand(self.obs_dim, -1, -1)
+            if self.indicator_weight is not None:
+                biases[0] = th.baddbmm(biases[0], self.parent_mask.unsqueeze(1), self.indicator_weight)
+        else:
+            mask = self.parent_mask.view(self.obs_dim, *([1] * len(lead)), self.n_inputs) * input_mask
+            mask = th.broadcast_to(mask, (self.obs_dim, *lead, self.n_inputs)).reshape(self.obs_dim, -1, self.n_inputs)
+            x = inputs.reshape(1, -1, self.n_inputs) * mask
+            if self.indicator_weight is not None:
+                biases[0] = th.baddbmm(biases[0], mask, self.indicator_weight)
+        last = len(weights) - 1
+        for layer, (weight, bias) in enumerate(zip(weights, biases)):
             x = th.baddbmm(bias, x, weight)
             if layer < last:
                 x = self.activation(x)
