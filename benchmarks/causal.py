@@ -120,8 +120,8 @@ def one_run(data: ShiftData, env_id: str, size: int, label: str, seed: int) -> d
 
 def run_stage(stage: str) -> None:
     spec = STAGES[stage]
-    for env_id in TESTBED_ENVS:
-        for seed in spec["seeds"]:
+    for seed in spec["seeds"]:  # seed by seed, both variants, so a partial table has every variant
+        for env_id in TESTBED_ENVS:
             todo = [
                 (size, label)
                 for size in spec["sizes"]

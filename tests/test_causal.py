@@ -176,3 +176,39 @@ def test_svg_learns_with_the_causal_trainer_and_save_load_keeps_the_mask(tmp_pat
         loaded.model_trainer.rollout_model.rollout(x0, 2, actions=actions).states,
         trainer.rollout_model.rollout(x0, 2, actions=actions).states,
     )
+
+
+def test_a_yml_entry_builds_the_causal_trainer(tmp_path):
+    """rl-zoo3 with ``model_trainer: causal`` (and its options) over the shipped sac_svg.yml entry."""
+    import argparse
+
+    from rl_zoo3.exp_manager import ExperimentManager
+
+    from sb3_invariant_mbrl.zoo import default_conf_file, register
+
+    register()
+    manager = ExperimentManager(
+        argparse.Namespace(),
+        "sac_svg",
+        "Pendulum-v1",
+        str(tmp_path),
+        n_timesteps=1,
+        eval_freq=-1,
+        verbose=0,
+        hyperparams={
+            "buffer_size": 1000,
+            "model_trainer": "causal",
+            "model_trainer_kwargs": {"discovery": "gated", "warmup_updates": 200},
+        },
+        config=str(default_conf_file("sac_svg")),
+        seed=0,
+        device="cpu",
+    )
+    manager._preprocess_hyperparams(dict(manager.read_hyperparameters()[0]))
+    model, _saved = manager.setup_experiment()
+    try:
+        trainer = model.model_trainer
+        assert isinstance(trainer, CausalModelTrainer) and trainer.discovery_name == "gated"
+        assert trainer.warmup_updates == 200 and trainer.parent_mask().shape == (3, 4)
+    finally:
+        model.env.close()
