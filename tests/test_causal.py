@@ -69,6 +69,11 @@ def test_batched_pass_equals_one_network_per_variable():
     th.testing.assert_close(model.step(states, actions, model.initial_hidden(7))[0], states + expected)
     drops = (th.rand(3, 7, 5) < 0.6).float()
     th.testing.assert_close(model.delta(inputs, drops), per_variable_deltas(model, inputs, fixed * drops))
+    steps = th.randn(2, 7, 5)  # one mask per window, broadcast over the steps of the windows
+    th.testing.assert_close(
+        model.delta(steps, drops.unsqueeze(1)),
+        th.stack([per_variable_deltas(model, steps[t], fixed * drops) for t in range(2)]),
+    )
 
 
 def test_rollout_is_memoryless_and_the_mask_is_saved():

@@ -28,9 +28,9 @@ class FactoredDynamics(DynamicsModel):
     :param obs_dim: Size of the observation vector (the number of per-variable networks).
     :param action_dim: Size of the action vector.
     :param hidden: Hidden widths of each variable's MLP. The default ``(32, 32)`` keeps one update of the causal
-        trainer near an MLE update at the CPU preset's size (HalfCheetah's sizes, batch 256, windows of 3: 1.04x,
-        where ``(64, 64)`` measured 2.07x and ``(64,)`` 1.12x; ``docs/causal_model.md``), and on the testbed it
-        matched ``(64, 64)``'s error and graph on a selection seed.
+        trainer within 2x an MLE update at the CPU preset's size (``benchmarks/causal.py --stage cost``; a quick
+        comparison before the mask indicators put ``(64, 64)`` at about 2x and ``(32, 32)`` near 1x), and on a
+        selection seed of the testbed it found the same graph and error as ``(64, 64)``.
     :param activation: Activation class after every hidden layer.
     :param mask_indicators: Each network also reads its mask bits (through first-layer weights of their own), so
         an input dropped during discovery is told apart from an input whose value is 0. With a fixed mask the bits
@@ -84,6 +84,7 @@ class FactoredDynamics(DynamicsModel):
         """
         lead = inputs.shape[:-1]
         weights, biases = list(self.weights), list(self.biases)
+        indicator_term = None
         if input_mask is None:  # the parent mask zeroes the first layer's rows of the masked inputs: the same product
             weights[0] = weights[0] * self.parent_mask.unsqueeze(-1)
             x = inputs.reshape(1, -1, self.n_inputs).expand(self.obs_dim, -1, -1)
@@ -91,13 +92,15 @@ class FactoredDynamics(DynamicsModel):
                 biases[0] = th.baddbmm(biases[0], self.parent_mask.unsqueeze(1), self.indicator_weight)
         else:
             mask = self.parent_mask.view(self.obs_dim, *([1] * len(lead)), self.n_inputs) * input_mask
-            mask = th.broadcast_to(mask, (self.obs_dim, *lead, self.n_inputs)).reshape(self.obs_dim, -1, self.n_inputs)
-            x = inputs.reshape(1, -1, self.n_inputs) * mask
-            if self.indicator_weight is not None:
-                biases[0] = th.baddbmm(biases[0], mask, self.indicator_weight)
+            x = (inputs.unsqueeze(0) * mask).reshape(self.obs_dim, -1, self.n_inputs)
+            if self.indicator_weight is not None:  # on the mask's own shape (one per window), broadcast afterwards
+                term = th.bmm(mask.reshape(self.obs_dim, -1, self.n_inputs), self.indicator_weight)
+                indicator_term = term.view(*mask.shape[:-1], term.shape[-1])
         last = len(weights) - 1
         for layer, (weight, bias) in enumerate(zip(weights, biases)):
             x = th.baddbmm(bias, x, weight)
+            if indicator_term is not None and layer == 0:
+                x = (x.view(self.obs_dim, *lead, x.shape[-1]) + indicator_term).view(self.obs_dim, -1, x.shape[-1])
             if layer < last:
                 x = self.activation(x)
         return x.squeeze(-1).transpose(0, 1).reshape(*lead, self.obs_dim)
