@@ -217,3 +217,31 @@ def test_a_yml_entry_builds_the_causal_trainer(tmp_path):
         assert trainer.warmup_updates == 200 and trainer.parent_mask().shape == (3, 4)
     finally:
         model.env.close()
+
+
+def test_self_edges_are_never_dropped_unless_asked():
+    from sb3_invariant_mbrl.trainers.discovery import DropDiscovery, GatedDiscovery
+
+    th.manual_seed(0)
+    kept = DropDiscovery(4, 2, keep_probability=0.5).warmup_mask(200, 0)
+    assert kept.shape == (4, 200, 6)
+    assert th.all(kept[th.arange(4), :, th.arange(4)] == 1.0) and kept.mean() < 0.7
+    free = DropDiscovery(4, 2, keep_probability=0.5, keep_self_edges=False).warmup_mask(200, 0)
+    assert free[th.arange(4), :, th.arange(4)].mean() < 0.7
+    gates = GatedDiscovery(4, 2, initial_logit=-3.0).warmup_mask(200, 100)
+    assert th.all(gates[th.arange(4), :, th.arange(4)] == 1.0) and gates.mean() < 0.5
+
+
+def test_multi_step_warmup_loss_without_drops_is_the_mle_loss(small_data):
+    from sb3_invariant_mbrl.offline.evaluate import fit_normalizer, window_sampler
+
+    th.manual_seed(0)
+    trainer = make_trainer("causal", warmup_loss="multi_step", detach_feedback=False)
+    trainer.setup(4, 2)
+    sample = window_sampler(
+        small_data.train, fit_normalizer(small_data.train, (0, 1000)), 5, (0, 1000), np.random.default_rng(0)
+    )
+    windows = sample(32)
+    th.testing.assert_close(trainer.warmup_loss_of(windows, None), trainer.model_loss(windows.observations, windows.actions))
+    drops = trainer.discovery.warmup_mask(32, 0)
+    assert not th.isclose(trainer.warmup_loss_of(windows, drops), trainer.model_loss(windows.observations, windows.actions))
