@@ -245,3 +245,20 @@ def test_multi_step_warmup_loss_without_drops_is_the_mle_loss(small_data):
     th.testing.assert_close(trainer.warmup_loss_of(windows, None), trainer.model_loss(windows.observations, windows.actions))
     drops = trainer.discovery.warmup_mask(32, 0)
     assert not th.isclose(trainer.warmup_loss_of(windows, drops), trainer.model_loss(windows.observations, windows.actions))
+
+
+def test_offline_commands_take_the_causal_trainer(tmp_path, capsys):
+    """``offline shift`` and ``offline evaluate`` with ``--trainers`` naming the causal trainer and its options."""
+    from stable_baselines3.common.save_util import save_to_pkl
+
+    from sb3_invariant_mbrl.offline.cli import main
+
+    options = ["--updates", "30", "--seeds", "0", "--horizons", "1", "2", "--no-progress", "--batch-size", "16"]
+    oracle = '{"oracle": {"discovery": "oracle", "mask": "SpuriousCorrelation-v0"}}'
+    argv = ["shift", SMALL, "--sizes", "300", "--test-size", "200", "--trainers", "causal", "oracle=causal"]
+    assert main([*argv, "--trainer-kwargs", oracle, "--output", str(tmp_path / "shift.csv"), *options]) == 0
+    assert "oracle" in capsys.readouterr().out
+    save_to_pkl(tmp_path / "buffer.pkl", shift.collect_testbed_buffer(SMALL, "behaviour", 600, 0))
+    argv = ["evaluate", str(tmp_path / "buffer.pkl"), "--sizes", "300", "--test-size", "200", "--trainers", "causal"]
+    assert main([*argv, "--output", str(tmp_path / "evaluate.csv"), *options]) == 0
+    assert "causal" in (tmp_path / "evaluate.csv").read_text()
