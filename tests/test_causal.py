@@ -262,3 +262,21 @@ def test_offline_commands_take_the_causal_trainer(tmp_path, capsys):
     argv = ["evaluate", str(tmp_path / "buffer.pkl"), "--sizes", "300", "--test-size", "200", "--trainers", "causal"]
     assert main([*argv, "--output", str(tmp_path / "evaluate.csv"), *options]) == 0
     assert "causal" in (tmp_path / "evaluate.csv").read_text()
+
+
+def test_learned_masks_are_summarized_against_their_reference(tmp_path):
+    from sb3_invariant_mbrl.offline import learned_masks
+
+    reference = np.array([[True, False, True], [False, True, False]])
+    masks = {
+        "causal__seed0": reference.copy(),
+        "causal__seed1": np.array([[True, True, True], [False, True, False]]),
+        "causal" + learned_masks.REFERENCE_SUFFIX: reference,
+        "dense__seed0": np.ones((2, 3), dtype=bool),
+    }
+    learned_masks.save_masks(tmp_path / "parents.npz", masks)
+    shares, lines = learned_masks.summarize_masks(learned_masks.load_masks(tmp_path / "parents.npz"))
+    np.testing.assert_allclose(shares["causal"], [[1.0, 0.5, 1.0], [0.0, 1.0, 0.0]])
+    assert lines[0] == "causal: learned parent mask over 2 fits, 3.5 edges, precision 0.875, recall 1.000, f1 0.929"
+    assert lines[1] == "dense: learned parent mask over 1 fits, 6.0 edges"
+    assert learned_masks.plot_masks(shares, tmp_path / "masks.png", obs_dim=2).exists()
