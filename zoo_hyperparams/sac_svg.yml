@@ -17,6 +17,8 @@
 #
 # On a CPU: `-params preset:cpu` replaces the sizes below with SACSVG's CPU preset (the other keys stay;
 # see docs/zoo.md).
+# The causal world model (a parent mask per state variable, docs/causal_model.md): add
+# `model_trainer: causal` to an entry, with options in its model_trainer_kwargs (e.g. `discovery: drop`).
 #
 # Model-error monitoring, in any entry (the small entries below have it):
 #   callback:

@@ -28,7 +28,7 @@ dropped, gated nor priced, and always kept; without it they are treated like eve
 
 import math
 from collections.abc import Callable
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import torch as th
 from torch import nn
@@ -130,8 +130,8 @@ class OracleDiscovery(ParentDiscovery):
 
     has_warmup = False
 
-    def __init__(self, obs_dim: int, action_dim: int, mask: th.Tensor, **kwargs: float) -> None:
-        super().__init__(obs_dim, action_dim, **kwargs)  # type: ignore[arg-type]
+    def __init__(self, obs_dim: int, action_dim: int, mask: th.Tensor, **kwargs: Any) -> None:
+        super().__init__(obs_dim, action_dim, **kwargs)
         self.register_buffer("given_mask", mask.to(th.bool).clone())
 
     def choose_mask(self, model: FactoredDynamics, sample: Callable[[int], TransitionWindows]) -> th.Tensor:
@@ -157,9 +157,9 @@ class DropDiscovery(ParentDiscovery):
         drop_threshold: float = 1.5,
         score_windows: int = 1024,
         error_floor: float = 1e-6,
-        **kwargs: float,
+        **kwargs: Any,
     ) -> None:
-        super().__init__(obs_dim, action_dim, **kwargs)  # type: ignore[arg-type]
+        super().__init__(obs_dim, action_dim, **kwargs)
         if not 0.0 < keep_probability < 1.0:
             raise ValueError(f"keep_probability must be in (0, 1), got {keep_probability}.")
         self.keep_probability, self.drop_threshold = keep_probability, drop_threshold
@@ -206,9 +206,9 @@ class GatedDiscovery(ParentDiscovery):
         dense_updates: int = 100,
         sparsity_price: float = 1.0,
         initial_logit: float = 3.0,
-        **kwargs: float,
+        **kwargs: Any,
     ) -> None:
-        super().__init__(obs_dim, action_dim, **kwargs)  # type: ignore[arg-type]
+        super().__init__(obs_dim, action_dim, **kwargs)
         if not 0 <= dense_updates < self.warmup_updates:
             raise ValueError(f"dense_updates must be in [0, warmup_updates={self.warmup_updates}), got {dense_updates}.")
         self.dense_updates, self.sparsity_price = dense_updates, sparsity_price
