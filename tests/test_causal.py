@@ -280,3 +280,23 @@ def test_learned_masks_are_summarized_against_their_reference(tmp_path):
     assert lines[0] == "causal: learned parent mask over 2 fits, 3.5 edges, precision 0.875, recall 1.000, f1 0.929"
     assert lines[1] == "dense: learned parent mask over 1 fits, 6.0 edges"
     assert learned_masks.plot_masks(shares, tmp_path / "masks.png", obs_dim=2).exists()
+
+
+def test_training_logs_the_graph_and_the_callback_scores_the_factored_model(tmp_path):
+    import csv
+
+    from stable_baselines3.common.logger import configure
+
+    from sb3_invariant_mbrl.callbacks import ModelTestErrorCallback
+
+    kwargs = tiny_sac_svg_kwargs(model_trainer_kwargs=dict(warmup_updates=50, reference_mask=SMALL))
+    model = SACSVG(SMALL, model_trainer="causal", **kwargs)
+    model.set_logger(configure(str(tmp_path), ["csv"]))
+    model.learn(300, callback=ModelTestErrorCallback(eval_freq=100), log_interval=1)
+    with (tmp_path / "progress.csv").open() as file:
+        rows = list(csv.DictReader(file))
+    logged = [row for row in rows if row.get("train/n_edges")]
+    assert logged and all(0.0 <= float(row["train/f1"]) <= 1.0 for row in logged)
+    assert float(logged[-1]["train/n_edges"]) == model.model_trainer.parent_mask().sum() < 24
+    errors = [float(row["model_error/model/h1"]) for row in rows if row.get("model_error/model/h1")]
+    assert errors and all(np.isfinite(errors))
