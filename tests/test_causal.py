@@ -279,7 +279,9 @@ def test_learned_masks_are_summarized_against_their_reference(tmp_path):
     np.testing.assert_allclose(shares["causal"], [[1.0, 0.5, 1.0], [0.0, 1.0, 0.0]])
     assert lines[0] == "causal: learned parent mask over 2 fits, 3.5 edges, precision 0.875, recall 1.000, f1 0.929"
     assert lines[1] == "dense: learned parent mask over 1 fits, 6.0 edges"
-    assert learned_masks.plot_masks(shares, tmp_path / "masks.png", obs_dim=2).exists()
+    (written,) = learned_masks.report_masks(masks, tmp_path / "parents.png", obs_dim=2)
+    assert written == tmp_path / "parents_masks.png" and written.exists()
+    assert learned_masks.report_masks({}, tmp_path / "parents.png", obs_dim=2) == []
 
 
 def test_training_logs_the_graph_and_the_callback_scores_the_factored_model(tmp_path):

@@ -84,3 +84,19 @@ def plot_masks(shares: Mapping[str, np.ndarray], path: str | Path, obs_dim: int)
     figure.savefig(path, dpi=120, bbox_inches="tight")
     plt.close(figure)
     return path
+
+
+def mask_figure_path(figure: str | Path) -> Path:
+    """The masks' figure, beside the sensitivity figure ``figure``."""
+    figure = Path(figure)
+    return figure.with_name(f"{figure.stem}_masks{figure.suffix}")
+
+
+def report_masks(masks: Mapping[str, np.ndarray], figure: str | Path, obs_dim: int) -> list[Path]:
+    """Print :func:`summarize_masks`'s lines and draw the maps beside ``figure``; the paths written (none without masks)."""
+    if not masks:
+        return []
+    shares, lines = summarize_masks(masks)
+    for line in lines:
+        print(line)
+    return [plot_masks(shares, mask_figure_path(figure), obs_dim)]
