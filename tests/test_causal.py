@@ -262,6 +262,14 @@ def test_offline_commands_take_the_causal_trainer(tmp_path, capsys):
     argv = ["evaluate", str(tmp_path / "buffer.pkl"), "--sizes", "300", "--test-size", "200", "--trainers", "causal"]
     assert main([*argv, "--output", str(tmp_path / "evaluate.csv"), *options]) == 0
     assert "causal" in (tmp_path / "evaluate.csv").read_text()
+    capsys.readouterr()
+    reference = '{"causal": {"reference_mask": "SpuriousCorrelation-v0"}}'
+    argv = ["parents", str(tmp_path / "buffer.pkl"), "--test-size", "200", "--trainers", "causal", "mle"]
+    argv += ["--trainer-kwargs", reference, "--output", str(tmp_path / "parents.npz"), "--updates", "30"]
+    assert main([*argv, "--seeds", "0", "1", "--no-progress", "--batch-size", "16"]) == 0
+    out = capsys.readouterr().out
+    assert "causal: learned parent mask over 2 fits, 24.0 edges, precision 0.250, recall 1.000, f1 0.400" in out
+    assert "mle: learned parent mask" not in out and (tmp_path / "parents_masks.png").exists()
 
 
 def test_learned_masks_are_summarized_against_their_reference(tmp_path):

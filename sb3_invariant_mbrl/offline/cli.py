@@ -609,11 +609,12 @@ def run_shift(args: argparse.Namespace) -> None:
 def run_parents(args: argparse.Namespace) -> None:
     import numpy as np
 
-    from sb3_invariant_mbrl.offline import parents
+    from sb3_invariant_mbrl.offline import learned_masks, parents
     from sb3_invariant_mbrl.offline.mask import HUMANOID_SCHEMES, make_env
     from sb3_invariant_mbrl.offline.minari_io import load_offline_data
     from sb3_invariant_mbrl.offline.replay import summarize
     from sb3_invariant_mbrl.offline.report import plot_joint_bars, plot_sensitivity_maps
+    from sb3_invariant_mbrl.trainers import ModelTrainer
 
     trainers = _trainer_choices(args)
     figure = _figure_path(args)
@@ -628,10 +629,15 @@ def run_parents(args: argparse.Namespace) -> None:
     done = parents.load_runs(args.output) if args.resume else {}
     parents.check_stored_runs(done, obs_dim, action_dim)
     runs = dict(done)
+    masks = learned_masks.load_masks(args.output) if args.resume else {}
 
     def on_run(key: str, matrix: np.ndarray) -> None:
         runs[key] = matrix
         parents.save_runs(args.output, runs)
+
+    def on_fit(key: str, trainer: ModelTrainer) -> None:
+        if learned_masks.record_mask(masks, key, trainer):
+            learned_masks.save_masks(args.output, masks)
 
     parents.learned_parents(
         buffer,
@@ -645,6 +651,7 @@ def run_parents(args: argparse.Namespace) -> None:
         done=done,
         on_run=on_run,
         progress=not args.no_progress,
+        on_fit=on_fit,
     )
     means = parents.mean_by_trainer(runs, list(trainers))
     seeds = {label: sum(parents.run_label(key) == label for key in runs) for label in means}
@@ -657,6 +664,7 @@ def run_parents(args: argparse.Namespace) -> None:
             f"{label}: {seeds[label]} fits; mean sensitivity to state inputs {matrix[:, :obs_dim].mean():.4g}, to actions "
             f"{matrix[:, obs_dim:].mean():.4g}"
         )
+    written += learned_masks.report_masks(masks, figure, obs_dim)
     if env is not None:
         sums = {label: parents.joint_sensitivity(matrix, env, args.target_joint) for label, matrix in means.items()}
         groups = {scheme: joints for scheme, joints in HUMANOID_SCHEMES.items() if joints}

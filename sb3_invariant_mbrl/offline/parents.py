@@ -25,6 +25,7 @@ from sb3_invariant_mbrl.offline.mask import joint_observation_indices
 from sb3_invariant_mbrl.offline.replay import time_split
 from sb3_invariant_mbrl.offline.shift import TrainerChoice
 from sb3_invariant_mbrl.sensitivity import SensitivityOf, input_sensitivity
+from sb3_invariant_mbrl.trainers import ModelTrainer
 
 
 def run_key(label: str, seed: int) -> str:
@@ -83,6 +84,7 @@ def learned_parents(
     done: Mapping[str, np.ndarray] | None = None,
     on_run: Callable[[str, np.ndarray], None] | None = None,
     progress: bool = True,
+    on_fit: Callable[[str, ModelTrainer], None] | None = None,
 ) -> dict[str, np.ndarray]:
     """
     Fit every (trainer label, seed) on the first ``size`` transitions (all but the held-out ones by default) and
@@ -90,6 +92,7 @@ def learned_parents(
 
     :param done: Matrices already measured, by :func:`run_key`; those fits are skipped and kept.
     :param on_run: Called with ``(run_key, matrix)`` after each fit (e.g. to save it at once).
+    :param on_fit: Called with ``(run_key, fitted trainer)`` after each fit (e.g. to keep a learned parent mask).
     :return: Every matrix, by :func:`run_key`.
     """
     n_transitions = buffer.n_envs * chronological_size(buffer)
@@ -105,6 +108,8 @@ def learned_parents(
             trainer, normalizer = fit_trainer(spec, buffer, split.train, seed, config, 1, bar=bar, **options)
             windows = gather_windows(buffer, starts, envs, 1, device=normalizer.mean.device)
             runs[run_key(label, seed)] = input_sensitivity(trainer.rollout_model, windows, normalizer, of=of)
+            if on_fit is not None:
+                on_fit(run_key(label, seed), trainer)
             if on_run is not None:
                 on_run(run_key(label, seed), runs[run_key(label, seed)])
     return runs
