@@ -302,10 +302,11 @@ def run_shift(args: argparse.Namespace) -> None:
 def run_parents(args: argparse.Namespace) -> None:
     import numpy as np
 
-    from sb3_invariant_mbrl.offline import parents
+    from sb3_invariant_mbrl.offline import learned_masks, parents
     from sb3_invariant_mbrl.offline.mask import HUMANOID_SCHEMES, make_env
     from sb3_invariant_mbrl.offline.records import begin_record, settings_path
     from sb3_invariant_mbrl.offline.report import plot_joint_bars, plot_sensitivity_maps
+    from sb3_invariant_mbrl.trainers import ModelTrainer
 
     trainers = _trainer_choices(args)
     figure = _figure_path(args)
@@ -329,12 +330,17 @@ def run_parents(args: argparse.Namespace) -> None:
     settings = recorded_settings(args, args.buffer, "size", "of", "updates_per_model", *FIT_SETTINGS)
     begin_record(args.output, settings, recorded_trainers(args), args.resume, lambda: parents.save_runs(args.output, {}))
     runs = dict(done)
+    masks = learned_masks.load_masks(args.output) if args.resume else {}
 
     def on_run(key: str, matrix: np.ndarray) -> None:
         runs[key] = matrix
         parents.save_runs(args.output, runs)
 
-    learned_parents(trainers, done=done, on_run=on_run)
+    def on_fit(key: str, trainer: ModelTrainer) -> None:
+        if learned_masks.record_mask(masks, key, trainer):
+            learned_masks.save_masks(args.output, masks)
+
+    learned_parents(trainers, done=done, on_run=on_run, on_fit=on_fit)
     means = parents.mean_by_trainer(runs, list(trainers))
     seeds = {label: sum(parents.run_label(key) == label for key in runs) for label in means}
     counts = sorted(set(seeds.values()))
@@ -346,6 +352,7 @@ def run_parents(args: argparse.Namespace) -> None:
             f"{label}: {seeds[label]} fits; mean sensitivity to state inputs {matrix[:, :obs_dim].mean():.4g}, to actions "
             f"{matrix[:, obs_dim:].mean():.4g}"
         )
+    written += learned_masks.report_masks(masks, figure, obs_dim)
     if env is not None:
         sums = {label: parents.joint_sensitivity(matrix, env, args.target_joint) for label, matrix in means.items()}
         groups = {scheme: joints for scheme, joints in HUMANOID_SCHEMES.items() if joints}

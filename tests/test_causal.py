@@ -1,0 +1,312 @@
+"""The factored dynamics model and the causal trainer: the mask cuts inputs, discovery finds the testbed's parents."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+
+from sb3_invariant_mbrl import SACSVG, TQCSVG
+from sb3_invariant_mbrl.offline import shift
+from sb3_invariant_mbrl.offline.evaluate import FitConfig
+from sb3_invariant_mbrl.trainers import TRAINERS, CausalModelTrainer, make_trainer
+from sb3_invariant_mbrl.trainers.causal import edge_agreement
+from sb3_invariant_mbrl.world_model.factored import FactoredDynamics
+from tests.conftest import tiny_sac_svg_kwargs
+
+SMALL = "SpuriousCorrelation-v0"
+
+
+def small_parents() -> np.ndarray:
+    return gym.make(SMALL).unwrapped.parents()
+
+
+def masked_model(seed: int = 0) -> FactoredDynamics:
+    th.manual_seed(seed)
+    model = FactoredDynamics(3, 2, hidden=(8, 8))
+    mask = np.array([[1, 0, 1, 1, 0], [0, 1, 0, 0, 1], [1, 1, 1, 0, 0]], dtype=bool)
+    model.set_parent_mask(mask)
+    return model
+
+
+def test_the_mask_cuts_inputs_and_keeps_the_others():
+    model = masked_model()
+    mask = model.parent_mask.numpy() > 0
+    inputs = th.randn(16, 5)
+    base = model.delta(inputs).detach()
+    for j in range(5):
+        changed = inputs.clone()
+        changed[:, j] += 3.0
+        moved = (model.delta(changed).detach() - base).abs().amax(dim=0).numpy()
+        for i in range(3):
+            if mask[i, j]:
+                assert moved[i] > 1e-4, f"variable {i} ignores its parent {j}"
+            else:
+                assert moved[i] == 0.0, f"variable {i} reads its masked input {j}"
+
+
+def per_variable_deltas(model: FactoredDynamics, inputs: th.Tensor, masks: th.Tensor) -> th.Tensor:
+    """The deltas computed one variable at a time, ``masks`` ``(obs_dim, batch, inputs)`` the masks each network sees."""
+    deltas = []
+    for i in range(model.obs_dim):
+        x = inputs * masks[i]
+        for layer, (weight, bias) in enumerate(zip(model.weights, model.biases)):
+            x = x @ weight[i] + bias[i, 0] + (masks[i] @ model.indicator_weight[i] if layer == 0 else 0.0)
+            if layer < len(model.weights) - 1:
+                x = th.relu(x)
+        deltas.append(x[:, 0])
+    return th.stack(deltas, dim=1)
+
+
+def test_batched_pass_equals_one_network_per_variable():
+    model = masked_model(seed=1)
+    with th.no_grad():
+        model.indicator_weight.normal_()  # zero at initialization: make the mask bits' term count
+    inputs = th.randn(7, 5)
+    fixed = model.parent_mask.unsqueeze(1).expand(3, 7, 5)
+    expected = per_variable_deltas(model, inputs, fixed)
+    th.testing.assert_close(model.delta(inputs), expected)
+    states, actions = inputs[:, :3], inputs[:, 3:]
+    th.testing.assert_close(model.step(states, actions, model.initial_hidden(7))[0], states + expected)
+    drops = (th.rand(3, 7, 5) < 0.6).float()
+    th.testing.assert_close(model.delta(inputs, drops), per_variable_deltas(model, inputs, fixed * drops))
+    steps = th.randn(2, 7, 5)  # one mask per window, broadcast over the steps of the windows
+    th.testing.assert_close(
+        model.delta(steps, drops.unsqueeze(1)),
+        th.stack([per_variable_deltas(model, steps[t], fixed * drops) for t in range(2)]),
+    )
+
+
+def test_rollout_is_memoryless_and_the_mask_is_saved():
+    model = masked_model()
+    assert model.initial_hidden(4).numel() == 0
+    rollout = model.rollout(th.zeros(4, 3), 3, actions=th.ones(3, 4, 2))
+    assert rollout.states.shape == (4, 4, 3)
+    np.testing.assert_allclose(rollout.states[2].detach(), model.predict(rollout.states[1], th.ones(4, 2)).detach())
+    copy = FactoredDynamics(3, 2, hidden=(8, 8))
+    copy.load_state_dict(model.state_dict())
+    assert th.equal(copy.parent_mask, model.parent_mask) and not th.all(copy.parent_mask == 1)
+    with pytest.raises(ValueError, match="shape"):
+        model.set_parent_mask(np.ones((3, 4), dtype=bool))
+
+
+@pytest.fixture(scope="module")
+def small_data():
+    return shift.testbed_data(SMALL, [1000], 1000, 5, 300, seed=100)
+
+
+def fit(small_data, updates: int, **options):
+    config = FitConfig(updates=updates, batch_size=128)
+    return shift.shift_run(("causal", options), small_data, 1000, 0, (1, 5), config)
+
+
+def test_oracle_beats_dense_under_the_shift(small_data):
+    def shifted_error(rows):
+        return next(row["error"] for row in rows if row["test"] == "shifted" and row["horizon"] == 1)
+
+    oracle_rows, _, oracle = fit(small_data, 300, discovery="oracle", mask=SMALL)
+    dense_rows, _, dense = fit(small_data, 300, discovery="dense")
+    np.testing.assert_array_equal(oracle.parent_mask(), small_parents())
+    assert dense.parent_mask().all()
+    assert shifted_error(oracle_rows) < 0.6 * shifted_error(dense_rows)
+
+
+def test_drop_recovers_the_true_graph_on_the_small_testbed(small_data):
+    _, _, trainer = fit(small_data, 600, discovery="drop", warmup_updates=500, reference_mask=SMALL)
+    assert trainer.mask_fixed
+    np.testing.assert_array_equal(trainer.parent_mask(), small_parents())
+
+
+def test_gated_keeps_the_true_edges_and_closes_the_distractors_gates(small_data):
+    _, _, trainer = fit(small_data, 600, discovery="gated", warmup_updates=500)
+    learned, parents = trainer.parent_mask(), small_parents()
+    assert edge_agreement(learned, parents)["recall"] == 1.0
+    np.testing.assert_array_equal(learned[2:], parents[2:])  # the distractors' rows: only their own past
+
+
+def test_defaults_through_update_alone_give_the_testbed_layout_and_metrics(small_data):
+    from sb3_invariant_mbrl.offline.evaluate import fit_normalizer, window_sampler
+
+    th.manual_seed(0)
+    trainer = make_trainer("causal", batch_size=64, reference_mask=SMALL)
+    trainer.setup(4, 2)
+    normalizer = fit_normalizer(small_data.train, (0, 1000))
+    sample = window_sampler(small_data.train, normalizer, 5, (0, 1000), np.random.default_rng(0))
+    metrics = [trainer.update(sample) for _ in range(trainer.warmup_updates + 1)]
+    assert metrics[0]["n_edges"] == 24 and metrics[0]["mask_fixed"] == 0.0
+    assert metrics[-1]["mask_fixed"] == 1.0
+    learned = trainer.parent_mask()
+    assert learned.dtype == bool and learned.shape == small_parents().shape
+    assert metrics[-1]["n_edges"] == learned.sum()
+    assert metrics[-1]["f1"] == pytest.approx(edge_agreement(learned, small_parents())["f1"])
+    np.testing.assert_array_equal(learned, small_parents())
+
+
+def test_edge_agreement_by_hand():
+    reference = np.array([[True, False, True], [False, True, False]])
+    learned = np.array([[True, True, False], [False, True, False]])
+    scores = edge_agreement(learned, reference)
+    assert scores["precision"] == pytest.approx(2 / 3) and scores["recall"] == pytest.approx(2 / 3)
+    assert scores["f1"] == pytest.approx(2 / 3)
+
+
+def test_bad_options_say_what_to_do():
+    with pytest.raises(ValueError, match="needs mask"):
+        CausalModelTrainer(discovery="oracle")
+    with pytest.raises(ValueError, match="only for discovery='oracle'"):
+        CausalModelTrainer(mask=SMALL)
+    with pytest.raises(ValueError, match="Unknown discovery"):
+        CausalModelTrainer(discovery="icp")
+    trainer = CausalModelTrainer(discovery="oracle", mask=np.ones((2, 2), dtype=bool))
+    with pytest.raises(ValueError, match="needs \\(4, 6\\)"):
+        trainer.setup(4, 2)
+    assert TRAINERS["causal"] is CausalModelTrainer
+
+
+@pytest.mark.parametrize("algorithm", [SACSVG, TQCSVG])
+def test_svg_learns_with_the_causal_trainer_and_save_load_keeps_the_mask(tmp_path, algorithm):
+    kwargs = tiny_sac_svg_kwargs(model_trainer_kwargs=dict(warmup_updates=40, reference_mask=SMALL))
+    if algorithm is TQCSVG:
+        kwargs["policy_kwargs"] = dict(net_arch=[32, 32], n_quantiles=5, n_critics=2)
+    model = algorithm(SMALL, model_trainer="causal", horizon=2, **kwargs).learn(250)
+    trainer = model.model_trainer
+    assert isinstance(trainer, CausalModelTrainer) and trainer.mask_fixed
+    assert int(trainer.discovery.updates_done) == 150
+    assert trainer.parent_mask().sum() < trainer.parent_mask().size
+    model.save(tmp_path / "model.zip")
+    loaded = algorithm.load(tmp_path / "model.zip", env=gym.make(SMALL), device="cpu")
+    np.testing.assert_array_equal(loaded.model_trainer.parent_mask(), trainer.parent_mask())
+    assert loaded.model_trainer.mask_fixed and int(loaded.model_trainer.discovery.updates_done) == 150
+    x0, actions = th.zeros(5, 4), th.ones(2, 5, 2)
+    th.testing.assert_close(
+        loaded.model_trainer.rollout_model.rollout(x0, 2, actions=actions).states,
+        trainer.rollout_model.rollout(x0, 2, actions=actions).states,
+    )
+
+
+def test_a_yml_entry_builds_the_causal_trainer(tmp_path):
+    """rl-zoo3 with ``model_trainer: causal`` (and its options) over the shipped sac_svg.yml entry."""
+    import argparse
+
+    from rl_zoo3.exp_manager import ExperimentManager
+
+    from sb3_invariant_mbrl.zoo import default_conf_file, register
+
+    register()
+    manager = ExperimentManager(
+        argparse.Namespace(),
+        "sac_svg",
+        "Pendulum-v1",
+        str(tmp_path),
+        n_timesteps=1,
+        eval_freq=-1,
+        verbose=0,
+        hyperparams={
+            "buffer_size": 1000,
+            "model_trainer": "causal",
+            "model_trainer_kwargs": {"discovery": "gated", "warmup_updates": 200},
+        },
+        config=str(default_conf_file("sac_svg")),
+        seed=0,
+        device="cpu",
+    )
+    manager._preprocess_hyperparams(dict(manager.read_hyperparameters()[0]))
+    model, _saved = manager.setup_experiment()
+    try:
+        trainer = model.model_trainer
+        assert isinstance(trainer, CausalModelTrainer) and trainer.discovery_name == "gated"
+        assert trainer.warmup_updates == 200 and trainer.parent_mask().shape == (3, 4)
+    finally:
+        model.env.close()
+
+
+def test_self_edges_are_never_dropped_unless_asked():
+    from sb3_invariant_mbrl.trainers.discovery import DropDiscovery, GatedDiscovery
+
+    th.manual_seed(0)
+    kept = DropDiscovery(4, 2, keep_probability=0.5).warmup_mask(200, 0)
+    assert kept.shape == (4, 200, 6)
+    assert th.all(kept[th.arange(4), :, th.arange(4)] == 1.0) and kept.mean() < 0.7
+    free = DropDiscovery(4, 2, keep_probability=0.5, keep_self_edges=False).warmup_mask(200, 0)
+    assert free[th.arange(4), :, th.arange(4)].mean() < 0.7
+    gates = GatedDiscovery(4, 2, initial_logit=-3.0).warmup_mask(200, 100)
+    assert th.all(gates[th.arange(4), :, th.arange(4)] == 1.0) and gates.mean() < 0.5
+
+
+def test_multi_step_warmup_loss_without_drops_is_the_mle_loss(small_data):
+    from sb3_invariant_mbrl.offline.evaluate import fit_normalizer, window_sampler
+
+    th.manual_seed(0)
+    trainer = make_trainer("causal", warmup_loss="multi_step", detach_feedback=False)
+    trainer.setup(4, 2)
+    sample = window_sampler(
+        small_data.train, fit_normalizer(small_data.train, (0, 1000)), 5, (0, 1000), np.random.default_rng(0)
+    )
+    windows = sample(32)
+    th.testing.assert_close(trainer.warmup_loss_of(windows, None), trainer.model_loss(windows.observations, windows.actions))
+    drops = trainer.discovery.warmup_mask(32, 0)
+    assert not th.isclose(trainer.warmup_loss_of(windows, drops), trainer.model_loss(windows.observations, windows.actions))
+
+
+def test_offline_commands_take_the_causal_trainer(tmp_path, capsys):
+    """``offline shift`` and ``offline evaluate`` with ``--trainers`` naming the causal trainer and its options."""
+    from stable_baselines3.common.save_util import save_to_pkl
+
+    from sb3_invariant_mbrl.offline.cli import main
+
+    options = ["--updates", "30", "--seeds", "0", "--horizons", "1", "2", "--no-progress", "--batch-size", "16"]
+    oracle = '{"oracle": {"discovery": "oracle", "mask": "SpuriousCorrelation-v0"}}'
+    argv = ["shift", SMALL, "--sizes", "300", "--test-size", "200", "--trainers", "causal", "oracle=causal"]
+    assert main([*argv, "--trainer-kwargs", oracle, "--output", str(tmp_path / "shift.csv"), *options]) == 0
+    assert "oracle" in capsys.readouterr().out
+    save_to_pkl(tmp_path / "buffer.pkl", shift.collect_testbed_buffer(SMALL, "behaviour", 600, 0))
+    argv = ["evaluate", str(tmp_path / "buffer.pkl"), "--sizes", "300", "--test-size", "200", "--trainers", "causal"]
+    assert main([*argv, "--output", str(tmp_path / "evaluate.csv"), *options]) == 0
+    assert "causal" in (tmp_path / "evaluate.csv").read_text()
+    capsys.readouterr()
+    reference = '{"causal": {"reference_mask": "SpuriousCorrelation-v0"}}'
+    argv = ["parents", str(tmp_path / "buffer.pkl"), "--test-size", "200", "--trainers", "causal", "mle"]
+    argv += ["--trainer-kwargs", reference, "--output", str(tmp_path / "parents.npz"), "--updates", "30"]
+    assert main([*argv, "--seeds", "0", "1", "--no-progress", "--batch-size", "16"]) == 0
+    out = capsys.readouterr().out
+    assert "causal: learned parent mask over 2 fits, 24.0 edges, precision 0.250, recall 1.000, f1 0.400" in out
+    assert "mle: learned parent mask" not in out and (tmp_path / "parents_masks.png").exists()
+
+
+def test_learned_masks_are_summarized_against_their_reference(tmp_path):
+    from sb3_invariant_mbrl.offline import learned_masks
+
+    reference = np.array([[True, False, True], [False, True, False]])
+    masks = {
+        "causal__seed0": reference.copy(),
+        "causal__seed1": np.array([[True, True, True], [False, True, False]]),
+        "causal" + learned_masks.REFERENCE_SUFFIX: reference,
+        "dense__seed0": np.ones((2, 3), dtype=bool),
+    }
+    learned_masks.save_masks(tmp_path / "parents.npz", masks)
+    shares, lines = learned_masks.summarize_masks(learned_masks.load_masks(tmp_path / "parents.npz"))
+    np.testing.assert_allclose(shares["causal"], [[1.0, 0.5, 1.0], [0.0, 1.0, 0.0]])
+    assert lines[0] == "causal: learned parent mask over 2 fits, 3.5 edges, precision 0.875, recall 1.000, f1 0.929"
+    assert lines[1] == "dense: learned parent mask over 1 fits, 6.0 edges"
+    (written,) = learned_masks.report_masks(masks, tmp_path / "parents.png", obs_dim=2)
+    assert written == tmp_path / "parents_masks.png" and written.exists()
+    assert learned_masks.report_masks({}, tmp_path / "parents.png", obs_dim=2) == []
+
+
+def test_training_logs_the_graph_and_the_callback_scores_the_factored_model(tmp_path):
+    import csv
+
+    from stable_baselines3.common.logger import configure
+
+    from sb3_invariant_mbrl.callbacks import ModelTestErrorCallback
+
+    kwargs = tiny_sac_svg_kwargs(model_trainer_kwargs=dict(warmup_updates=50, reference_mask=SMALL))
+    model = SACSVG(SMALL, model_trainer="causal", **kwargs)
+    model.set_logger(configure(str(tmp_path), ["csv"]))
+    model.learn(300, callback=ModelTestErrorCallback(eval_freq=100), log_interval=1)
+    with (tmp_path / "progress.csv").open() as file:
+        rows = list(csv.DictReader(file))
+    logged = [row for row in rows if row.get("train/n_edges")]
+    assert logged and all(0.0 <= float(row["train/f1"]) <= 1.0 for row in logged)
+    assert float(logged[-1]["train/n_edges"]) == model.model_trainer.parent_mask().sum() < 24
+    errors = [float(row["model_error/model/h1"]) for row in rows if row.get("model_error/model/h1")]
+    assert errors and all(np.isfinite(errors))
