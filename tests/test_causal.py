@@ -124,14 +124,16 @@ def test_gated_keeps_the_true_edges_and_closes_the_distractors_gates(small_data)
 
 
 def test_defaults_through_update_alone_give_the_testbed_layout_and_metrics(small_data):
-    from sb3_invariant_mbrl.offline.evaluate import fit_normalizer, window_sampler
+    from sb3_invariant_mbrl.buffers import chronological_rows
+    from sb3_invariant_mbrl.learned_world_model import WorldModel
+    from sb3_invariant_mbrl.offline.evaluate import window_sampler
 
     th.manual_seed(0)
     trainer = make_trainer("causal", batch_size=64, reference_mask=SMALL)
-    trainer.setup(4, 2)
-    normalizer = fit_normalizer(small_data.train, (0, 1000))
-    sample = window_sampler(small_data.train, normalizer, 5, (0, 1000), np.random.default_rng(0))
-    metrics = [trainer.update(sample) for _ in range(trainer.warmup_updates + 1)]
+    sampler = window_sampler(small_data.train, 5, (0, 1000), np.random.default_rng(0))
+    world_model = WorldModel(trainer, 4, 2, sampler=sampler, with_heads=False)
+    world_model.observe(small_data.train.observations[chronological_rows(small_data.train, 0, 1000)].reshape(-1, 4))
+    metrics = [world_model.update() for _ in range(trainer.warmup_updates + 1)]  # through the trainer's update() alone
     assert metrics[0]["n_edges"] == 24 and metrics[0]["mask_fixed"] == 0.0
     assert metrics[-1]["mask_fixed"] == 1.0
     learned = trainer.parent_mask()
@@ -233,15 +235,15 @@ def test_self_edges_are_never_dropped_unless_asked():
 
 
 def test_multi_step_warmup_loss_without_drops_is_the_mle_loss(small_data):
-    from sb3_invariant_mbrl.offline.evaluate import fit_normalizer, window_sampler
+    from sb3_invariant_mbrl.learned_world_model import WorldModel
+    from sb3_invariant_mbrl.offline.evaluate import window_sampler
 
     th.manual_seed(0)
     trainer = make_trainer("causal", warmup_loss="multi_step", detach_feedback=False)
-    trainer.setup(4, 2)
-    sample = window_sampler(
-        small_data.train, fit_normalizer(small_data.train, (0, 1000)), 5, (0, 1000), np.random.default_rng(0)
-    )
-    windows = sample(32)
+    sampler = window_sampler(small_data.train, 5, (0, 1000), np.random.default_rng(0))
+    world_model = WorldModel(trainer, 4, 2, sampler=sampler, with_heads=False)
+    world_model.observe(small_data.train.observations[:1000].reshape(-1, 4))
+    windows = world_model.sample(32)  # normalized, as the trainer sees them
     th.testing.assert_close(trainer.warmup_loss_of(windows, None), trainer.model_loss(windows.observations, windows.actions))
     drops = trainer.discovery.warmup_mask(32, 0)
     assert not th.isclose(trainer.warmup_loss_of(windows, drops), trainer.model_loss(windows.observations, windows.actions))
