@@ -1,104 +1,52 @@
 """
 SACSVG, InvariantSACSVG and SB3's SAC on the same envs, seeds and checkpoints, on a CPU.
 
-    python benchmarks/compare_algorithms.py --jobs 2
+    python -m benchmarks.compare_algorithms --jobs 2
 
 Every (algorithm, env, seed) run trains in its own process with one torch thread, evaluates the
 deterministic policy at fixed step checkpoints (evaluation time is excluded from the training time), and
-writes a small JSON record under ``benchmarks/results/runs/`` (committed; runs already recorded are
-skipped, so an interrupted benchmark resumes; each run is claimed as it starts, so the same command in a
-second process runs the others alongside). The tables go to stdout and ``benchmarks/results/``:
-returns at each checkpoint (mean +- std. error over seeds), wall seconds per environment step, how
-SACSVG's training time splits between its phases, and the invariant trainer's cost per model update
-against the MLE trainer's.
+writes a small JSON record under ``benchmarks/results/runs/`` (runs already recorded are skipped, so an
+interrupted benchmark resumes; each run is claimed as it starts, so the same command in a second process runs
+the others alongside). The tables go to stdout and ``benchmarks/results/``: returns at each checkpoint
+(mean +- std. error over seeds), wall seconds per environment step, how SACSVG's training time splits between
+its phases, and the invariant trainer's cost per model update against the MLE trainer's. Every algorithm is
+the CPU-sized configuration :data:`benchmarks.agents.SMALL`.
 """
 
 import argparse
-import json
-import math
-import os
-import time
+import sys
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
+if not __package__:  # run by its path (python benchmarks/compare_algorithms.py): the package from the repository root
+    sys.path[0] = str(Path(__file__).resolve().parents[1])
+
 import numpy as np
-from claims import claim, release
 
-RESULTS = Path(__file__).parent / "results"
+from benchmarks.agents import make_agent, run_one
+from benchmarks.claims import claim, release
+from benchmarks.records import is_recorded, load_records, save_record
+from sb3_invariant_mbrl.summary import format_mean_sem, welch_difference
 
-#: One CPU-sized configuration shared by every algorithm (SB3-SAC-style learning rate, smaller networks);
-#: the model-based runs add the package's ``preset="cpu"`` (the same networks and batch, a GRU model of width
-#: 64, one model update per gradient step, and the invariant trainer's critic at 64 -> 32), so this benchmark,
-#: ``presets.py`` and the docs' "CPU preset" are one configuration. Before issue 11's curves, InvariantSACSVG
-#: here kept the paper's 512 -> 128 critic (``compare_algorithms.md``'s 20k-step records were made that way).
-COMMON = dict(
-    learning_rate=3e-4, batch_size=256, learning_starts=1000, buffer_size=100_000, policy_kwargs=dict(net_arch=[128, 128])
-)
-MODEL_BASED = dict(preset="cpu")
-ALGORITHMS: dict[str, dict[str, Any]] = {
-    "SAC": {},
-    "SACSVG-H0": dict(horizon=0),
-    "SACSVG-H3": dict(horizon=3, **MODEL_BASED),
-    "InvariantSACSVG-H3": dict(horizon=3, **MODEL_BASED),
+RESULTS = Path(__file__).resolve().parent / "results"
+
+#: Row label -> the agent (:data:`benchmarks.agents.AGENTS`) it trains: the CPU-sized configuration of each algorithm.
+ALGORITHMS: dict[str, str] = {
+    "SAC": "SAC-small",
+    "SACSVG-H0": "SACSVG-H0-small",
+    "SACSVG-H3": "SACSVG-H3-small",
+    "InvariantSACSVG-H3": "InvariantSACSVG-H3-small",
 }
 
 
 def make_model(algorithm: str, env_id: str, seed: int, device: str = "cpu", **extra: Any):
-    """The benchmark's model of ``algorithm``; ``extra`` arguments (e.g. ``compile_model=True``) go to the model-based ones."""
-    from stable_baselines3 import SAC
-
-    from sb3_invariant_mbrl import SACSVG, InvariantSACSVG
-
-    kwargs = dict(COMMON, **ALGORITHMS[algorithm])
-    if algorithm == "SAC":
-        return SAC("MlpPolicy", env_id, seed=seed, device=device, **kwargs)
-    if algorithm.startswith("SACSVG-H0"):
-        return SACSVG(env_id, ent_coef="auto", seed=seed, device=device, **kwargs)
-    cls = InvariantSACSVG if algorithm.startswith("Invariant") else SACSVG
-    return cls(env_id, ent_coef="auto", seed=seed, device=device, **kwargs, **extra)
-
-
-def run_one(algorithm: str, env_id: str, seed: int, checkpoints: list[int], eval_episodes: int, make=None) -> dict[str, Any]:
-    """
-    Train one run, evaluating at each checkpoint; returns the JSON record. ``make`` builds the model (default:
-    ``make_model``).
-    """
-    import gymnasium as gym
-    import torch as th
-    from stable_baselines3.common.evaluation import evaluate_policy
-
-    th.set_num_threads(1)
-    model = (make or make_model)(algorithm, env_id, seed)
-    eval_env = gym.make(env_id)
-    eval_env.reset(seed=10_000 + seed)
-    returns, train_seconds, done = [], 0.0, 0
-    for checkpoint in checkpoints:
-        start = time.perf_counter()
-        model.learn(checkpoint - done, reset_num_timesteps=done == 0)
-        train_seconds += time.perf_counter() - start
-        done = checkpoint
-        mean_return, _ = evaluate_policy(model, eval_env, n_eval_episodes=eval_episodes, deterministic=True)
-        returns.append(float(mean_return))
-    record: dict[str, Any] = dict(
-        algorithm=algorithm,
-        env=env_id,
-        seed=seed,
-        checkpoints=checkpoints,
-        returns=returns,
-        train_seconds=train_seconds,
-        seconds_per_step=train_seconds / checkpoints[-1],
-    )
-    timer = getattr(model, "phase_timer", None)
-    if timer is not None:
-        record["phase_seconds"] = dict(timer.seconds)
-        record["model_updates"] = (
-            int(model._n_updates * getattr(model, "model_gradient_steps", 0)) if model.model_trainer else 0
-        )
-    return record
+    """The model of the row ``algorithm``; ``extra`` arguments (e.g. ``compile_model=True``) go to its constructor."""
+    return make_agent(ALGORITHMS[algorithm], env_id, seed, device=device, **extra)
 
 
 def run_path(algorithm: str, env_id: str, seed: int, runs_dir: Path = RESULTS / "runs") -> Path:
+    """Where the record of one run goes."""
     return runs_dir / f"{algorithm}__{env_id}__{seed}.json"
 
 
@@ -108,20 +56,13 @@ def run_and_save(job: tuple) -> str:
     path = run_path(algorithm, env_id, seed, runs_dir)
     if not claim(path):
         return f"{algorithm} {env_id} seed {seed}: recorded or running in another process, skipped"
-    os.environ["OMP_NUM_THREADS"] = "1"
     try:
-        record = run_one(algorithm, env_id, seed, checkpoints, eval_episodes)
-        path.write_text(json.dumps(record, indent=1))
+        record = run_one(algorithm, env_id, seed, checkpoints, eval_episodes, agent=ALGORITHMS[algorithm])
+        save_record(path, record)
     finally:
         release(path)
     returns = [round(r) for r in record["returns"]]
     return f"{algorithm} {env_id} seed {seed}: returns {returns}, {record['seconds_per_step'] * 1000:.2f} ms/step"
-
-
-def mean_sem(values: list[float]) -> str:
-    values_array = np.asarray(values, dtype=float)
-    sem = values_array.std(ddof=1) / math.sqrt(len(values_array)) if len(values_array) > 1 else float("nan")
-    return f"{values_array.mean():.1f} ± {sem:.1f}"
 
 
 def tables(records: list[dict[str, Any]], algorithms: list[str], envs: list[str]) -> str:
@@ -140,9 +81,9 @@ def tables(records: list[dict[str, Any]], algorithms: list[str], envs: list[str]
         for algorithm, rs in runs.items():
             if not rs:
                 continue
-            cells = [mean_sem([r["returns"][i] for r in rs]) for i in range(len(checkpoints))]
-            step_ms = mean_sem([1000 * r["seconds_per_step"] for r in rs])
-            minutes = mean_sem([r["train_seconds"] / 60 for r in rs])
+            cells = [format_mean_sem([r["returns"][i] for r in rs]) for i in range(len(checkpoints))]
+            step_ms = format_mean_sem([1000 * r["seconds_per_step"] for r in rs])
+            minutes = format_mean_sem([r["train_seconds"] / 60 for r in rs])
             lines.append(f"| {algorithm} | {len(rs)} | " + " | ".join(cells) + f" | {step_ms} | {minutes} |")
         lines.append("")
         lines += difference_lines(runs, "InvariantSACSVG-H3", "SACSVG-H3")
@@ -183,22 +124,6 @@ def difference_lines(runs: dict[str, list[dict[str, Any]]], algorithm: str, base
         f"{len(b)} seeds).",
         "",
     ]
-
-
-def welch_difference(a: list[float], b: list[float]) -> tuple[float, float, float]:
-    """Mean of ``a`` minus mean of ``b``, and its 95% Welch interval (the runs are independent)."""
-    from scipy import stats
-
-    a_array, b_array = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
-    va, vb = a_array.var(ddof=1) / len(a_array), b_array.var(ddof=1) / len(b_array)
-    dof = (
-        (va + vb) ** 2 / (va**2 / (len(a_array) - 1) + vb**2 / (len(b_array) - 1))
-        if va + vb > 0
-        else len(a_array) + len(b_array) - 2
-    )
-    half = stats.t.ppf(0.975, dof) * math.sqrt(va + vb)
-    diff = float(a_array.mean() - b_array.mean())
-    return diff, diff - half, diff + half
 
 
 def ratio_lines(runs: dict[str, list[dict[str, Any]]]) -> list[str]:
@@ -247,14 +172,14 @@ def main() -> None:
         for env_id in args.envs
         for seed in args.seeds
         for algorithm in args.algorithms
-        if not run_path(algorithm, env_id, seed, args.runs_dir).exists()
+        if not is_recorded(run_path(algorithm, env_id, seed, args.runs_dir))
     ]
     if jobs and not args.tables_only:
         print(f"{len(jobs)} runs to do, {args.jobs} at a time")
         with ProcessPoolExecutor(max_workers=args.jobs) as pool:
             for line in pool.map(run_and_save, jobs):
                 print(line, flush=True)
-    records = [json.loads(p.read_text()) for p in sorted(args.runs_dir.glob("*.json"))]
+    records = load_records(args.runs_dir)
     records = [r for r in records if r["algorithm"] in args.algorithms and r["env"] in args.envs and r["seed"] in args.seeds]
     text = tables(records, args.algorithms, args.envs)
     print(text)

@@ -1,10 +1,10 @@
 """
 Is the invariance term alive, and what does it do under a policy shift? (issue: "bring the invariance term to life")
 
-Stages, each resumable (one small JSON record per run under ``benchmarks/results/invariance/runs/``, committed;
-runs already recorded are skipped), each writing its tables to ``benchmarks/results/invariance.md`` and its rows to
-``benchmarks/results/invariance_<stage>.csv``. A stage without records here (they were git-ignored before) keeps its
-section of the earlier ``invariance.md`` and its CSVs:
+Stages, each resumable (one small JSON record per run under ``benchmarks/results/invariance/runs/<stage>/``: commit
+them, the report is rebuilt from them; runs already recorded are skipped), each writing its tables to
+``benchmarks/results/invariance.md`` and its rows to ``benchmarks/results/invariance_<stage>.csv``. A stage without
+records keeps its section of the earlier ``invariance.md`` and its CSVs, marked as not rebuildable from records:
 
 - ``select``: candidate designs on the testbed ``SpuriousCorrelation-v0`` at the smallest size, on selection seeds
   (100, 101) that the report stages never use. The selection rule is fixed in :func:`select_default` and printed.
@@ -17,27 +17,33 @@ section of the earlier ``invariance.md`` and its CSVs:
 
 Every model of every trainer takes the same number of gradient steps (``--updates``, counted per model).
 
-    OMP_NUM_THREADS=1 python benchmarks/invariance.py --stage select
-    OMP_NUM_THREADS=1 python benchmarks/invariance.py --stage testbed
-    OMP_NUM_THREADS=1 python benchmarks/invariance.py --stage cheetah   # after: offline collect (see CHEETAH_COLLECT)
-    python benchmarks/invariance.py --stage report                      # tables from the records only
+    OMP_NUM_THREADS=1 python -m benchmarks.invariance --stage alive
+    OMP_NUM_THREADS=1 python -m benchmarks.invariance --stage select
+    OMP_NUM_THREADS=1 python -m benchmarks.invariance --stage testbed
+    OMP_NUM_THREADS=1 python -m benchmarks.invariance --stage cheetah   # after: offline collect (see CHEETAH_COLLECT)
+    python -m benchmarks.invariance --stage report                      # tables from the records only
 """
 
 import argparse
-import json
 import re
+import sys
 import time
 from pathlib import Path
 from typing import Any
+
+if not __package__:  # run by its path (python benchmarks/invariance.py): the package from the repository root
+    sys.path[0] = str(Path(__file__).resolve().parents[1])
 
 import numpy as np
 import torch as th
 from tqdm import tqdm
 
+from benchmarks.records import is_recorded, load_records, save_record
 from sb3_invariant_mbrl.offline.evaluate import FitConfig
 from sb3_invariant_mbrl.offline.minari_io import load_offline_data
 from sb3_invariant_mbrl.offline.report import markdown_table, plot_error_curves, write_csv
 from sb3_invariant_mbrl.offline.shift import RELIANCE_FIELDS, SHIFT_FIELDS, buffer_data, shift_run, testbed_data
+from sb3_invariant_mbrl.summary import mean_std_sem
 from sb3_invariant_mbrl.trainers.invariant import LIVING_OPTIONS, InvariantModelTrainer
 
 ROOT = Path(__file__).resolve().parent
@@ -139,7 +145,7 @@ def run_stage(stage: str, progress: bool = True, only: list[str] | None = None) 
         for label in spec["trainers"]
         if not only or label in only
     ]
-    todo = [run for run in runs if not record_path(stage, *run).exists()]
+    todo = [run for run in runs if not is_recorded(record_path(stage, *run))]
     print(f"{stage}: {len(runs) - len(todo)} of {len(runs)} runs already recorded")
     if not todo:
         return
@@ -190,9 +196,7 @@ def run_stage(stage: str, progress: bool = True, only: list[str] | None = None) 
                 key: value for key, value in vars(trainer).items() if isinstance(value, (int, float, str, bool, type(None)))
             },
         }
-        path = record_path(stage, label, size, seed)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(record, indent=1))
+        save_record(record_path(stage, label, size, seed), record)
 
 
 def earlier_sections(path: Path) -> dict[str, str]:
@@ -203,8 +207,24 @@ def earlier_sections(path: Path) -> dict[str, str]:
     return {re.match(r"## Stage `(\w+)`", section).group(1): section.rstrip("\n") for section in sections}
 
 
-def load_records(stage: str) -> list[dict[str, Any]]:
-    return [json.loads(path.read_text()) for path in sorted((RECORDS / stage).glob("*.json"))]
+def without_records(stage: str, section: str) -> str:
+    """An earlier ``## Stage`` section kept as it was, marked (once) as not rebuilt from committed records."""
+    note = f"Records not committed; rerun with `OMP_NUM_THREADS=1 python -m benchmarks.invariance --stage {stage}`."
+    if note in section:
+        return section
+    heading, _, rest = section.partition("\n\n")
+    return f"{heading}\n\n{note}\n\n{rest}"
+
+
+def stage_records(stage: str) -> list[dict[str, Any]]:
+    """The stage's records that parse (a broken one is left out with a warning, and its run is done again)."""
+    return load_records(RECORDS / stage)
+
+
+def mean_and_error(values: list[float]) -> tuple[float, float]:
+    """Mean and std. error over seeds (0 for a lone seed, as the tables print it)."""
+    mean, _, sem = mean_std_sem(values, lone=0.0)
+    return mean, sem
 
 
 def ratio_to_mle(records: list[dict[str, Any]], test: str, horizon: int, size: int) -> dict[str, tuple[float, float]]:
@@ -222,10 +242,7 @@ def ratio_to_mle(records: list[dict[str, Any]], test: str, horizon: int, size: i
             if other == label and ("mle", seed) in errors
         ]
         if ratios:
-            out[label] = (
-                float(np.mean(ratios)),
-                float(np.std(ratios, ddof=1) / np.sqrt(len(ratios))) if len(ratios) > 1 else 0.0,
-            )
+            out[label] = mean_and_error(ratios)
     return out
 
 
@@ -238,7 +255,8 @@ def reliance_ratio(records: list[dict[str, Any]], size: int) -> dict[str, tuple[
             for other, seed in values
             if other == label and ("mle", seed) in values
         ]
-        out[label] = (float(np.mean(ratios)), float(np.std(ratios, ddof=1) / np.sqrt(len(ratios))) if len(ratios) > 1 else 0.0)
+        if ratios:
+            out[label] = mean_and_error(ratios)
     return out
 
 
@@ -364,13 +382,13 @@ def report() -> None:
     ]
     earlier = earlier_sections(RESULTS / "invariance.md")
     for stage in STAGES:
-        records = load_records(stage)
+        records = stage_records(stage)
         if records:
             expected = len(STAGES[stage]["trainers"]) * len(STAGES[stage]["sizes"]) * len(STAGES[stage]["seeds"])
             tables = stage_tables(stage, records)
             lines += tables[:2] + [f"{len(records)} of {expected} runs recorded.", ""] + tables[2:]
         elif stage in earlier:
-            lines += [earlier[stage], ""]
+            lines += [without_records(stage, earlier[stage]), ""]
     text = "\n".join(lines)
     (RESULTS / "invariance.md").write_text(text.rstrip("\n") + "\n")
     print(text)

@@ -3,16 +3,22 @@ A checksum of the MLE path: SHA-256 of every parameter and statistic after a sho
 expansion on), and of the windows the sampler draws on a fixed buffer. Run it on two versions of the package
 to check that a change left learning bit-identical.
 
-    OMP_NUM_THREADS=1 python benchmarks/mle_checksum.py
+    OMP_NUM_THREADS=1 python -m benchmarks.mle_checksum
 """
 
 import hashlib
+import sys
+from pathlib import Path
+
+if not __package__:  # run by its path (python benchmarks/mle_checksum.py): the package from the repository root
+    sys.path[0] = str(Path(__file__).resolve().parents[1])
 
 import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.buffers import ReplayBuffer
 
+from benchmarks.agents import tiny_sac_svg_kwargs
 from sb3_invariant_mbrl import SACSVG
 from sb3_invariant_mbrl.buffers import sample_window_starts
 
@@ -40,21 +46,7 @@ def sampler_digest(episode: int = 50) -> str:
 
 def training_digest() -> str:
     """Digest of the policy, world model, heads and normalizer after 300 seeded steps on Pendulum-v1."""
-    model = SACSVG(
-        "Pendulum-v1",
-        policy_kwargs=dict(net_arch=[32, 32]),
-        dynamics_kwargs=dict(encoder_hidden=(32,), latent_dim=32, gru_hidden=32, gru_layers=1),
-        reward_net_arch=[32],
-        termination_net_arch=[32],
-        batch_size=32,
-        model_batch_size=16,
-        model_gradient_steps=2,
-        learning_starts=100,
-        value_expansion_starts=150,
-        buffer_size=2000,
-        seed=0,
-        device="cpu",
-    )
+    model = SACSVG("Pendulum-v1", **tiny_sac_svg_kwargs(model_gradient_steps=2, value_expansion_starts=150))
     model.learn(300)
     digest = hashlib.sha256()
     for part in (model.policy, model.model_trainer.model, model.reward_model, model.termination_model, model.obs_normalizer):

@@ -13,8 +13,8 @@ Model test error of the MLE and the invariant trainer on real replay buffers (th
 Sized for about 60 minutes on one CPU core of a shared 2-core machine (stage times are measured and written to the
 report):
 
-    OMP_NUM_THREADS=1 python benchmarks/model_error.py                   # every stage
-    OMP_NUM_THREADS=1 python benchmarks/model_error.py --stage evaluate  # one stage
+    OMP_NUM_THREADS=1 python -m benchmarks.model_error                   # every stage
+    OMP_NUM_THREADS=1 python -m benchmarks.model_error --stage evaluate  # one stage
 """
 
 import argparse
@@ -25,6 +25,8 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+
+from sb3_invariant_mbrl.offline.report import markdown_table, read_csv
 
 ROOT = Path(__file__).resolve().parent
 DATA = ROOT / "data"
@@ -124,9 +126,6 @@ def display(stage: str) -> str:
 
 
 def report() -> Path:
-    sys.path.insert(0, str(ROOT.parent))
-    from sb3_invariant_mbrl.offline.report import markdown_table, read_csv
-
     timings = json.loads(TIMINGS.read_text()) if TIMINGS.exists() else {}
     minutes = ", ".join(f"{stage} {seconds / 60:.0f} min" for stage, seconds in timings.items())
     rows = read_csv(RESULTS / "model_error.csv")

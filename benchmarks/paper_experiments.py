@@ -16,13 +16,13 @@ Stages (each resumable: a stage skips what it has already recorded, so rerun the
 - ``parents``: ``offline parents`` heat maps (Humanoid with the knee figure, and HalfCheetah).
 - ``ablation``: the appendix's per-state against per-variable invariance on the Humanoid buffer (``invariant_living``
   both ways, ``invariance="per_state"`` for the second), N = 20k, 5 seeds, with MLE for scale.
-- ``curves``: learning curves with ``compare_algorithms.py`` (SB3 SAC, SACSVG-H3, InvariantSACSVG-H3, CPU-sized,
+- ``curves``: learning curves with ``benchmarks.compare_algorithms`` (SB3 SAC, SACSVG-H3, InvariantSACSVG-H3, CPU-sized,
   50k steps, checkpoints every 5k, 3 seeds, one JSON record per run).
 - ``report``: the tables and the verdicts -> ``benchmarks/results/paper_experiments.md``.
 
-    OMP_NUM_THREADS=1 python benchmarks/paper_experiments.py collect fig4 parents fig5 curves report
-    OMP_NUM_THREADS=1 python benchmarks/paper_experiments.py fig5 --envs Hopper-v4   # one part
-    OMP_NUM_THREADS=1 python benchmarks/paper_experiments.py curves --curve-envs Walker2d-v4   # the curves' extra env
+    OMP_NUM_THREADS=1 python -m benchmarks.paper_experiments collect fig4 parents fig5 curves report
+    OMP_NUM_THREADS=1 python -m benchmarks.paper_experiments fig5 --envs Hopper-v4   # one part
+    OMP_NUM_THREADS=1 python -m benchmarks.paper_experiments curves --curve-envs Walker2d-v4   # the curves' extra env
 
 Every command is printed as it would be typed; with ``--device cuda`` the fits run on a GPU.
 """
@@ -35,6 +35,11 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+
+if not __package__:  # run by its path (python benchmarks/paper_experiments.py): the package from the repository root
+    sys.path[0] = str(Path(__file__).resolve().parents[1])
+
+from benchmarks.paper_report import write_report
 
 ROOT = Path(__file__).resolve().parent
 DATA = ROOT / "data"
@@ -75,7 +80,9 @@ def shown(command: list[str]) -> str:
 def run(stage: str, command: list[str]) -> None:
     print("$", shown(command), flush=True)
     start = time.perf_counter()
-    subprocess.run(command, check=True, env={**os.environ, "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "1")})
+    subprocess.run(
+        command, check=True, cwd=ROOT.parent, env={**os.environ, "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "1")}
+    )
     if (
         stage == "curves"
     ):  # each run records its own training time; the stage's, split over processes and sessions, would mislead
@@ -83,6 +90,11 @@ def run(stage: str, command: list[str]) -> None:
     timings = json.loads(TIMINGS.read_text()) if TIMINGS.exists() else {}
     timings[stage] = timings.get(stage, 0.0) + time.perf_counter() - start
     TIMINGS.write_text(json.dumps(timings, indent=1))
+
+
+def resumed_into(output: Path, threads: list[str]) -> list[str]:
+    """An offline command's last arguments: resume into ``output``, its figure beside it (``<stem>_figure.png``)."""
+    return ["--resume", "--output", str(output), "--figure", str(output.with_name(f"{output.stem}_figure.png")), *threads]
 
 
 def commands(stage: str, envs: list[str], device: str, jobs: int = 1, curve_envs: list[str] | None = None) -> list[list[str]]:
@@ -131,12 +143,7 @@ def commands(stage: str, envs: list[str], device: str, jobs: int = 1, curve_envs
                 "--seeds",
                 *SEEDS,
                 *FIT,
-                "--resume",
-                "--output",
-                str(RESULTS / f"fig5_{env_id}.csv"),
-                "--figure",
-                str(RESULTS / f"fig5_{env_id}_figure.png"),
-                *threads,
+                *resumed_into(RESULTS / f"fig5_{env_id}.csv", threads),
             )
             for env_id in envs
         ]
@@ -167,55 +174,10 @@ def commands(stage: str, envs: list[str], device: str, jobs: int = 1, curve_envs
             if not (RESULTS / "fig4_runs" / f"seed{seed}.csv").exists()
         ]
     if stage == "parents":
-        humanoid = offline(
-            "parents",
-            str(buffer_path(HUMANOID)),
-            "--env",
-            HUMANOID,
-            "--trainers",
-            "mle",
-            "invariant",
-            "invariant_living",
-            "--seeds",
-            "0",
-            "1",
-            "2",
-            "--trainer-kwargs",
-            json.dumps({label: CRITIC for label in ("invariant", "invariant_living")}),
-            "--test-size",
-            "10000",
-            *FIT,
-            "--resume",
-            "--output",
-            str(RESULTS / "parents_humanoid.npz"),
-            "--figure",
-            str(RESULTS / "parents_humanoid_figure.png"),
-            *threads,
-        )
-        cheetah = offline(
-            "parents",
-            str(buffer_path("HalfCheetah-v4")),
-            "--trainers",
-            "mle",
-            "invariant",
-            "invariant_living",
-            "--seeds",
-            "0",
-            "1",
-            "2",
-            "--trainer-kwargs",
-            json.dumps({label: CRITIC for label in ("invariant", "invariant_living")}),
-            "--test-size",
-            "10000",
-            *FIT,
-            "--resume",
-            "--output",
-            str(RESULTS / "parents_halfcheetah.npz"),
-            "--figure",
-            str(RESULTS / "parents_halfcheetah_figure.png"),
-            *threads,
-        )
-        return [humanoid, cheetah]
+        return [
+            parents_command(HUMANOID, "parents_humanoid", threads, env_flag=True),
+            parents_command("HalfCheetah-v4", "parents_halfcheetah", threads, env_flag=False),
+        ]
     if stage == "ablation":
         return [
             offline(
@@ -238,19 +200,15 @@ def commands(stage: str, envs: list[str], device: str, jobs: int = 1, curve_envs
                 "--seeds",
                 *SEEDS,
                 *FIT,
-                "--resume",
-                "--output",
-                str(RESULTS / "ablation_Humanoid-v4.csv"),
-                "--figure",
-                str(RESULTS / "ablation_Humanoid-v4_figure.png"),
-                *threads,
+                *resumed_into(RESULTS / "ablation_Humanoid-v4.csv", threads),
             )
         ]
     if stage == "curves":
         return [
             [
                 sys.executable,
-                str(ROOT / "compare_algorithms.py"),
+                "-m",
+                "benchmarks.compare_algorithms",
                 "--envs",
                 *(curve_envs or envs),
                 "--algorithms",
@@ -272,6 +230,32 @@ def commands(stage: str, envs: list[str], device: str, jobs: int = 1, curve_envs
             ]
         ]
     raise ValueError(stage)
+
+
+def parents_command(env_id: str, name: str, threads: list[str], env_flag: bool) -> list[str]:
+    """
+    ``offline parents`` on the env's buffer (MLE and the two invariant trainers, 3 seeds) -> ``<name>.npz`` and its figure;
+    ``env_flag`` passes ``--env`` (the Humanoid knee figure needs the env's joint names).
+    """
+    return offline(
+        "parents",
+        str(buffer_path(env_id)),
+        *(["--env", env_id] if env_flag else []),
+        "--trainers",
+        "mle",
+        "invariant",
+        "invariant_living",
+        "--seeds",
+        "0",
+        "1",
+        "2",
+        "--trainer-kwargs",
+        json.dumps({label: CRITIC for label in ("invariant", "invariant_living")}),
+        "--test-size",
+        "10000",
+        *FIT,
+        *resumed_into(RESULTS / f"{name}.npz", threads),
+    )
 
 
 STAGES = ["collect", "fig5", "fig4", "parents", "ablation", "curves", "report"]
@@ -297,9 +281,6 @@ def main() -> None:
     (RESULTS / "fig4_runs").mkdir(parents=True, exist_ok=True)
     for stage in args.stages:
         if stage == "report":
-            sys.path.insert(0, str(ROOT))
-            from paper_report import write_report
-
             print(write_report(RESULTS, ROOT.parent / "benchmarks" / "results" / "paper_experiments.md").read_text())
             continue
         for command in commands(stage, args.envs, args.device, args.jobs, args.curve_envs):

@@ -1,5 +1,5 @@
 """
-Tables and verdicts of ``paper_experiments.py``, from whatever it has recorded (so a partial run reports what it has).
+Tables and verdicts of ``benchmarks.paper_experiments``, from whatever it has recorded (so a partial run reports what it has).
 
 The verdict rules were fixed before the runs:
 
@@ -23,10 +23,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from compare_algorithms import mean_sem, tables, welch_difference
-from scipy import stats
 
+from benchmarks.compare_algorithms import tables
+from benchmarks.records import load_records
 from sb3_invariant_mbrl.offline.report import plot_error_curves, read_csv, write_csv
+from sb3_invariant_mbrl.summary import format_mean_sem, t_interval, welch_difference
 
 REPOSITORY = Path(__file__).resolve().parent.parent
 SMALL_SIZES = (5000, 10000)
@@ -35,17 +36,6 @@ LARGEST_SIZE, MIN_SEEDS = 80000, 5
 #: The learning curves' target checkpoint and seeds, and the agents held against SAC there.
 CURVE_STEPS, CURVE_SEEDS, CURVE_AGENTS = 50000, 3, ("SACSVG-H3", "InvariantSACSVG-H3")
 GAIN_RATIO, CONVERGED = 0.9, (0.9, 1.1)
-
-
-def interval(values: list[float]) -> tuple[float, float, float, float]:
-    """``(mean, std. error, lower, upper)``: a 95% t-interval over seeds (nan bounds for one seed)."""
-    array = np.asarray(values, dtype=float)
-    mean = float(array.mean())
-    if len(array) < 2:
-        return mean, math.nan, math.nan, math.nan
-    sem = float(array.std(ddof=1) / math.sqrt(len(array)))
-    half = float(stats.t.ppf(0.975, len(array) - 1)) * sem
-    return mean, sem, mean - half, mean + half
 
 
 def paired_ratios(rows: list[dict[str, Any]], trainer: str, test: str) -> dict[tuple[int, int], list[float]]:
@@ -109,11 +99,11 @@ def fig5_verdict(
     if missing:
         return f"not decided yet: N={', '.join(map(str, missing))} without {min_seeds} seeds"
     gain = all(
-        interval(ratios[(size, h)])[0] <= GAIN_RATIO and interval(ratios[(size, h)])[3] < 1.0
+        t_interval(ratios[(size, h)])[0] <= GAIN_RATIO and t_interval(ratios[(size, h)])[3] < 1.0
         for size in SMALL_SIZES
         for h in horizons
     )
-    converge = all(CONVERGED[0] <= interval(ratios[(largest, h)])[0] <= CONVERGED[1] for h in horizons)
+    converge = all(CONVERGED[0] <= t_interval(ratios[(largest, h)])[0] <= CONVERGED[1] for h in horizons)
     if gain and converge:
         return "reproduced (small-data gain and convergence)"
     gain_word, converge_word = ("yes" if gain else "no"), ("yes" if converge else "no")
@@ -149,7 +139,8 @@ def fig5_lines(rows: list[dict[str, Any]], env_id: str, title: str = "Figure 5",
                 cells = []
                 for size in sizes:
                     values = ratios.get((size, h), [])
-                    cells.append(f"{interval(values)[0]:.3f} ± {interval(values)[1]:.3f} ({len(values)})" if values else "")
+                    mean, sem = t_interval(values)[:2] if values else (None, None)
+                    cells.append(f"{mean:.3f} ± {sem:.3f} ({len(values)})" if values else "")
                 lines.append(f"| {trainer} | {h} | " + " | ".join(cells) + f" | {verdict if h == horizons[0] else ''} |")
         lines.append("")
         mle = [r for r in rows if r["trainer"] == "mle" and r["test"] == test]
@@ -159,7 +150,7 @@ def fig5_lines(rows: list[dict[str, Any]], env_id: str, title: str = "Figure 5",
                 + "; ".join(
                     f"H={h}: "
                     + ", ".join(
-                        f"{interval([r['error'] for r in mle if r['size'] == s and r['horizon'] == h])[0]:.3g}"
+                        f"{t_interval([r['error'] for r in mle if r['size'] == s and r['horizon'] == h])[0]:.3g}"
                         for s in sizes
                         if any(r["size"] == s and r["horizon"] == h for r in mle)
                     )
@@ -184,7 +175,7 @@ def ablation_lines(rows: list[dict[str, Any]]) -> list[str]:
                 for (t, s, hh) in errors
                 if t == "per_dim" and hh == h and ("per_state", s, h) in errors
             ]
-            mean, _, low, high = interval(ratios) if ratios else (math.nan,) * 4
+            mean, _, low, high = t_interval(ratios) if ratios else (math.nan,) * 4
             better = better and high < 1.0
             cells.append(f"H={h}: {mean:.3f} (95% CI {low:.3f} to {high:.3f}, {len(ratios)} seeds)")
         lines.append(
@@ -215,14 +206,14 @@ def fig4_lines(rows: list[dict[str, Any]]) -> list[str]:
         cells, diffs = [], []
         for h in horizons:
             values = [errors[(scheme, s, h)] for s in seeds if (scheme, s, h) in errors]
-            mean, sem, _, _ = interval(values) if values else (math.nan,) * 4
+            mean, sem, _, _ = t_interval(values) if values else (math.nan,) * 4
             cells.append(f"{mean:.4g} ± {sem:.2g}")
             paired = [
                 errors[(scheme, s, h)] - errors[("No_Mask", s, h)]
                 for s in seeds
                 if (scheme, s, h) in errors and ("No_Mask", s, h) in errors
             ]
-            differences[(scheme, h)] = interval(paired) if paired else (math.nan,) * 4
+            differences[(scheme, h)] = t_interval(paired) if paired else (math.nan,) * 4
             d = differences[(scheme, h)]
             diffs.append("-" if scheme == "No_Mask" else f"{d[0]:+.3g} ({d[2]:+.3g} to {d[3]:+.3g})")
         lines.append(f"| {scheme} | " + " | ".join(cells) + " | " + " | ".join(diffs) + " |")
@@ -275,7 +266,7 @@ def parents_lines(rows: list[dict[str, Any]]) -> list[str]:
     ]
     lines += ["| trainer | seeds | ratio (mean ± s.e.) |", "|---|---|---|"]
     for trainer in dict.fromkeys(r["trainer"] for r in rows):
-        mean, sem, _, _ = interval([r["ratio"] for r in rows if r["trainer"] == trainer])
+        mean, sem, _, _ = t_interval([r["ratio"] for r in rows if r["trainer"] == trainer])
         lines.append(f"| {trainer} | {sum(r['trainer'] == trainer for r in rows)} | {mean:.3f} ± {sem:.3f} |")
     return lines + [""]
 
@@ -335,7 +326,7 @@ def curves_lines(records: list[dict[str, Any]]) -> list[str]:
             diff, low, high = welch_difference(ours, sac)
             met.append(np.mean(ours) > np.mean(sac))
             lines.append(
-                f"| {env_id} | {agent} | {len(ours)} | {mean_sem(ours)} | {mean_sem(sac)} "
+                f"| {env_id} | {agent} | {len(ours)} | {format_mean_sem(ours)} | {format_mean_sem(sac)} "
                 f"| {diff:+.1f} ({low:+.1f} to {high:+.1f}) | {'yes' if met[-1] else 'no'} |"
             )
     if not all(met):
@@ -395,7 +386,7 @@ def write_report(results: Path, output: Path) -> Path:
         write_csv(knee_rows(results / "parents_humanoid.npz"), knee, ["trainer", "seed", "spurious", "parents", "ratio"])
     if knee.exists():
         lines += parents_lines(read_csv(knee))
-    records = [json.loads(p.read_text()) for p in sorted((results / "curves_runs").glob("*.json"))]
+    records = load_records(results / "curves_runs")
     if records:
         figure = plot_curves(records, results / "curves_figure.png")
         lines += [

@@ -7,12 +7,12 @@ at the requested steps are read back from rl-zoo3's ``evaluations.npz`` and prin
 the paper's layout (mean ± std. error over seeds), the paper's numbers beside ours.
 
     # Table 2 (H-3/4/5, 10 seeds, 200k steps) on this machine, 2 runs at a time
-    python benchmarks/paper_tables.py --table 2 --jobs 2 --root runs/table2
+    python -m benchmarks.paper_tables --table 2 --jobs 2 --root runs/table2
     # the same grid as a SLURM job array (submitit), then the tables once the jobs are done
-    python benchmarks/paper_tables.py --table 2 --launcher submitit --slurm-partition gpu --no-wait
-    python benchmarks/paper_tables.py --table 2 --collect-only
+    python -m benchmarks.paper_tables --table 2 --launcher submitit --slurm-partition gpu --no-wait
+    python -m benchmarks.paper_tables --table 2 --collect-only
     # smoke test: 300 steps on Pendulum-v1, learning from step 100 (the yml's learning_starts is 500)
-    python benchmarks/paper_tables.py --envs Pendulum-v1 --algos sac_svg --horizons 3 --seeds 0 --steps 300 \\
+    python -m benchmarks.paper_tables --envs Pendulum-v1 --algos sac_svg --horizons 3 --seeds 0 --steps 300 \\
         --eval-freq 150 --eval-episodes 1 --hyperparams learning_starts:100 value_expansion_starts:200 --root runs/smoke
 
 A run that fails or a job that does not finish (a timeout, a crash) is reported; the table is still written
@@ -33,9 +33,13 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
+if not __package__:  # run by its path (python benchmarks/paper_tables.py): the package from the repository root
+    sys.path[0] = str(Path(__file__).resolve().parents[1])
+
 import numpy as np
 
 from sb3_invariant_mbrl.cli_args import check_writable
+from sb3_invariant_mbrl.summary import mean_sem
 
 COLUMNS = ("Cheetah", "Walker", "Hopper", "Ant")
 
@@ -176,19 +180,11 @@ def collect(
     return returns
 
 
-def mean_and_stderr(values: Sequence[float]) -> tuple[float, float]:
-    """Mean and standard error of the mean (sample std / sqrt(n)); the error is NaN for one value."""
-    array = np.asarray(values, dtype=float)
-    if array.size < 2:
-        return float(array.mean()), math.nan
-    return float(array.mean()), float(array.std(ddof=1) / math.sqrt(array.size))
-
-
 def format_cell(values: Sequence[float] | None, n_expected: int | None = None) -> str:
     """``"mean ± se"`` rounded as the paper does; ``—`` for no data, ``(n=k)`` when seeds are missing."""
     if not values:
         return "—"
-    mean, stderr = mean_and_stderr(values)
+    mean, stderr = mean_sem(values)
     cell = f"{mean:.0f}" if math.isnan(stderr) else f"{mean:.0f} ± {stderr:.0f}"
     if n_expected is not None and len(values) < n_expected:
         cell += f" (n={len(values)})"

@@ -3,21 +3,26 @@ Where ``train()`` spends its time: ``torch.profiler`` on SACSVG-H3 and Invariant
 configuration of ``compare_algorithms.py`` (value expansion on in every profiled step), and on one
 reference-size model update of each trainer.
 
-    OMP_NUM_THREADS=1 python benchmarks/profile_train.py --steps 200 --output benchmarks/results/profile.md
+    OMP_NUM_THREADS=1 python -m benchmarks.profile_train --steps 200 --output benchmarks/results/profile.md
 
 Prints, per case, the top operators by self CPU time as markdown tables (the ``before``/``after`` tables of
 ``docs/speed.md``), and writes them to ``--output``.
 """
 
 import argparse
+import sys
 from pathlib import Path
 
+if not __package__:  # run by its path (python benchmarks/profile_train.py): the package from the repository root
+    sys.path[0] = str(Path(__file__).resolve().parents[1])
+
 import torch as th
-from compare_algorithms import make_model
-from timing import UPDATE_SIZES, fixed_windows_trainer
 from torch.profiler import ProfilerActivity, profile
 
-RESULTS = Path(__file__).parent / "results"
+from benchmarks.compare_algorithms import make_model
+from benchmarks.step_timing import UPDATE_SIZES, fixed_windows_trainer
+
+RESULTS = Path(__file__).resolve().parent / "results"
 
 
 def top_operators(prof: profile, rows: int) -> str:

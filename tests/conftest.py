@@ -5,28 +5,10 @@ import os
 import pytest
 import torch as th
 
+from benchmarks.agents import tiny_sac_svg_kwargs  # noqa: F401  (the tests import it from here)
+
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 th.set_num_threads(1)
-
-
-def tiny_sac_svg_kwargs(**overrides):
-    """Keyword arguments that make SACSVG tiny and fast; override any of them per test."""
-    kwargs = dict(
-        policy_kwargs=dict(net_arch=[32, 32]),
-        dynamics_kwargs=dict(encoder_hidden=(32,), latent_dim=32, gru_hidden=32, gru_layers=1),
-        reward_net_arch=[32],
-        termination_net_arch=[32],
-        batch_size=32,
-        model_batch_size=16,
-        model_gradient_steps=1,
-        learning_starts=100,
-        value_expansion_starts=100,
-        buffer_size=2_000,
-        seed=0,
-        device="cpu",
-    )
-    kwargs.update(overrides)
-    return kwargs
 
 
 @pytest.fixture

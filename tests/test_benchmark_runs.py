@@ -1,89 +1,231 @@
 """
-The long benchmarks' run claims (benchmarks/claims.py: two processes given the same command never run the same run) and verdict
-lines.
+The long benchmarks' run claims (benchmarks/claims.py: two processes given the same command never run the same run,
+and a claim dies with its holder), their records (benchmarks/records.py: atomic writes; a broken record is run again)
+and verdict lines.
 """
 
-import importlib.util
+import json
+import os
+import signal
 import subprocess
 import sys
+import time
+import types
 from pathlib import Path
 
+import pytest
+
+from benchmarks import claims, compare_algorithms, invariance, jobs, presets_vs_sac, records
+
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO / "benchmarks"))
 
 
-def load(name: str):
-    spec = importlib.util.spec_from_file_location(f"{name}_under_test", REPO / "benchmarks" / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+class Holder:
+    """A child process that claims ``record`` (benchmarks.claims) and holds it until killed."""
+
+    def __init__(self, record: Path):
+        code = (
+            "import sys, time\n"
+            "from benchmarks.claims import claim\n"
+            f"print(claim(__import__('pathlib').Path({str(record)!r})), flush=True)\n"
+            "time.sleep(600)\n"
+        )
+        self.process = subprocess.Popen([sys.executable, "-c", code], cwd=REPO, stdout=subprocess.PIPE, text=True)
+        assert self.process.stdout.readline().strip() == "True"  # it holds the claim now
+
+    def kill_and_leave_a_zombie(self) -> None:
+        """``kill -9``, not reaped: the pid stays taken (a zombie), as right after a crash under a parent that waits late."""
+        self.process.send_signal(signal.SIGKILL)
+        status = Path(f"/proc/{self.process.pid}/status")
+        for _ in range(500):
+            if "zombie" in status.read_text():
+                return
+            time.sleep(0.01)
+        raise AssertionError("the killed holder did not become a zombie")
+
+    def close(self) -> None:
+        self.process.kill()
+        self.process.wait()
 
 
-claims, presets, compare_algorithms = load("claims"), load("presets"), load("compare_algorithms")
+@pytest.fixture
+def holder(tmp_path):
+    made = []
+
+    def make(record: Path) -> Holder:
+        made.append(Holder(record))
+        return made[-1]
+
+    yield make
+    for one in made:
+        one.close()
 
 
 def test_a_run_is_claimed_once_and_a_recorded_one_never(tmp_path):
     record = tmp_path / "learning" / "SAC__Pendulum-v1__0.json"
     assert claims.claim(record)
-    assert not claims.claim(record)  # claimed by a live process (this one)
+    assert not claims.claim(record)  # held (by this process)
     record.write_text("{}")
-    record.with_suffix(".claim").unlink()
+    claims.release(record)
+    assert not record.with_suffix(".claim").exists()
     assert not claims.claim(record)  # recorded
 
 
-def test_a_dead_processs_claim_is_taken_over(tmp_path):
+def test_a_claim_held_by_a_live_process_blocks_whatever_its_file_says(tmp_path, holder):
     record = tmp_path / "SAC__Pendulum-v1__1.json"
-    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True, check=True)
-    record.with_suffix(".claim").write_text(dead.stdout.strip())
+    holder(record)
+    assert not claims.claim(record)
+    record.with_suffix(".claim").write_text("")  # as between a holder's creating the file and writing its pid
+    assert not claims.claim(record)
+
+
+def test_after_kill_9_of_the_holder_a_restart_takes_the_run(tmp_path, holder):
+    record = tmp_path / "SAC__Pendulum-v1__2.json"
+    held = holder(record)
+    held.kill_and_leave_a_zombie()  # os.kill(pid, 0) still succeeds on it
     assert claims.claim(record)
-    assert record.with_suffix(".claim").read_text() == str(__import__("os").getpid())
+    claims.release(record)
 
 
-def test_run_jobs_skips_the_runs_another_process_holds_and_releases_its_own(tmp_path):
+def test_a_stale_claim_file_naming_a_live_unrelated_process_does_not_block(tmp_path):
+    record = tmp_path / "SAC__Pendulum-v1__3.json"
+    record.with_suffix(".claim").write_text(str(os.getppid()))  # left by a dead claimer whose pid was reused
+    assert claims.claim(record)
+    assert record.with_suffix(".claim").read_text() == str(os.getpid())  # for a reader only
+    claims.release(record)
+
+
+def test_a_claim_made_after_the_record_landed_is_dropped(tmp_path, monkeypatch):
+    record = tmp_path / "SAC__Pendulum-v1__4.json"
+    real_flock = claims.fcntl.flock
+
+    def record_then_lock(*args):  # another process records the run between the check and the claim
+        record.write_text("{}")
+        return real_flock(*args)
+
+    monkeypatch.setattr(claims.fcntl, "flock", record_then_lock)
+    assert not claims.claim(record)
+    assert not record.with_suffix(".claim").exists() and record not in claims._held
+
+
+def test_run_jobs_skips_the_runs_another_process_holds_and_releases_its_own(tmp_path, holder):
     done = []
     held, free = tmp_path / "held.json", tmp_path / "free.json"
-    held.with_suffix(".claim").write_text(str(__import__("os").getppid()))  # a live process that is not us
-    jobs = [(held, (lambda: done.append("held") or {"x": 1},)), (free, (lambda: done.append("free") or {"x": 2},))]
-    presets.run_jobs(jobs, "learning", lambda: "")
-    assert done == ["free"] and free.exists() and not held.exists()
+    holder(held)
+    work = [(held, (lambda: done.append("held") or {"x": 1},)), (free, (lambda: done.append("free") or {"x": 2},))]
+    jobs.run_jobs(work, "learning", lambda: "")
+    assert done == ["free"] and json.loads(free.read_text())["x"] == 2 and not held.exists()
     assert not free.with_suffix(".claim").exists()
 
 
-def test_an_empty_claim_counts_as_dead_and_a_claim_made_after_the_record_is_dropped(tmp_path, monkeypatch):
-    record = tmp_path / "SAC__Pendulum-v1__2.json"
-    record.with_suffix(".claim").write_text("")
-    assert claims.claim(record)
-    claims.release(record)
-    real_open = claims.os.open
-
-    def record_then_open(*args, **kwargs):  # another process records the run between the check and the claim
-        record.write_text("{}")
-        return real_open(*args, **kwargs)
-
-    monkeypatch.setattr(claims.os, "open", record_then_open)
-    assert not claims.claim(record)
-    assert not record.with_suffix(".claim").exists()
-
-
-def test_compare_algorithms_skips_a_run_another_process_holds_and_releases_its_own(tmp_path, monkeypatch):
+def test_compare_algorithms_skips_a_run_another_process_holds_and_releases_its_own(tmp_path, monkeypatch, holder):
     trained = []
 
-    def fake_run_one(algorithm, env_id, seed, checkpoints, eval_episodes):
-        trained.append(seed)
+    def fake_run_one(algorithm, env_id, seed, checkpoints, eval_episodes, agent):
+        trained.append((seed, agent))
         return {"returns": [1.0], "seconds_per_step": 0.001}
 
     monkeypatch.setattr(compare_algorithms, "run_one", fake_run_one)
     held = compare_algorithms.run_path("SAC", "Pendulum-v1", 0, tmp_path)
-    held.with_suffix(".claim").write_text(str(__import__("os").getppid()))
+    holder(held)
     assert "skipped" in compare_algorithms.run_and_save(("SAC", "Pendulum-v1", 0, [1000], 1, tmp_path))
     compare_algorithms.run_and_save(("SAC", "Pendulum-v1", 1, [1000], 1, tmp_path))
-    assert trained == [1] and not held.exists()
+    assert trained == [(1, "SAC-small")] and not held.exists()
     free = compare_algorithms.run_path("SAC", "Pendulum-v1", 1, tmp_path)
     assert free.exists() and not free.with_suffix(".claim").exists()
 
 
+# ---------------------------------------------------------------- records
+
+
+def test_a_record_is_written_whole_or_not_at_all(tmp_path, monkeypatch):
+    path = tmp_path / "runs" / "a.json"
+    records.save_record(path, {"returns": [1.0]})
+    real_replace = os.replace
+
+    def crash(*args):
+        raise KeyboardInterrupt  # the process dies after writing the temporary file, before it replaces the record
+
+    monkeypatch.setattr(os, "replace", crash)
+    with pytest.raises(KeyboardInterrupt):
+        records.save_record(path, {"returns": [2.0] * 1000})
+    monkeypatch.setattr(os, "replace", real_replace)
+    assert records.read_record(path) == {"returns": [1.0]}
+    assert [p.name for p in path.parent.iterdir()] == ["a.json"]  # no temporary file left behind
+
+
+def test_a_truncated_record_is_run_again_with_a_warning_and_left_out_of_the_tables(tmp_path, monkeypatch):
+    ran = []
+    good, cut = tmp_path / "good.json", tmp_path / "cut.json"
+    records.save_record(good, {"x": 1})
+    cut.write_text(json.dumps({"x": 2, "returns": [1.0, 2.0]})[:15])  # a write cut short
+    with pytest.warns(records.BrokenRecordWarning, match="cut.json does not parse"):
+        assert records.load_records(tmp_path) == [{"x": 1}]
+    work = [(path, (lambda name=path.stem: ran.append(name) or {"x": 3},)) for path in (good, cut)]
+    with pytest.warns(records.BrokenRecordWarning):
+        jobs.run_jobs(work, "learning", lambda: "")
+    assert ran == ["cut"] and json.loads(cut.read_text())["x"] == 3
+
+
+def test_compare_algorithms_reruns_a_truncated_record_and_its_tables_do_not_crash(tmp_path, monkeypatch):
+    def fake_run_one(algorithm, env_id, seed, checkpoints, eval_episodes, agent):
+        return dict(
+            algorithm=algorithm,
+            env=env_id,
+            seed=seed,
+            checkpoints=checkpoints,
+            returns=[5.0],
+            train_seconds=6.0,
+            seconds_per_step=0.5,
+        )
+
+    monkeypatch.setattr(compare_algorithms, "run_one", fake_run_one)
+    path = compare_algorithms.run_path("SAC", "Pendulum-v1", 0, tmp_path)
+    path.write_text('{"algorithm": "SAC", "env": "Pendulum-v1", "seed": 0, "checkpoints": [1000], "retu')
+    argv = ["compare_algorithms", "--envs", "Pendulum-v1", "--algorithms", "SAC", "--seeds", "0", "--checkpoints", "1000"]
+    monkeypatch.setattr(sys, "argv", [*argv, "--runs-dir", str(tmp_path), "--output", str(tmp_path / "t.md"), "--jobs", "1"])
+    with pytest.warns(records.BrokenRecordWarning):
+        compare_algorithms.main()
+    assert records.read_record(path)["returns"] == [5.0]
+    assert "| SAC | 1 | 5.0 ± nan |" in (tmp_path / "t.md").read_text()
+
+
+def test_invariance_reruns_a_truncated_record_and_its_report_does_not_crash(tmp_path, monkeypatch):
+    monkeypatch.setattr(invariance, "RECORDS", tmp_path / "runs")
+    monkeypatch.setattr(invariance, "RESULTS", tmp_path)
+    stage = dict(invariance.STAGES["alive"], trainers={"mle": ("mle", {})}, seeds=(0,))
+    monkeypatch.setattr(invariance, "STAGES", {"alive": stage})
+    fits = []
+
+    def fake_shift_run(trainer, data, size, seed, horizons, config, check_every, on_fit):
+        fits.append(seed)
+        rows = [
+            dict(trainer="mle", test=t, horizon=k, size=size, seed=seed, error=0.5)
+            for t in ("in_distribution", "shifted")
+            for k in horizons
+        ]
+        return rows, None, types.SimpleNamespace()
+
+    monkeypatch.setattr(invariance, "shift_run", fake_shift_run)
+    monkeypatch.setattr(invariance, "testbed_data", lambda *args: None)
+    monkeypatch.setattr(invariance, "plot_error_curves", lambda *args, **kwargs: None)
+    path = invariance.record_path("alive", "mle", 1000, 0)
+    path.parent.mkdir(parents=True)
+    path.write_text('{"label": "mle", "size": 1000, "seed": 0, "rows": [{"test": "shif')
+    with pytest.warns(records.BrokenRecordWarning):
+        invariance.run_stage("alive", progress=False)
+    assert fits == [0] and records.read_record(path)["rows"][0]["error"] == 0.5
+    path.write_text(path.read_text()[:40])  # broken again: the report leaves it out instead of crashing
+    with pytest.warns(records.BrokenRecordWarning):
+        invariance.report()
+    assert "## Stage `alive`" not in (tmp_path / "invariance.md").read_text()
+
+
+# ---------------------------------------------------------------- verdicts
+
+
 def test_presets_learning_verdict_waits_for_every_seed_and_then_says_met_or_missed():
-    def records(finals: dict[str, list[float]]) -> list[dict]:
+    def records_of(finals: dict[str, list[float]]) -> list[dict]:
         # negated at 15k, so that a verdict read at the wrong checkpoint flips
         return [
             dict(algorithm=a, env="Pendulum-v1", seed=s, checkpoints=[15000, 30000], returns=[-v, v], seconds_per_step=0.01)
@@ -91,16 +233,15 @@ def test_presets_learning_verdict_waits_for_every_seed_and_then_says_met_or_miss
             for s, v in enumerate(vs)
         ]
 
+    presets, compared = presets_vs_sac, presets_vs_sac.COMPARED
     sac, low, high = [100.0, 110.0, 120.0], [50.0, 60.0, 70.0], [200.0, 210.0, 220.0]
     partial = presets.learning_lines(
-        records({"SAC": sac, presets.COMPARED[1]: high[:2], presets.COMPARED[2]: low}), ["Pendulum-v1"], [0, 1, 2]
+        records_of({"SAC": sac, compared[1]: high[:2], compared[2]: low}), ["Pendulum-v1"], [0, 1, 2]
     )
     assert any("at least SAC's 110 (3 seeds); not decided" in line for line in partial)
     assert any("below SAC's 110 (3 seeds); target missed." in line for line in partial)
-    done = presets.learning_lines(
-        records({"SAC": sac, presets.COMPARED[1]: high, presets.COMPARED[2]: low}), ["Pendulum-v1"], [0, 1, 2]
-    )
+    done = presets.learning_lines(records_of({"SAC": sac, compared[1]: high, compared[2]: low}), ["Pendulum-v1"], [0, 1, 2])
     assert any(
-        f"- {presets.COMPARED[1]}: mean return 210 at 30k (3 seeds), at least SAC's 110 (3 seeds); target met." == line
+        f"- {compared[1]}: mean return 210 at 30k (3 seeds), at least SAC's 110 (3 seeds); target met." == line
         for line in done
     )

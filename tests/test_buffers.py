@@ -142,12 +142,6 @@ def test_sampling_draws_the_rejection_loops_first_round_when_it_suffices():
 def test_sampler_draws_are_those_main_drew_before_the_loop_went():
     # golden digest of benchmarks/mle_checksum.py's 80 seeded batches (NumPy's global and Generator streams),
     # printed by the sampler with its retry loop, before this change; integer draws, so any machine gives it
-    import importlib.util
-    from pathlib import Path
+    from benchmarks.mle_checksum import sampler_digest
 
-    spec = importlib.util.spec_from_file_location(
-        "mle_checksum", Path(__file__).resolve().parents[1] / "benchmarks" / "mle_checksum.py"
-    )
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    assert module.sampler_digest() == "cdb89428be9b8d8454e9c9c672852c8d3c70687326f5ec933c39724e71b9b0ba"
+    assert sampler_digest() == "cdb89428be9b8d8454e9c9c672852c8d3c70687326f5ec933c39724e71b9b0ba"

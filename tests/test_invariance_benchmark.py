@@ -1,14 +1,6 @@
-"""benchmarks/invariance.py's report: a stage whose records are not here keeps its earlier section."""
+"""benchmarks/invariance.py's report: a stage whose records are not here keeps its earlier section, marked as such."""
 
-import importlib.util
-import sys
-from pathlib import Path
-
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO / "benchmarks"))
-spec = importlib.util.spec_from_file_location("invariance_under_test", REPO / "benchmarks" / "invariance.py")
-invariance = importlib.util.module_from_spec(spec)
-spec.loader.exec_module(invariance)
+from benchmarks import invariance
 
 
 def test_report_rewrites_the_stages_it_has_records_for_and_keeps_the_others(tmp_path, monkeypatch):
@@ -17,7 +9,7 @@ def test_report_rewrites_the_stages_it_has_records_for_and_keeps_the_others(tmp_
         "## Stage `select`\n\nold select table\n\n## Stage `unknown`\n\ngone\n"
     )
     monkeypatch.setattr(invariance, "RESULTS", tmp_path)
-    monkeypatch.setattr(invariance, "load_records", lambda stage: [{}, {}] if stage == "select" else [])
+    monkeypatch.setattr(invariance, "stage_records", lambda stage: [{}, {}] if stage == "select" else [])
     monkeypatch.setattr(invariance, "stage_tables", lambda stage, records: [f"## Stage `{stage}`", "", "new select table", ""])
     invariance.report()
     text = (tmp_path / "invariance.md").read_text()
@@ -26,7 +18,10 @@ def test_report_rewrites_the_stages_it_has_records_for_and_keeps_the_others(tmp_
         * len(invariance.STAGES["select"]["sizes"])
         * len(invariance.STAGES["select"]["seeds"])
     )
-    assert "## Stage `alive`\n\n15 of 15 runs recorded.\n\nold alive table\n" in text
+    note = "Records not committed; rerun with `OMP_NUM_THREADS=1 python -m benchmarks.invariance --stage alive`."
+    assert f"## Stage `alive`\n\n{note}\n\n15 of 15 runs recorded.\n\nold alive table\n" in text
     assert f"## Stage `select`\n\n2 of {expected} runs recorded.\n\nnew select table\n" in text
     assert "old select table" not in text and "unknown" not in text
     assert text.index("Stage `alive`") < text.index("Stage `select`")
+    invariance.report()  # a second report marks the kept section once
+    assert (tmp_path / "invariance.md").read_text().count(note) == 1

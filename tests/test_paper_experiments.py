@@ -1,15 +1,8 @@
 """benchmarks/paper_experiments.py: stages resume (done outputs are left out) and stage times are recorded honestly."""
 
-import importlib.util
 import json
-import sys
-from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
-spec = importlib.util.spec_from_file_location("paper_experiments_under_test", REPO / "benchmarks" / "paper_experiments.py")
-experiments = importlib.util.module_from_spec(spec)
-sys.modules[spec.name] = experiments
-spec.loader.exec_module(experiments)
+from benchmarks import paper_experiments as experiments
 
 
 def test_fig4_and_collect_leave_out_what_is_already_recorded(tmp_path, monkeypatch):

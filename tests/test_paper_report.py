@@ -1,18 +1,12 @@
 """The verdict rules of benchmarks/paper_report.py, on made-up errors whose answer is known."""
 
-import importlib.util
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO / "benchmarks"))
-spec = importlib.util.spec_from_file_location("paper_report_under_test", REPO / "benchmarks" / "paper_report.py")
-report = importlib.util.module_from_spec(spec)
-sys.modules[spec.name] = report
-spec.loader.exec_module(report)
+from benchmarks import paper_report as report
+from sb3_invariant_mbrl.summary import welch_difference
 
 SIZES, HORIZONS = [5000, 10000, 80000], [1, 3]
 
@@ -153,7 +147,7 @@ def test_welch_interval_matches_scipys_welch_test():
     from scipy import stats
 
     a, b = [150.0, 100.0, 140.0], [100.0, 110.0, 120.0, 90.0]
-    diff, low, high = report.welch_difference(a, b)
+    diff, low, high = welch_difference(a, b)
     expected = stats.ttest_ind(a, b, equal_var=False).confidence_interval(0.95)
     np.testing.assert_allclose([diff, low, high], [25.0, expected.low, expected.high])
 

@@ -1,6 +1,5 @@
 """The paper-table runner's launchers: parallelism, failed and unfinished jobs, and runs that would not train."""
 
-import importlib.util
 import sys
 from pathlib import Path
 
@@ -13,10 +12,9 @@ GRID = ["--envs", "Pendulum-v1", "--algos", "sac_svg", "--horizons", "3", "--see
 
 @pytest.fixture
 def tables():
-    spec = importlib.util.spec_from_file_location("paper_tables_under_test", REPO / "benchmarks" / "paper_tables.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    from benchmarks import paper_tables
+
+    return paper_tables
 
 
 def write_evaluations(folder: Path, value: float, step: int = 1000) -> None:
@@ -172,7 +170,7 @@ def test_a_local_run_that_cannot_start_does_not_lose_the_others(tables, tmp_path
 def test_the_documented_smoke_test_trains(tables):
     doc = tables.__doc__.replace("\\\n", " ")
     line = next(line for line in doc.splitlines() if "--steps 300" in line)
-    argv = line.split("paper_tables.py", 1)[1].split()
+    argv = line.split("benchmarks.paper_tables", 1)[1].split()
     args = tables.parse_args(argv)
     tables.check_training_happens(args)  # raises SystemExit for a grid that would train nothing
     overrides = dict(item.split(":", 1) for item in args.hyperparams)

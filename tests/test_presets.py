@@ -248,23 +248,12 @@ def test_zoo_params_preset_replaces_the_yml_sizes_and_keeps_the_rest(algo, tmp_p
         model.env.close()
 
 
-# ---------------------------------------------------------------- benchmarks/presets.py tables
-
-
-def _benchmark():
-    import importlib
-    import sys
-    from pathlib import Path
-
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-    try:
-        return importlib.import_module("presets")
-    finally:
-        sys.path.pop(0)
+# ---------------------------------------------------------------- benchmarks/presets_vs_sac.py tables
 
 
 def test_benchmark_tables_from_partial_records():
-    bench = _benchmark()
+    from benchmarks import presets_vs_sac as bench
+
     timing = [
         dict(algorithm=a, env="Humanoid-v4", repeat=r, steps=300, seconds_per_step=s)
         for a, values in {"SAC": [0.020, 0.030], "SACSVG-cpu": [0.050, 0.090], "InvariantSACSVG-cpu": [0.070, 0.061]}.items()

@@ -2,7 +2,6 @@
 
 import argparse
 import csv
-import importlib.util
 import inspect
 import os
 import subprocess
@@ -27,10 +26,9 @@ TINY_PARAMS = ["-params", "learning_starts:100", "value_expansion_starts:200"]
 
 
 def _paper_tables():
-    spec = importlib.util.spec_from_file_location("paper_tables", REPO / "benchmarks" / "paper_tables.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    from benchmarks import paper_tables
+
+    return paper_tables
 
 
 def _yml_entries() -> list[tuple[str, str]]:

@@ -8,6 +8,8 @@ from typing import Any
 
 import numpy as np
 
+from sb3_invariant_mbrl.summary import mean_std_sem
+
 
 def write_csv(rows: Sequence[dict[str, Any]], path: str | Path, fields: Sequence[str]) -> Path:
     path = Path(path)
@@ -52,9 +54,8 @@ def seed_statistics(
         groups[tuple(row[key] for key in keys)].append(float(row[value]))
     stats = {}
     for group in sorted(groups, key=lambda key: tuple(_order(part) for part in key)):
-        values = np.asarray(groups[group])
-        std = float(values.std(ddof=1)) if len(values) > 1 else 0.0
-        stats[group] = (float(values.mean()), std, std / np.sqrt(len(values)), len(values))
+        mean, std, sem = mean_std_sem(groups[group], lone=0.0)
+        stats[group] = (mean, std, sem, len(groups[group]))
     return stats
 
 

@@ -1,0 +1,152 @@
+"""
+Every agent configuration the benchmarks train, by name (the one registry), and :func:`run_one`, which trains one
+agent and evaluates it at fixed checkpoints.
+
+A benchmark's tables keep their own row labels (they are in its committed records); where a label is not the
+agent's name, the benchmark maps it (``compare_algorithms.ALGORITHMS``, ``tqcsvg_vs_tqc.AGENT_OF``).
+"""
+
+import copy
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+#: The CPU-sized configuration of ``compare_algorithms``, ``step_timing``, ``profile_train`` and the paper's learning
+#: curves, shared by every algorithm (SB3-SAC-style learning rate, smaller networks); the model-based agents add the
+#: package's ``preset="cpu"`` (the same networks and batch, a GRU model of width 64, one model update per gradient
+#: step, the invariant trainer's critic at 64 -> 32).
+SMALL = dict(
+    learning_rate=3e-4, batch_size=256, learning_starts=1000, buffer_size=100_000, policy_kwargs=dict(net_arch=[128, 128])
+)
+#: sb3-contrib TQC's own defaults, spelled out for ``TQCSVG-H0`` so that it is the same algorithm as ``TQC``.
+TQC_DEFAULTS: dict[str, Any] = dict(
+    learning_rate=3e-4, batch_size=256, ent_coef="auto", learning_starts=100, policy_kwargs=dict(net_arch=[256, 256])
+)
+#: The tests' tiny SACSVG (and ``mle_checksum``'s, with two model updates per step): a few seconds on two CPU cores.
+TINY_SACSVG: dict[str, Any] = dict(
+    policy_kwargs=dict(net_arch=[32, 32]),
+    dynamics_kwargs=dict(encoder_hidden=(32,), latent_dim=32, gru_hidden=32, gru_layers=1),
+    reward_net_arch=[32],
+    termination_net_arch=[32],
+    batch_size=32,
+    model_batch_size=16,
+    model_gradient_steps=1,
+    learning_starts=100,
+    value_expansion_starts=100,
+    buffer_size=2_000,
+    seed=0,
+    device="cpu",
+)
+
+
+def tiny_sac_svg_kwargs(**overrides: Any) -> dict[str, Any]:
+    """Keyword arguments that make SACSVG tiny and fast (:data:`TINY_SACSVG`); ``overrides`` replace any of them."""
+    return {**copy.deepcopy(TINY_SACSVG), **overrides}
+
+
+@dataclass(frozen=True)
+class Agent:
+    """
+    One agent configuration.
+
+    :param algorithm: The class: ``SAC`` (SB3), ``TQC`` (sb3-contrib), ``SACSVG``, ``InvariantSACSVG`` or ``TQCSVG``.
+    :param kwargs: Its constructor arguments besides the env, the seed and the device.
+    """
+
+    algorithm: str
+    kwargs: dict[str, Any] = field(default_factory=dict)
+
+
+#: The package's agents on the benchmarks: their cost warning off (a benchmark measures the cost itself).
+QUIET = dict(cost_warning_hours=None)
+AGENTS: dict[str, Agent] = {
+    # SB3's SAC and sb3-contrib's TQC with every default: SAC("MlpPolicy", env)
+    "SAC": Agent("SAC"),
+    "TQC": Agent("TQC"),
+    # the package's presets: SACSVG(env, preset="cpu"), ...
+    "SACSVG-cpu": Agent("SACSVG", dict(preset="cpu", **QUIET)),
+    "InvariantSACSVG-cpu": Agent("InvariantSACSVG", dict(preset="cpu", **QUIET)),
+    "SACSVG-paper": Agent("SACSVG", dict(preset="paper", **QUIET)),
+    "InvariantSACSVG-paper": Agent("InvariantSACSVG", dict(preset="paper", **QUIET)),
+    "TQCSVG-cpu": Agent("TQCSVG", dict(preset="cpu", horizon=3, **QUIET)),
+    # TQC plus this package's input normalisation and phase timers
+    "TQCSVG-H0": Agent("TQCSVG", dict(horizon=0, **QUIET, **TQC_DEFAULTS)),
+    # the CPU-sized configuration (SMALL)
+    "SAC-small": Agent("SAC", SMALL),
+    "SACSVG-H0-small": Agent("SACSVG", dict(SMALL, horizon=0, ent_coef="auto")),
+    "SACSVG-H3-small": Agent("SACSVG", dict(SMALL, horizon=3, preset="cpu", ent_coef="auto")),
+    "InvariantSACSVG-H3-small": Agent("InvariantSACSVG", dict(SMALL, horizon=3, preset="cpu", ent_coef="auto")),
+}
+
+
+def agent_class(algorithm: str) -> type:
+    """The class named by :attr:`Agent.algorithm`."""
+    if algorithm == "SAC":
+        from stable_baselines3 import SAC
+
+        return SAC
+    if algorithm == "TQC":
+        from sb3_contrib import TQC
+
+        return TQC
+    import sb3_invariant_mbrl
+
+    return getattr(sb3_invariant_mbrl, algorithm)
+
+
+def make_agent(name: str, env_id: str, seed: int, device: str = "cpu", **overrides: Any):
+    """
+    The agent :data:`AGENTS` names, on ``env_id``.
+
+    :param overrides: Constructor arguments that replace or add to the configuration's (e.g. ``compile_model=True``).
+    """
+    agent = AGENTS[name]
+    cls = agent_class(agent.algorithm)
+    kwargs = {**copy.deepcopy(agent.kwargs), **overrides}
+    positional = ("MlpPolicy", env_id) if agent.algorithm in ("SAC", "TQC") else (env_id,)
+    return cls(*positional, seed=seed, device=device, **kwargs)
+
+
+def run_one(
+    label: str, env_id: str, seed: int, checkpoints: list[int], eval_episodes: int, agent: str | None = None
+) -> dict[str, Any]:
+    """
+    Train one run on one thread, evaluating the deterministic policy at each checkpoint (evaluation time is left out
+    of the training time).
+
+    :param label: The row label the record carries (``algorithm``).
+    :param agent: The :data:`AGENTS` name to train (default: ``label``).
+    :return: The JSON record.
+    """
+    import gymnasium as gym
+    import torch as th
+    from stable_baselines3.common.evaluation import evaluate_policy
+
+    th.set_num_threads(1)
+    model = make_agent(agent or label, env_id, seed)
+    eval_env = gym.make(env_id)
+    eval_env.reset(seed=10_000 + seed)
+    returns, train_seconds, done = [], 0.0, 0
+    for checkpoint in checkpoints:
+        start = time.perf_counter()
+        model.learn(checkpoint - done, reset_num_timesteps=done == 0)
+        train_seconds += time.perf_counter() - start
+        done = checkpoint
+        mean_return, _ = evaluate_policy(model, eval_env, n_eval_episodes=eval_episodes, deterministic=True)
+        returns.append(float(mean_return))
+    record: dict[str, Any] = dict(
+        algorithm=label,
+        env=env_id,
+        seed=seed,
+        checkpoints=checkpoints,
+        returns=returns,
+        train_seconds=train_seconds,
+        seconds_per_step=train_seconds / checkpoints[-1],
+    )
+    timer = getattr(model, "phase_timer", None)
+    if timer is not None:
+        record["phase_seconds"] = dict(timer.seconds)
+        record["model_updates"] = (
+            int(model._n_updates * getattr(model, "model_gradient_steps", 0)) if model.model_trainer else 0
+        )
+    return record

@@ -1,0 +1,320 @@
+"""
+Wall seconds per environment step of SAC, SACSVG (horizon 0 and 3) and InvariantSACSVG, with value expansion
+on in every timed step, and the cost of one model update against the machine's measured matmul peak.
+
+    OMP_NUM_THREADS=1 python -m benchmarks.step_timing --env HalfCheetah-v4 --steps 500 --repeats 3
+
+(``python benchmarks/timing.py ...``, the old path, runs the same.) Every algorithm uses the CPU-sized configuration of
+``compare_algorithms``. Each run takes its
+``learning_starts`` random steps untimed; then ``value_expansion_starts`` is set to the current step, so that
+**every timed step uses value expansion** (the configuration's own switch at 2000 steps would leave the first
+timed steps on SAC's actor loss), and the next ``--steps`` steps are timed. Algorithms and trainers are timed
+in turn inside each repeat (interleaved, one thread, one process), so that machine load hits all of them alike;
+the tables give medians over repeats, and every ratio is a ratio of medians of the same run.
+
+It also measures, in the same run, the float32 matmul peak (the best ``512x1024 @ 1024x512`` product) and times
+one ``update()`` of the MLE and the invariant trainer alone (best of ``--updates`` per repeat, like the peak), at the CPU-sized
+and at the reference model size;
+the FLOPs of an update (forward and backward) are counted with ``torch.utils.flop_counter.FlopCounterMode``,
+which gives the achieved fraction of the peak. ``--device cuda`` synchronises the device around every timed
+phase. ``--compile-model`` adds rows with ``compile_model=True`` (SACSVG-H3, InvariantSACSVG-H3 and both trainers alone;
+the first calls, which compile, are not timed).
+Writes ``benchmarks/results/timing.md`` and ``timing.csv`` (or ``--output`` and its ``.csv`` sibling).
+"""
+
+import argparse
+import csv
+import statistics
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+if not __package__:  # run by its path (python benchmarks/step_timing.py): the package from the repository root
+    sys.path[0] = str(Path(__file__).resolve().parents[1])
+
+import torch as th
+from torch.utils.flop_counter import FlopCounterMode
+
+from benchmarks.compare_algorithms import ALGORITHMS, make_model
+from sb3_invariant_mbrl.algorithms.presets import CPU
+from sb3_invariant_mbrl.buffers import TransitionWindows
+from sb3_invariant_mbrl.trainers import ModelTrainer, make_trainer
+
+#: Trainer sizes whose update cost is compared directly: the benchmark's CPU-sized model and the reference's.
+UPDATE_SIZES: dict[str, dict[str, Any]] = {
+    "CPU-sized": dict(dynamics_kwargs=CPU["dynamics_kwargs"], batch_size=256),
+    "reference": dict(dynamics_kwargs={}, batch_size=512),
+}
+#: The trainers timed alone: the MLE trainer, the invariant trainer with the paper's critic (one hidden layer of
+#: 512, 128 outputs) and with the ``"cpu"`` preset's smaller one (which the InvariantSACSVG-H3 runs use).
+TRAINERS: dict[str, tuple[str, dict[str, Any]]] = {
+    "mle": ("mle", {}),
+    "invariant": ("invariant", {}),
+    "invariant, critic 64 -> 32": ("invariant", dict(critic_hidden=(64,), critic_output_dim=32)),
+    "invariant, batched pass": ("invariant", dict(fused=True)),
+}
+#: With ``--compile-model``, the trainers timed alone also compiled.
+COMPILED_TRAINERS: dict[str, tuple[str, dict[str, Any]]] = {
+    "mle, compiled": ("mle", dict(compile_model=True)),
+    "invariant, compiled (batched pass)": ("invariant", dict(compile_model=True)),
+}
+SIZE_LABELS = {
+    "CPU-sized": "CPU-sized (width 64, 1 GRU layer, batch 256)",
+    "reference": "reference (width 512, 2 GRU layers, batch 512)",
+}
+#: The matmul whose best time defines the peak.
+PEAK_SHAPE = (512, 1024, 512)
+
+RESULTS = Path(__file__).resolve().parent / "results"
+#: Training steps taken untimed after the random warm-up, so that first calls (lazy allocation, compilation) are not timed.
+WARMUP_TRAINING_STEPS = 20
+
+
+def synchronize(device: str) -> None:
+    if th.device(device).type == "cuda":
+        th.cuda.synchronize()
+
+
+def matmul_peak(device: str, repeats: int = 50) -> float:
+    """FLOP/s of the best ``512x1024 @ 1024x512`` float32 product."""
+    m, k, n = PEAK_SHAPE
+    a, b = th.randn(m, k, device=device), th.randn(k, n, device=device)
+    best = float("inf")
+    for _ in range(repeats):
+        synchronize(device)
+        start = time.perf_counter()
+        a @ b
+        synchronize(device)
+        best = min(best, time.perf_counter() - start)
+    return 2 * m * k * n / best
+
+
+def seconds_per_step(
+    algorithm: str, env_id: str, steps: int, seed: int, device: str, extra: dict[str, Any]
+) -> tuple[float, float | None]:
+    """Seconds per training env step with value expansion on, and seconds per model update (None without a world model)."""
+    model = make_model(algorithm, env_id, seed, device=device, **extra)
+    model.learn(model.learning_starts)  # random warm-up, not timed
+    if hasattr(model, "value_expansion_starts"):
+        model.value_expansion_starts = model.num_timesteps  # every timed step uses value expansion
+    model.learn(WARMUP_TRAINING_STEPS, reset_num_timesteps=False)  # first training calls (and compilation) untimed
+    timer = getattr(model, "phase_timer", None)
+    if timer is not None:
+        timer.reset()
+        timer.synchronize = th.device(device).type == "cuda"
+    updates_before = model._n_updates
+    synchronize(device)
+    start = time.perf_counter()
+    model.learn(steps, reset_num_timesteps=False)
+    synchronize(device)
+    per_step = (time.perf_counter() - start) / steps
+    if getattr(model, "model_trainer", None) is None:
+        return per_step, None
+    model_updates = (model._n_updates - updates_before) * model.model_gradient_steps
+    return per_step, timer.seconds["model"] / model_updates
+
+
+def fixed_windows_trainer(
+    trainer_name: str, obs_dim: int, action_dim: int, sizes: dict, horizon: int = 3, device: str = "cpu", **kwargs: Any
+) -> tuple[ModelTrainer, Callable[[int], TransitionWindows]]:
+    """
+    A set-up trainer and a sampler that returns the same random windows every call (the cost does not depend on the data).
+    """
+    th.manual_seed(0)
+    trainer = make_trainer(trainer_name, **sizes, **kwargs)
+    trainer.setup(obs_dim, action_dim, device)
+    batch = sizes["batch_size"]
+    windows = TransitionWindows(
+        th.randn(horizon + 1, batch, obs_dim, device=device),
+        th.rand(horizon, batch, action_dim, device=device) * 2 - 1,
+        th.zeros(horizon, batch, device=device),
+        th.zeros(horizon, batch, device=device),
+    )
+    return trainer, lambda n: windows
+
+
+def update_cost(trainer: str, obs_dim: int, action_dim: int, sizes: dict, updates: int, device: str) -> tuple[float, float]:
+    """
+    Seconds per ``update()`` of a trainer of :data:`TRAINERS` (best of ``updates``), and the FLOPs of one update (forward
+    and backward, counted).
+    """
+    name, kwargs = TRAINERS[trainer]
+    counted, count_sample = fixed_windows_trainer(
+        name, obs_dim, action_dim, sizes, device=device, **{**kwargs, "compile_model": False}
+    )
+    counted.update(count_sample)
+    counter = FlopCounterMode(display=False)
+    with counter:  # counted on the eager twin: compiled code does the same arithmetic but hides its operators
+        counted.update(count_sample)
+    trainer, sample = fixed_windows_trainer(name, obs_dim, action_dim, sizes, device=device, **kwargs)
+    for _ in range(2):
+        trainer.update(sample)
+    best = float("inf")
+    for _ in range(updates):
+        synchronize(device)
+        start = time.perf_counter()
+        trainer.update(sample)
+        synchronize(device)
+        best = min(best, time.perf_counter() - start)
+    return best, float(counter.get_total_flops())
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--env", default="HalfCheetah-v4")
+    parser.add_argument("--steps", type=int, default=500, help="timed training env steps per algorithm and repeat")
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--updates", type=int, default=10, help="model updates timed per trainer, size and repeat")
+    parser.add_argument("--device", default="cpu", help="cpu or cuda")
+    parser.add_argument(
+        "--compile-model", action="store_true", help="also time the model-based algorithms with compile_model=True"
+    )
+    parser.add_argument("--output", type=Path, default=RESULTS / "timing.md")
+    args = parser.parse_args()
+    if th.device(args.device).type == "cuda" and not th.cuda.is_available():
+        parser.error("--device cuda: no CUDA device is available here")
+    if not args.output.parent.is_dir():
+        parser.error(f"the output folder {args.output.parent} does not exist")
+    th.set_num_threads(1)
+    import gymnasium as gym
+
+    env = gym.make(args.env)
+    obs_dim, action_dim = env.observation_space.shape[0], env.action_space.shape[0]
+    runs: dict[str, tuple[str, dict[str, Any]]] = {name: (name, {}) for name in ALGORITHMS}
+    if args.compile_model:
+        runs.update({f"{name} compiled": (name, dict(compile_model=True)) for name in ("SACSVG-H3", "InvariantSACSVG-H3")})
+
+    per_step: dict[str, list[float]] = {name: [] for name in runs}
+    per_update: dict[str, list[float]] = {name: [] for name in runs}
+    if args.compile_model:
+        TRAINERS.update(COMPILED_TRAINERS)
+    lone: dict[tuple[str, str], list[float]] = {(size, trainer): [] for size in UPDATE_SIZES for trainer in TRAINERS}
+    flops: dict[tuple[str, str], float] = {}
+    peaks: list[float] = []
+    for repeat in range(args.repeats):
+        peaks.append(matmul_peak(args.device))
+        print(f"repeat {repeat}: matmul peak {peaks[-1] / 1e9:.1f} GFLOP/s", flush=True)
+        for name, (algorithm, extra) in runs.items():
+            step_seconds, update_seconds = seconds_per_step(algorithm, args.env, args.steps, repeat, args.device, extra)
+            per_step[name].append(step_seconds)
+            if update_seconds is not None:
+                per_update[name].append(update_seconds)
+            print(f"repeat {repeat} {name}: {1000 * step_seconds:.2f} ms/step", flush=True)
+        for size, trainer in lone:
+            seconds, flops[size, trainer] = update_cost(
+                trainer, obs_dim, action_dim, UPDATE_SIZES[size], args.updates, args.device
+            )
+            lone[size, trainer].append(seconds)
+            print(f"repeat {repeat} {trainer} update, {size}: {1000 * seconds:.2f} ms", flush=True)
+
+    median = statistics.median
+    peak = median(peaks)
+    rows: list[dict[str, Any]] = []
+    lines = [
+        f"#### Time per environment step on {args.env}, value expansion on in every timed step",
+        "",
+        f"({args.steps} timed training steps after the random warm-up and {WARMUP_TRAINING_STEPS} untimed ones, median of "
+        f"{args.repeats} interleaved repeats, "
+        f"one process, one thread, device {args.device})",
+        "",
+        "| algorithm | ms / env step | x SAC | ms / model update |",
+        "|---|---|---|---|",
+    ]
+    sac = median(per_step["SAC"])
+    for name in runs:
+        step, update = median(per_step[name]), median(per_update[name]) if per_update[name] else None
+        lines.append(
+            f"| {name} | {1000 * step:.2f} | {step / sac:.2f}x | {'-' if update is None else f'{1000 * update:.2f}'} |"
+        )
+        rows.append(
+            dict(
+                kind="env_step",
+                name=name,
+                ms=1000 * step,
+                ratio=step / sac,
+                ms_model_update=None if update is None else 1000 * update,
+            )
+        )
+    lines += [
+        "",
+        f"#### One model update alone on {args.env}'s sizes (windows of 3 transitions; per repeat the best of {args.updates} "
+        f"updates, then the median over {args.repeats} repeats)",
+        "",
+        f"Matmul peak measured in this run: {peak / 1e9:.1f} GFLOP/s (best {PEAK_SHAPE[0]}x{PEAK_SHAPE[1]} @ "
+        f"{PEAK_SHAPE[1]}x{PEAK_SHAPE[2]} float32 product, median over repeats).",
+        "",
+        'An invariant ``update()`` steps both models (``update_models="both"``), so it is also compared per model',
+        "gradient step (half an update); the FLOP ratio is the ratio the arithmetic alone sets at equal efficiency.",
+        "",
+        "| model size | trainer | ms / update | GFLOP / update | GFLOP/s | of peak | time x MLE, per update | per model step "
+        "| FLOP x MLE |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for size in UPDATE_SIZES:
+        mle = median(lone[size, "mle"])
+        for trainer in TRAINERS:
+            seconds = median(lone[size, trainer])
+            rate = flops[size, trainer] / seconds
+            steps = 1 if trainer.startswith("mle") else 2
+            lines.append(
+                f"| {SIZE_LABELS[size]} | {trainer} | {1000 * seconds:.2f} | {flops[size, trainer] / 1e9:.3f} | "
+                f"{rate / 1e9:.1f} | {rate / peak:.0%} "
+                f"| {seconds / mle:.2f}x | {seconds / steps / mle:.2f}x | {flops[size, trainer] / flops[size, 'mle']:.2f}x |"
+            )
+            rows.append(
+                dict(
+                    kind="model_update",
+                    name=f"{trainer}, {size}",
+                    ms=1000 * seconds,
+                    ratio=seconds / mle,
+                    ratio_per_model_step=seconds / steps / mle,
+                    gflop=flops[size, trainer] / 1e9,
+                    fraction_of_peak=rate / peak,
+                )
+            )
+    rows.append(dict(kind="matmul_peak", name="float32 512x1024@1024x512", gflop_per_s=peak / 1e9))
+    ratio = {name: median(per_step[name]) / sac for name in runs}
+    in_training = median(per_update["InvariantSACSVG-H3"]) / median(per_update["SACSVG-H3"])
+    lines += [
+        "",
+        "Against the targets of issue 14 (ratios of medians of this run):",
+        "",
+        "- InvariantSACSVG-H3's trainer vs the MLE trainer per model update: "
+        f"{median(lone['CPU-sized', 'invariant']) / median(lone['CPU-sized', 'mle']):.2f}x "
+        "alone at the CPU size (target <= 1.5x; "
+        f"{median(lone['CPU-sized', 'invariant']) / 2 / median(lone['CPU-sized', 'mle']):.2f}x per model step), "
+        f"{in_training:.2f}x inside training, "
+        f"{median(lone['reference', 'invariant']) / median(lone['reference', 'mle']):.2f}x at the reference size "
+        f"(target <= 1.2x; {median(lone['reference', 'invariant']) / 2 / median(lone['reference', 'mle']):.2f}x per model "
+        "step).",
+        f"- SACSVG-H3: {ratio['SACSVG-H3']:.2f}x SAC per env step (target <= 1.5x); InvariantSACSVG-H3: "
+        f"{ratio['InvariantSACSVG-H3']:.2f}x (target <= 2.0x).",
+        "- Fraction of the matmul peak of one MLE update: "
+        f"{flops['reference', 'mle'] / median(lone['reference', 'mle']) / peak:.0%} at the reference size (target >= 75%), "
+        f"{flops['CPU-sized', 'mle'] / median(lone['CPU-sized', 'mle']) / peak:.0%} at the CPU size (target >= 40%).",
+        f"- SACSVG with horizon 0: {ratio['SACSVG-H0']:.2f}x SAC per env step (target <= 1.05x).",
+    ]
+    text = "\n".join(lines)
+    print(text)
+    args.output.write_text(text + "\n")
+    fields = [
+        "kind",
+        "name",
+        "ms",
+        "ratio",
+        "ratio_per_model_step",
+        "ms_model_update",
+        "gflop",
+        "fraction_of_peak",
+        "gflop_per_s",
+    ]
+    with args.output.with_suffix(".csv").open("w", newline="") as handle:
+        writer = csv.DictWriter(handle, fieldnames=fields)
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+if __name__ == "__main__":
+    main()
