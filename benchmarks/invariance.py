@@ -4,7 +4,8 @@ Is the invariance term alive, and what does it do under a policy shift? (issue: 
 Stages, each resumable (one small JSON record per run under ``benchmarks/results/invariance/runs/<stage>/``: commit
 them, the report is rebuilt from them; runs already recorded are skipped), each writing its tables to
 ``benchmarks/results/invariance.md`` and its rows to ``benchmarks/results/invariance_<stage>.csv``. A stage without
-records keeps its section of the earlier ``invariance.md`` and its CSVs, marked as not rebuildable from records:
+all its records (a rerun in progress) keeps its section of the earlier ``invariance.md`` and its CSVs, marked as not
+rebuilt from records:
 
 - ``select``: candidate designs on the testbed ``SpuriousCorrelation-v0`` at the smallest size, on selection seeds
   (100, 101) that the report stages never use. The selection rule is fixed in :func:`select_default` and printed.
@@ -207,12 +208,24 @@ def earlier_sections(path: Path) -> dict[str, str]:
     return {re.match(r"## Stage `(\w+)`", section).group(1): section.rstrip("\n") for section in sections}
 
 
-def without_records(stage: str, section: str) -> str:
-    """An earlier ``## Stage`` section kept as it was, marked (once) as not rebuilt from committed records."""
-    note = f"Records not committed; rerun with `OMP_NUM_THREADS=1 python -m benchmarks.invariance --stage {stage}`."
-    if note in section:
-        return section
+def rerun_command(stage: str) -> str:
+    return f"OMP_NUM_THREADS=1 python -m benchmarks.invariance --stage {stage}"
+
+
+def without_records(stage: str, section: str, recorded: int = 0, expected: int = 0) -> str:
+    """
+    An earlier ``## Stage`` section kept as it was, marked as not rebuilt from committed records (the mark is
+    replaced, never repeated, on the next report); ``recorded`` of ``expected`` runs are rerun so far.
+    """
+    note = f"Records not committed; rerun with `{rerun_command(stage)}`."
+    if recorded:
+        note += (
+            f" {recorded} of {expected} runs are rerun so far (under `benchmarks/results/invariance/runs/{stage}/`); "
+            "this section is rebuilt from them once all are there."
+        )
     heading, _, rest = section.partition("\n\n")
+    if rest.startswith("Records not committed"):
+        rest = rest.partition("\n\n")[2]
     return f"{heading}\n\n{note}\n\n{rest}"
 
 
@@ -383,12 +396,12 @@ def report() -> None:
     earlier = earlier_sections(RESULTS / "invariance.md")
     for stage in STAGES:
         records = stage_records(stage)
-        if records:
-            expected = len(STAGES[stage]["trainers"]) * len(STAGES[stage]["sizes"]) * len(STAGES[stage]["seeds"])
+        expected = len(STAGES[stage]["trainers"]) * len(STAGES[stage]["sizes"]) * len(STAGES[stage]["seeds"])
+        if stage in earlier and len(records) < expected:  # an earlier full table is kept until the rerun is complete
+            lines += [without_records(stage, earlier[stage], len(records), expected), ""]
+        elif records:
             tables = stage_tables(stage, records)
             lines += tables[:2] + [f"{len(records)} of {expected} runs recorded.", ""] + tables[2:]
-        elif stage in earlier:
-            lines += [without_records(stage, earlier[stage]), ""]
     text = "\n".join(lines)
     (RESULTS / "invariance.md").write_text(text.rstrip("\n") + "\n")
     print(text)

@@ -1,0 +1,93 @@
+"""
+Every table in benchmarks/results/ whose records are committed is what its report command rebuilds from them, byte
+for byte (or, where the file also holds what no record keeps, every table in it number for number), so that a table
+can never drift from its records. The tables that cannot be rebuilt yet are listed here with the reason, and each
+says so in its own file.
+"""
+
+import re
+import shutil
+from pathlib import Path
+
+import pytest
+
+from benchmarks import invariance, paper_report, presets_vs_sac
+from sb3_invariant_mbrl.offline.report import markdown_table, read_csv
+
+RESULTS = Path(__file__).resolve().parents[1] / "benchmarks" / "results"
+
+#: Tables without committed records, and why; the first line of each file says the same and gives the rerun command.
+NOT_REBUILDABLE = {
+    "compare_algorithms.md": "its records (benchmarks/results/runs/) were never committed; rerun about 2.8 h",
+    "tqc_svg.md": "its records (benchmarks/results/tqc_svg/runs/) and the cited presets HalfCheetah records were "
+    "never committed; rerun about 2.5 h",
+    "timing.md": "one measurement written with its CSV by the same run; it has no per-run records",
+    "timing_compiled.md": "one measurement written with its CSV by the same run; it has no per-run records",
+}
+#: Stages of invariance.md whose records are not all committed: their sections are the earlier report's, marked.
+INVARIANCE_NOT_REBUILT = {
+    "select": "records lost; rerun (10 runs) about 18 min on one idle thread",
+    "testbed": "records lost; rerun (40 runs) about 33 min on one idle thread",
+    "cheetah": "records lost, and it needs a 30k-step HalfCheetah SAC buffer first; rerun about 35 min",
+}
+#: Tables rebuilt from their records by the tests below.
+REBUILT = {"presets.md", "paper_experiments.md", "paper/curves.md", "invariance.md", "model_error.md"}
+
+
+def test_every_table_is_rebuilt_below_or_listed_with_its_reason():
+    tables = {str(path.relative_to(RESULTS)) for path in RESULTS.rglob("*.md")}
+    assert tables == REBUILT | set(NOT_REBUILDABLE)
+    for name in NOT_REBUILDABLE:
+        first_line = (RESULTS / name).read_text().splitlines()[0]
+        assert first_line.startswith(("Records not committed; rerun with `", "No per-run records")), name
+
+
+def test_presets_tables_are_rebuilt_from_their_records(tmp_path):
+    presets_vs_sac.write_tables(presets_vs_sac.ENVS, [0, 1, 2], tmp_path / "presets.md")  # `... presets_vs_sac tables`
+    assert (tmp_path / "presets.md").read_text() == (RESULTS / "presets.md").read_text()
+
+
+def test_paper_report_and_its_curve_tables_are_rebuilt_from_their_records(tmp_path, monkeypatch):
+    results = tmp_path / "benchmarks" / "results"
+    shutil.copytree(RESULTS / "paper", results / "paper")
+    monkeypatch.setattr(paper_report, "REPOSITORY", tmp_path)
+    monkeypatch.setattr(paper_report, "plot_error_curves", lambda rows, path, **kwargs: Path(path))  # figures: not tables
+    paper_report.write_report(results / "paper", tmp_path / "paper_experiments.md")  # `paper_experiments report`
+    assert (tmp_path / "paper_experiments.md").read_text() == (RESULTS / "paper_experiments.md").read_text()
+    assert (results / "paper" / "curves.md").read_text() == (RESULTS / "paper" / "curves.md").read_text()
+
+
+def test_invariance_report_is_rebuilt_from_its_records(tmp_path, monkeypatch):
+    for path in [RESULTS / "invariance.md", *RESULTS.glob("invariance_*.csv")]:
+        shutil.copy(path, tmp_path)
+    monkeypatch.setattr(invariance, "RESULTS", tmp_path)
+    monkeypatch.setattr(invariance, "plot_error_curves", lambda *args, **kwargs: None)
+    invariance.report()  # `python -m benchmarks.invariance --stage report`
+    assert (tmp_path / "invariance.md").read_text() == (RESULTS / "invariance.md").read_text()
+    sections = invariance.earlier_sections(RESULTS / "invariance.md")
+    assert set(sections) == set(invariance.STAGES)
+    for stage, section in sections.items():
+        marked = section.split("\n\n")[1].startswith("Records not committed")
+        assert marked == (stage in INVARIANCE_NOT_REBUILT), stage
+        if not marked:  # rebuilt: its CSVs are the records' rows
+            assert invariance.stage_records(stage), stage
+            for csv in RESULTS.glob(f"invariance_{stage}*.csv"):
+                assert (tmp_path / csv.name).read_bytes() == csv.read_bytes(), csv.name
+
+
+@pytest.mark.parametrize(
+    "csv, keys, column, value",
+    [
+        ("model_error.csv", ("horizon", "trainer"), "size", "error"),
+        ("model_error.csv", ("horizon", "trainer"), "size", "raw_error"),
+        ("model_error_mask.csv", ("scheme",), "horizon", "error"),
+    ],
+)
+def test_model_error_tables_are_their_csvs(csv, keys, column, value):
+    """model_error.md also holds stage times from a git-ignored file, so its tables are compared one by one."""
+    rows = read_csv(RESULTS / csv)
+    if "updates" in rows[0]:
+        rows = [row for row in rows if row["updates"] == max(r["updates"] for r in rows)]  # the report's final updates
+    table = markdown_table(rows, keys, column, value)
+    assert table in (RESULTS / "model_error.md").read_text()
+    assert re.search(r"\d", table)
