@@ -212,17 +212,15 @@ def rerun_command(stage: str) -> str:
     return f"OMP_NUM_THREADS=1 python -m benchmarks.invariance --stage {stage}"
 
 
-def without_records(stage: str, section: str, recorded: int = 0, expected: int = 0) -> str:
+def without_records(stage: str, section: str) -> str:
     """
     An earlier ``## Stage`` section kept as it was, marked as not rebuilt from committed records (the mark is
-    replaced, never repeated, on the next report); ``recorded`` of ``expected`` runs are rerun so far.
+    replaced, never repeated, on the next report).
     """
-    note = f"Records not committed; rerun with `{rerun_command(stage)}`."
-    if recorded:
-        note += (
-            f" {recorded} of {expected} runs are rerun so far (under `benchmarks/results/invariance/runs/{stage}/`); "
-            "this section is rebuilt from them once all are there."
-        )
+    note = (
+        f"Records not committed; rerun with `{rerun_command(stage)}` (a rerun commits its records under "
+        f"`benchmarks/results/invariance/runs/{stage}/`; this section is rebuilt from them once all are there)."
+    )
     heading, _, rest = section.partition("\n\n")
     if rest.startswith("Records not committed"):
         rest = rest.partition("\n\n")[2]
@@ -398,7 +396,7 @@ def report() -> None:
         records = stage_records(stage)
         expected = len(STAGES[stage]["trainers"]) * len(STAGES[stage]["sizes"]) * len(STAGES[stage]["seeds"])
         if stage in earlier and len(records) < expected:  # an earlier full table is kept until the rerun is complete
-            lines += [without_records(stage, earlier[stage], len(records), expected), ""]
+            lines += [without_records(stage, earlier[stage]), ""]
         elif records:
             tables = stage_tables(stage, records)
             lines += tables[:2] + [f"{len(records)} of {expected} runs recorded.", ""] + tables[2:]

@@ -24,18 +24,20 @@ def test_report_rebuilds_complete_stages_and_keeps_and_marks_the_others(tmp_path
     )
     invariance.report()
     text = (tmp_path / "invariance.md").read_text()
-    alive = "Records not committed; rerun with `OMP_NUM_THREADS=1 python -m benchmarks.invariance --stage alive`."
-    assert f"## Stage `alive`\n\n{alive}\n\n15 of 15 runs recorded.\n\nold alive table\n" in text
+    marks = {
+        stage: f"Records not committed; rerun with `OMP_NUM_THREADS=1 python -m benchmarks.invariance --stage {stage}` (a "
+        f"rerun commits its records under `benchmarks/results/invariance/runs/{stage}/`; this section is rebuilt from "
+        "them once all are there)."
+        for stage in ("alive", "testbed")
+    }
+    assert f"## Stage `alive`\n\n{marks['alive']}\n\n15 of 15 runs recorded.\n\nold alive table\n" in text
     assert f"## Stage `select`\n\n{counts['select']} of {counts['select']} runs recorded.\n\nnew select table\n" in text
-    testbed = (
-        "Records not committed; rerun with `OMP_NUM_THREADS=1 python -m benchmarks.invariance --stage testbed`. "
-        f"3 of {expected_runs('testbed')} runs are rerun so far"
-    )
-    assert f"## Stage `testbed`\n\n{testbed}" in text and "old testbed table" in text and "new testbed table" not in text
+    assert f"## Stage `testbed`\n\n{marks['testbed']}\n\nold testbed table\n" in text and "new testbed table" not in text
     assert "old select table" not in text and "unknown" not in text
     assert text.index("Stage `alive`") < text.index("Stage `select`") < text.index("Stage `testbed`")
-    counts["testbed"] = 4
-    invariance.report()  # the next report replaces the marks, never repeats them
+    invariance.report()  # the next report keeps the marks once, never repeats them
+    assert (tmp_path / "invariance.md").read_text() == text
+    counts["testbed"] = expected_runs("testbed")  # the rerun is complete: rebuilt from its records
+    invariance.report()
     text = (tmp_path / "invariance.md").read_text()
-    assert text.count("Records not committed") == 2 and f"4 of {expected_runs('testbed')} runs" in text
-    assert "old testbed table" in text
+    assert "new testbed table" in text and "old testbed table" not in text and text.count("Records not committed") == 1
