@@ -19,13 +19,16 @@ report):
 
 import argparse
 import datetime
-import json
 import shlex
 import subprocess
 import sys
 import time
 from pathlib import Path
 
+if not __package__:  # run by its path (python benchmarks/model_error.py): the package from the repository root
+    sys.path[0] = str(Path(__file__).resolve().parents[1])
+
+from benchmarks.records import read_record, save_record
 from sb3_invariant_mbrl.offline.report import markdown_table, read_csv
 
 ROOT = Path(__file__).resolve().parent
@@ -114,9 +117,9 @@ def run(stage: str) -> None:
     print("$", shlex.join(command), flush=True)
     start = time.perf_counter()
     subprocess.run(command, check=True)
-    timings = json.loads(TIMINGS.read_text()) if TIMINGS.exists() else {}
+    timings = read_record(TIMINGS) or {}
     timings[stage] = time.perf_counter() - start
-    TIMINGS.write_text(json.dumps(timings, indent=1))
+    save_record(TIMINGS, timings)
     print(f"{stage}: {timings[stage] / 60:.1f} min", flush=True)
 
 
@@ -126,7 +129,7 @@ def display(stage: str) -> str:
 
 
 def report() -> Path:
-    timings = json.loads(TIMINGS.read_text()) if TIMINGS.exists() else {}
+    timings = read_record(TIMINGS) or {}
     minutes = ", ".join(f"{stage} {seconds / 60:.0f} min" for stage, seconds in timings.items())
     rows = read_csv(RESULTS / "model_error.csv")
     lines = [

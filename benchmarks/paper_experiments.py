@@ -40,6 +40,7 @@ if not __package__:  # run by its path (python benchmarks/paper_experiments.py):
     sys.path[0] = str(Path(__file__).resolve().parents[1])
 
 from benchmarks.paper_report import write_report
+from benchmarks.records import read_record, save_record
 
 ROOT = Path(__file__).resolve().parent
 DATA = ROOT / "data"
@@ -87,9 +88,9 @@ def run(stage: str, command: list[str]) -> None:
         stage == "curves"
     ):  # each run records its own training time; the stage's, split over processes and sessions, would mislead
         return
-    timings = json.loads(TIMINGS.read_text()) if TIMINGS.exists() else {}
+    timings = read_record(TIMINGS) or {}
     timings[stage] = timings.get(stage, 0.0) + time.perf_counter() - start
-    TIMINGS.write_text(json.dumps(timings, indent=1))
+    save_record(TIMINGS, timings)
 
 
 def resumed_into(output: Path, threads: list[str]) -> list[str]:

@@ -16,7 +16,6 @@ The verdict rules were fixed before the runs:
   difference is given with its 95% Welch interval, which the target does not ask for.
 """
 
-import json
 import math
 from collections import defaultdict
 from pathlib import Path
@@ -25,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from benchmarks.compare_algorithms import tables
-from benchmarks.records import load_records
+from benchmarks.records import load_records, read_record
 from sb3_invariant_mbrl.offline.report import plot_error_curves, read_csv, write_csv
 from sb3_invariant_mbrl.summary import format_mean_sem, t_interval, welch_difference
 
@@ -349,7 +348,7 @@ def write_curve_tables(records: list[dict[str, Any]], path: Path) -> str:
 def write_report(results: Path, output: Path) -> Path:
     lines = ["# The paper's model-learning experiments (issue 11): what `benchmarks/paper_experiments.py` has recorded", ""]
     lines += [__doc__.strip().split("\n\n", 1)[1], ""]
-    timings = json.loads((results / "stage_seconds.json").read_text()) if (results / "stage_seconds.json").exists() else {}
+    timings = read_record(results / "stage_seconds.json") or {}
     if timings:
         lines += [
             "Stage wall times on a 2-core CPU machine, one thread per process: "
