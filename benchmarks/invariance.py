@@ -238,27 +238,8 @@ def mean_and_error(values: list[float]) -> tuple[float, float]:
     return mean, sem
 
 
-def ratio_to_mle(records: list[dict[str, Any]], test: str, horizon: int, size: int) -> dict[str, tuple[float, float]]:
-    """Per label: mean and std. error over seeds of error / MLE's error on the same seed."""
-    errors: dict[tuple[str, int], float] = {}
-    for record in records:
-        for row in record["rows"]:
-            if row["test"] == test and row["horizon"] == horizon and record["size"] == size:
-                errors[(record["label"], record["seed"])] = row["error"]
-    out = {}
-    for label in sorted({label for label, _ in errors}):
-        ratios = [
-            errors[(label, seed)] / errors[("mle", seed)]
-            for other, seed in errors
-            if other == label and ("mle", seed) in errors
-        ]
-        if ratios:
-            out[label] = mean_and_error(ratios)
-    return out
-
-
-def reliance_ratio(records: list[dict[str, Any]], size: int) -> dict[str, tuple[float, float]]:
-    values = {(r["label"], r["seed"]): r["reliance"]["reliance"] for r in records if r["reliance"] and r["size"] == size}
+def paired_to_mle(values: dict[tuple[str, int], float]) -> dict[str, tuple[float, float]]:
+    """Per label of ``{(label, seed): value}``: mean and std. error over seeds of value / MLE's value on the same seed."""
     out = {}
     for label in sorted({label for label, _ in values}):
         ratios = [
@@ -269,6 +250,23 @@ def reliance_ratio(records: list[dict[str, Any]], size: int) -> dict[str, tuple[
         if ratios:
             out[label] = mean_and_error(ratios)
     return out
+
+
+def ratio_to_mle(records: list[dict[str, Any]], test: str, horizon: int, size: int) -> dict[str, tuple[float, float]]:
+    """Per label: mean and std. error over seeds of error / MLE's error on the same seed."""
+    errors: dict[tuple[str, int], float] = {}
+    for record in records:
+        for row in record["rows"]:
+            if row["test"] == test and row["horizon"] == horizon and record["size"] == size:
+                errors[(record["label"], record["seed"])] = row["error"]
+    return paired_to_mle(errors)
+
+
+def reliance_ratio(records: list[dict[str, Any]], size: int) -> dict[str, tuple[float, float]]:
+    """Per label: reliance on non-parents over MLE's on the same seed (mean and std. error)."""
+    return paired_to_mle(
+        {(r["label"], r["seed"]): r["reliance"]["reliance"] for r in records if r["reliance"] and r["size"] == size}
+    )
 
 
 def select_default(records: list[dict[str, Any]]) -> tuple[str, str]:

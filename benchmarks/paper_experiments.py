@@ -61,6 +61,8 @@ FIT = ["--updates", "1000", "--batch-size", "128", "--hidden", "128", "--max-tes
 #: critic costs about 11x an MLE update's arithmetic at these sizes, which this CPU cannot afford 200 times over.
 CRITIC = {"critic_hidden": [64], "critic_output_dim": 32}
 INVARIANT_KWARGS = json.dumps({label: CRITIC for label in ("invariant_literal", "invariant", "invariant_living")})
+#: How ``offline shift`` scores every fit here: the next and the last 10k transitions, H = 1, 3, 5, every seed, FIT.
+SHIFT_SCORING = ["--test-size", "10000", "--horizons", "1", "3", "5", "--seeds", *SEEDS, *FIT]
 CURVE_CHECKPOINTS = [str(5000 * k) for k in range(1, 11)]
 
 
@@ -135,15 +137,7 @@ def commands(stage: str, envs: list[str], device: str, jobs: int = 1, curve_envs
                 INVARIANT_KWARGS,
                 "--sizes",
                 *SIZES,
-                "--test-size",
-                "10000",
-                "--horizons",
-                "1",
-                "3",
-                "5",
-                "--seeds",
-                *SEEDS,
-                *FIT,
+                *SHIFT_SCORING,
                 *resumed_into(RESULTS / f"fig5_{env_id}.csv", threads),
             )
             for env_id in envs
@@ -192,15 +186,7 @@ def commands(stage: str, envs: list[str], device: str, jobs: int = 1, curve_envs
                 json.dumps({"per_dim": CRITIC, "per_state": {"invariance": "per_state", **CRITIC}}),
                 "--sizes",
                 "20000",
-                "--test-size",
-                "10000",
-                "--horizons",
-                "1",
-                "3",
-                "5",
-                "--seeds",
-                *SEEDS,
-                *FIT,
+                *SHIFT_SCORING,
                 *resumed_into(RESULTS / "ablation_Humanoid-v4.csv", threads),
             )
         ]
