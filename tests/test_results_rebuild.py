@@ -20,7 +20,7 @@ RESULTS = Path(__file__).resolve().parents[1] / "benchmarks" / "results"
 NOT_REBUILDABLE = {
     "compare_algorithms.md": "its records (benchmarks/results/runs/) were never committed; rerun about 2.8 h",
     "tqc_svg.md": "its records (benchmarks/results/tqc_svg/runs/) and the cited presets HalfCheetah records were "
-    "never committed; rerun about 2.5 h",
+    "never committed; rerun about 2.4 h",
     "timing.md": "one measurement written with its CSV by the same run; it has no per-run records",
     "timing_compiled.md": "one measurement written with its CSV by the same run; it has no per-run records",
 }
