@@ -26,7 +26,6 @@ NOT_REBUILDABLE = {
 }
 #: Stages of invariance.md whose records are not all committed: their sections are the earlier report's, marked.
 INVARIANCE_NOT_REBUILT = {
-    "select": "records lost; rerun (10 runs) about 18 min on one idle thread",
     "cheetah": "records lost, and it needs a 30k-step HalfCheetah SAC buffer first; rerun about 35 min",
 }
 #: Tables rebuilt from their records by the tests below.
