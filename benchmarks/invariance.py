@@ -1,10 +1,11 @@
 """
 Is the invariance term alive, and what does it do under a policy shift? (issue: "bring the invariance term to life")
 
-Stages, each resumable (one small JSON record per run under ``benchmarks/results/invariance/runs/``, committed;
-runs already recorded are skipped), each writing its tables to ``benchmarks/results/invariance.md`` and its rows to
-``benchmarks/results/invariance_<stage>.csv``. A stage without records here (they were git-ignored before) keeps its
-section of the earlier ``invariance.md`` and its CSVs:
+Stages, each resumable (one small JSON record per run under ``benchmarks/results/invariance/runs/<stage>/``: commit
+them, the report is rebuilt from them; runs already recorded are skipped), each writing its tables to
+``benchmarks/results/invariance.md`` and its rows to ``benchmarks/results/invariance_<stage>.csv``. A stage without
+all its records (a rerun in progress) keeps its section of the earlier ``invariance.md`` and its CSVs, marked as not
+rebuilt from records:
 
 - ``select``: candidate designs on the testbed ``SpuriousCorrelation-v0`` at the smallest size, on selection seeds
   (100, 101) that the report stages never use. The selection rule is fixed in :func:`select_default` and printed.
@@ -17,27 +18,33 @@ section of the earlier ``invariance.md`` and its CSVs:
 
 Every model of every trainer takes the same number of gradient steps (``--updates``, counted per model).
 
-    OMP_NUM_THREADS=1 python benchmarks/invariance.py --stage select
-    OMP_NUM_THREADS=1 python benchmarks/invariance.py --stage testbed
-    OMP_NUM_THREADS=1 python benchmarks/invariance.py --stage cheetah   # after: offline collect (see CHEETAH_COLLECT)
-    python benchmarks/invariance.py --stage report                      # tables from the records only
+    OMP_NUM_THREADS=1 python -m benchmarks.invariance --stage alive
+    OMP_NUM_THREADS=1 python -m benchmarks.invariance --stage select
+    OMP_NUM_THREADS=1 python -m benchmarks.invariance --stage testbed
+    OMP_NUM_THREADS=1 python -m benchmarks.invariance --stage cheetah   # after: offline collect (see CHEETAH_COLLECT)
+    python -m benchmarks.invariance --stage report                      # tables from the records only
 """
 
 import argparse
-import json
 import re
+import sys
 import time
 from pathlib import Path
 from typing import Any
+
+if not __package__:  # run by its path (python benchmarks/invariance.py): the package from the repository root
+    sys.path[0] = str(Path(__file__).resolve().parents[1])
 
 import numpy as np
 import torch as th
 from tqdm import tqdm
 
+from benchmarks.records import is_recorded, load_records, save_record
 from sb3_invariant_mbrl.offline.evaluate import FitConfig
 from sb3_invariant_mbrl.offline.minari_io import load_offline_data
 from sb3_invariant_mbrl.offline.report import markdown_table, plot_error_curves, write_csv
 from sb3_invariant_mbrl.offline.shift import RELIANCE_FIELDS, SHIFT_FIELDS, buffer_data, shift_run, testbed_data
+from sb3_invariant_mbrl.summary import mean_std_sem
 from sb3_invariant_mbrl.trainers.invariant import LIVING_OPTIONS, InvariantModelTrainer
 
 ROOT = Path(__file__).resolve().parent
@@ -142,7 +149,7 @@ def run_stage(stage: str, progress: bool = True, only: list[str] | None = None) 
         for label in spec["trainers"]
         if not only or label in only
     ]
-    todo = [run for run in runs if not record_path(stage, *run).exists()]
+    todo = [run for run in runs if not is_recorded(record_path(stage, *run))]
     print(f"{stage}: {len(runs) - len(todo)} of {len(runs)} runs already recorded")
     if not todo:
         return
@@ -193,9 +200,7 @@ def run_stage(stage: str, progress: bool = True, only: list[str] | None = None) 
                 key: value for key, value in vars(trainer).items() if isinstance(value, (int, float, str, bool, type(None)))
             },
         }
-        path = record_path(stage, label, size, seed)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(record, indent=1))
+        save_record(record_path(stage, label, size, seed), record)
 
 
 def earlier_sections(path: Path) -> dict[str, str]:
@@ -206,8 +211,48 @@ def earlier_sections(path: Path) -> dict[str, str]:
     return {re.match(r"## Stage `(\w+)`", section).group(1): section.rstrip("\n") for section in sections}
 
 
-def load_records(stage: str) -> list[dict[str, Any]]:
-    return [json.loads(path.read_text()) for path in sorted((RECORDS / stage).glob("*.json"))]
+def rerun_command(stage: str) -> str:
+    return f"OMP_NUM_THREADS=1 python -m benchmarks.invariance --stage {stage}"
+
+
+def without_records(stage: str, section: str) -> str:
+    """
+    An earlier ``## Stage`` section kept as it was, marked as not rebuilt from committed records (the mark is
+    replaced, never repeated, on the next report).
+    """
+    note = (
+        f"Records not committed; rerun with `{rerun_command(stage)}` (a rerun commits its records under "
+        f"`benchmarks/results/invariance/runs/{stage}/`; this section is rebuilt from them once all are there)."
+    )
+    heading, _, rest = section.partition("\n\n")
+    if rest.startswith("Records not committed"):
+        rest = rest.partition("\n\n")[2]
+    return f"{heading}\n\n{note}\n\n{rest}"
+
+
+def stage_records(stage: str) -> list[dict[str, Any]]:
+    """The stage's records that parse (a broken one is left out with a warning, and its run is done again)."""
+    return load_records(RECORDS / stage)
+
+
+def mean_and_error(values: list[float]) -> tuple[float, float]:
+    """Mean and std. error over seeds (0 for a lone seed, as the tables print it)."""
+    mean, _, sem = mean_std_sem(values, lone=0.0)
+    return mean, sem
+
+
+def paired_to_mle(values: dict[tuple[str, int], float]) -> dict[str, tuple[float, float]]:
+    """Per label of ``{(label, seed): value}``: mean and std. error over seeds of value / MLE's value on the same seed."""
+    out = {}
+    for label in sorted({label for label, _ in values}):
+        ratios = [
+            values[(label, seed)] / values[("mle", seed)]
+            for other, seed in values
+            if other == label and ("mle", seed) in values
+        ]
+        if ratios:
+            out[label] = mean_and_error(ratios)
+    return out
 
 
 def ratio_to_mle(records: list[dict[str, Any]], test: str, horizon: int, size: int) -> dict[str, tuple[float, float]]:
@@ -217,32 +262,14 @@ def ratio_to_mle(records: list[dict[str, Any]], test: str, horizon: int, size: i
         for row in record["rows"]:
             if row["test"] == test and row["horizon"] == horizon and record["size"] == size:
                 errors[(record["label"], record["seed"])] = row["error"]
-    out = {}
-    for label in sorted({label for label, _ in errors}):
-        ratios = [
-            errors[(label, seed)] / errors[("mle", seed)]
-            for other, seed in errors
-            if other == label and ("mle", seed) in errors
-        ]
-        if ratios:
-            out[label] = (
-                float(np.mean(ratios)),
-                float(np.std(ratios, ddof=1) / np.sqrt(len(ratios))) if len(ratios) > 1 else 0.0,
-            )
-    return out
+    return paired_to_mle(errors)
 
 
 def reliance_ratio(records: list[dict[str, Any]], size: int) -> dict[str, tuple[float, float]]:
-    values = {(r["label"], r["seed"]): r["reliance"]["reliance"] for r in records if r["reliance"] and r["size"] == size}
-    out = {}
-    for label in sorted({label for label, _ in values}):
-        ratios = [
-            values[(label, seed)] / values[("mle", seed)]
-            for other, seed in values
-            if other == label and ("mle", seed) in values
-        ]
-        out[label] = (float(np.mean(ratios)), float(np.std(ratios, ddof=1) / np.sqrt(len(ratios))) if len(ratios) > 1 else 0.0)
-    return out
+    """Per label: reliance on non-parents over MLE's on the same seed (mean and std. error)."""
+    return paired_to_mle(
+        {(r["label"], r["seed"]): r["reliance"]["reliance"] for r in records if r["reliance"] and r["size"] == size}
+    )
 
 
 def select_default(records: list[dict[str, Any]]) -> tuple[str, str]:
@@ -367,13 +394,13 @@ def report() -> None:
     ]
     earlier = earlier_sections(RESULTS / "invariance.md")
     for stage in STAGES:
-        records = load_records(stage)
-        if records:
-            expected = len(STAGES[stage]["trainers"]) * len(STAGES[stage]["sizes"]) * len(STAGES[stage]["seeds"])
+        records = stage_records(stage)
+        expected = len(STAGES[stage]["trainers"]) * len(STAGES[stage]["sizes"]) * len(STAGES[stage]["seeds"])
+        if stage in earlier and len(records) < expected:  # an earlier full table is kept until the rerun is complete
+            lines += [without_records(stage, earlier[stage]), ""]
+        elif records:
             tables = stage_tables(stage, records)
             lines += tables[:2] + [f"{len(records)} of {expected} runs recorded.", ""] + tables[2:]
-        elif stage in earlier:
-            lines += [earlier[stage], ""]
     text = "\n".join(lines)
     (RESULTS / "invariance.md").write_text(text.rstrip("\n") + "\n")
     print(text)
