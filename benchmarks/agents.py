@@ -76,6 +76,8 @@ AGENTS: dict[str, Agent] = {
     "SACSVG-H0-small": Agent("SACSVG", dict(SMALL, horizon=0, ent_coef="auto")),
     "SACSVG-H3-small": Agent("SACSVG", dict(SMALL, horizon=3, preset="cpu", ent_coef="auto")),
     "InvariantSACSVG-H3-small": Agent("InvariantSACSVG", dict(SMALL, horizon=3, preset="cpu", ent_coef="auto")),
+    # SACSVG-H3-small with the causal world model (issue 23's learning curves)
+    "SACSVG-H3-causal-small": Agent("SACSVG", dict(SMALL, horizon=3, preset="cpu", ent_coef="auto", model_trainer="causal")),
 }
 
 

@@ -37,6 +37,7 @@ ALGORITHMS: dict[str, str] = {
     "SACSVG-H0": "SACSVG-H0-small",
     "SACSVG-H3": "SACSVG-H3-small",
     "InvariantSACSVG-H3": "InvariantSACSVG-H3-small",
+    "SACSVG-H3-causal": "SACSVG-H3-causal-small",
 }
 
 
