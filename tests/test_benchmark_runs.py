@@ -207,7 +207,7 @@ def test_invariance_reruns_a_truncated_record_and_its_report_does_not_crash(tmp_
         return rows, None, types.SimpleNamespace()
 
     monkeypatch.setattr(invariance, "shift_run", fake_shift_run)
-    monkeypatch.setattr(invariance, "testbed_data", lambda *args: None)
+    monkeypatch.setattr(invariance, "testbed_data", lambda *args, **kwargs: None)
     monkeypatch.setattr(invariance, "plot_error_curves", lambda *args, **kwargs: None)
     path = invariance.record_path("alive", "mle", 1000, 0)
     path.parent.mkdir(parents=True)
