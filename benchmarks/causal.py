@@ -15,17 +15,17 @@ recorded run is skipped, a record that does not parse is rerun):
 
 Every fit: 1000 updates of 128 windows of 5 transitions, width 64 (the issue's settings).
 
-    nice -n 10 env OMP_NUM_THREADS=1 python benchmarks/causal.py --stage select
-    nice -n 10 env OMP_NUM_THREADS=1 python benchmarks/causal.py --stage testbed
-    OMP_NUM_THREADS=1 python benchmarks/causal.py --stage cost
-    python benchmarks/causal.py --stage report
+    nice -n 10 env OMP_NUM_THREADS=1 python -m benchmarks.causal --stage select
+    nice -n 10 env OMP_NUM_THREADS=1 python -m benchmarks.causal --stage testbed
+    OMP_NUM_THREADS=1 python -m benchmarks.causal --stage cost
+    python -m benchmarks.causal --stage report
+
+Two processes given the same ``select`` or ``testbed`` command split its runs (:func:`benchmarks.claims.claim`).
 """
 
 import argparse
-import json
-import os
+import math
 import statistics
-import tempfile
 import time
 from collections.abc import Iterable
 from pathlib import Path
@@ -34,11 +34,14 @@ from typing import Any
 import numpy as np
 import torch as th
 
+from benchmarks.claims import claim, release
+from benchmarks.records import load_records, read_record, save_record
 from sb3_invariant_mbrl.algorithms.presets import CPU
 from sb3_invariant_mbrl.buffers import TransitionWindows
 from sb3_invariant_mbrl.envs.spurious import TESTBED_ENVS
 from sb3_invariant_mbrl.offline.evaluate import FitConfig
 from sb3_invariant_mbrl.offline.shift import ShiftData, shift_run, testbed_data
+from sb3_invariant_mbrl.summary import mean_std_sem
 from sb3_invariant_mbrl.trainers import make_trainer
 from sb3_invariant_mbrl.trainers.causal import edge_agreement
 
@@ -74,22 +77,9 @@ STAGES: dict[str, dict[str, Any]] = {
 }
 
 
-# --- record I/O: two small functions, so a shared helper can replace them ---------------------------------------
-def read_record(path: Path) -> dict[str, Any] | None:
-    """The record at ``path``, or None when there is none or it does not parse (the run is then redone)."""
-    try:
-        return json.loads(path.read_text())
-    except (OSError, ValueError):
-        return None
-
-
 def write_record(path: Path, record: dict[str, Any]) -> None:
-    """Write ``record`` atomically (a temporary file, then ``os.replace``)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle, temporary = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
-    with os.fdopen(handle, "w") as file:
-        json.dump(record, file, indent=1, sort_keys=True)
-    os.replace(temporary, path)
+    """Save ``record`` atomically with its keys sorted (the committed records' form)."""
+    save_record(path, record, sort_keys=True)
 
 
 def record_path(stage: str, env_id: str, size: int, trainer: str, seed: int) -> Path:
@@ -132,18 +122,25 @@ def run_stage(stage: str) -> None:
                 continue
             data = testbed_data(env_id, spec["sizes"], TEST_SIZE, max(HORIZONS), MAX_TEST_WINDOWS, seed=seed)
             for size, label in todo:
-                record = one_run(data, env_id, size, label, seed)
-                write_record(record_path(stage, env_id, size, label, seed), record)
+                path = record_path(stage, env_id, size, label, seed)
+                if not claim(path):  # recorded, or running in another process
+                    continue
+                try:
+                    record = one_run(data, env_id, size, label, seed)
+                    write_record(path, record)
+                finally:
+                    release(path)
                 print(f"{stage} {env_id} N={size} {label} seed={seed}: {record['error']} F1={record.get('f1')}", flush=True)
 
 
 def records(stage: str) -> list[dict[str, Any]]:
-    return [record for path in sorted((RESULTS / stage).glob("*.json")) if (record := read_record(path)) is not None]
+    return load_records(RESULTS / stage)
 
 
 def _mean(values: Iterable[float]) -> float:
+    """The mean (:func:`~sb3_invariant_mbrl.summary.mean_std_sem`), NaN when there is no value (a table's "-")."""
     values = list(values)
-    return float(np.mean(values)) if values else float("nan")
+    return mean_std_sem(values)[0] if values else math.nan
 
 
 def select_default(found: list[dict[str, Any]]) -> tuple[str, dict[str, dict[str, float]]]:

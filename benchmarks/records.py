@@ -19,9 +19,13 @@ class BrokenRecordWarning(UserWarning):
     """A record file exists but does not hold a JSON object: it is left out of the tables and run again."""
 
 
-def save_record(path: Path, record: dict[str, Any]) -> Path:
-    """Write ``record`` to ``path`` as JSON, atomically (a temporary file in the same folder, then ``os.replace``)."""
-    return write_atomically(path, json.dumps(record, indent=1))
+def save_record(path: Path, record: dict[str, Any], sort_keys: bool = False) -> Path:
+    """
+    Write ``record`` to ``path`` as JSON, atomically (a temporary file in the same folder, then ``os.replace``).
+
+    :param sort_keys: Whether the keys are written sorted (at every level) rather than in the record's order.
+    """
+    return write_atomically(path, json.dumps(record, indent=1, sort_keys=sort_keys))
 
 
 def read_record(path: Path) -> dict[str, Any] | None:

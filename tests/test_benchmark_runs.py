@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from benchmarks import claims, compare_algorithms, invariance, jobs, presets_vs_sac, records
+from benchmarks import causal, claims, compare_algorithms, invariance, jobs, presets_vs_sac, records
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -133,6 +133,31 @@ def test_compare_algorithms_skips_a_run_another_process_holds_and_releases_its_o
     assert trained == [(1, "SAC-small")] and not held.exists()
     free = compare_algorithms.run_path("SAC", "Pendulum-v1", 1, tmp_path)
     assert free.exists() and not free.with_suffix(".claim").exists()
+
+
+def test_causal_skips_recorded_and_held_runs_and_writes_sorted_records(tmp_path, monkeypatch, holder):
+    """benchmarks/causal.py's run loop: a run recorded or claimed by another process is not run; its own record is saved
+    with sorted keys, as the committed ones are, and its claim released."""
+    ran = []
+
+    def fake_run(data, env_id, size, label, seed):
+        ran.append((env_id, size, label))
+        return {"trainer": label, "error": {"shifted_k1": 1.0, "in_distribution_k1": 2.0}, "env": env_id}
+
+    monkeypatch.setattr(causal, "RESULTS", tmp_path)
+    monkeypatch.setattr(causal, "STAGES", {"select": dict(sizes=(10,), seeds=(100,), trainers=("oracle", "drop", "gated"))})
+    monkeypatch.setattr(causal, "TESTBED_ENVS", ("Env-v0",))
+    monkeypatch.setattr(causal, "testbed_data", lambda *args, **kwargs: None)
+    monkeypatch.setattr(causal, "one_run", fake_run)
+    records.save_record(causal.record_path("select", "Env-v0", 10, "oracle", 100), {"trainer": "oracle"})
+    held = causal.record_path("select", "Env-v0", 10, "gated", 100)
+    holder(held)
+    causal.run_stage("select")
+    assert ran == [("Env-v0", 10, "drop")] and not held.exists()
+    written = causal.record_path("select", "Env-v0", 10, "drop", 100)
+    assert written.read_text() == json.dumps(json.loads(written.read_text()), indent=1, sort_keys=True)
+    assert list(json.loads(written.read_text())) == ["env", "error", "trainer"]
+    assert not written.with_suffix(".claim").exists()
 
 
 # ---------------------------------------------------------------- records

@@ -2,7 +2,7 @@
 Every table in benchmarks/results/ whose records are committed is what its report command rebuilds from them, byte
 for byte (or, where the file also holds what no record keeps, every table in it number for number), so that a table
 can never drift from its records. The tables that cannot be rebuilt yet are listed here with the reason, and each
-says so in its own file.
+says so in its own file; the hand-written notes beside the tables (no table generated from records) are listed too.
 """
 
 import re
@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from benchmarks import invariance, paper_report, presets_vs_sac
+from benchmarks import causal, invariance, paper_report, presets_vs_sac
 from sb3_invariant_mbrl.offline.report import markdown_table, read_csv
 
 RESULTS = Path(__file__).resolve().parents[1] / "benchmarks" / "results"
@@ -28,13 +28,17 @@ NOT_REBUILDABLE = {
 INVARIANCE_NOT_REBUILT = {
     "cheetah": "records lost, and it needs a 30k-step HalfCheetah SAC buffer first; rerun about 35 min",
 }
+#: Hand-written notes, not tables: no command writes them, so there is nothing to rebuild; why each is here.
+HAND_WRITTEN = {
+    "causal/selection_rule.md": "the selection rule written before the runs, quoting the outcome table of causal.md",
+}
 #: Tables rebuilt from their records by the tests below.
-REBUILT = {"presets.md", "paper_experiments.md", "paper/curves.md", "invariance.md", "model_error.md"}
+REBUILT = {"presets.md", "paper_experiments.md", "paper/curves.md", "invariance.md", "model_error.md", "causal/causal.md"}
 
 
 def test_every_table_is_rebuilt_below_or_listed_with_its_reason():
     tables = {str(path.relative_to(RESULTS)) for path in RESULTS.rglob("*.md")}
-    assert tables == REBUILT | set(NOT_REBUILDABLE)
+    assert tables == REBUILT | set(NOT_REBUILDABLE) | set(HAND_WRITTEN)
     for name in NOT_REBUILDABLE:
         first_line = (RESULTS / name).read_text().splitlines()[0]
         assert first_line.startswith(("Records not committed; rerun with `", "No per-run records")), name
@@ -71,6 +75,24 @@ def test_invariance_report_is_rebuilt_from_its_records(tmp_path, monkeypatch):
             assert invariance.stage_records(stage), stage
             for csv in RESULTS.glob(f"invariance_{stage}*.csv"):
                 assert (tmp_path / csv.name).read_bytes() == csv.read_bytes(), csv.name
+
+
+def test_causal_report_is_rebuilt_from_its_records(tmp_path, monkeypatch):
+    folder = RESULTS / "causal"
+    for stage in ("select", "testbed"):
+        shutil.copytree(folder / stage, tmp_path / stage)
+    shutil.copy(folder / "cost.json", tmp_path)
+    monkeypatch.setattr(causal, "RESULTS", tmp_path)
+    causal.report()  # `python -m benchmarks.causal --stage report`
+    assert (tmp_path / "causal.md").read_text() == (folder / "causal.md").read_text()
+
+
+def test_the_causal_selection_note_quotes_the_rule_and_the_outcome_of_its_records():
+    """selection_rule.md is hand-written; its rule is the script's, and its outcome table is the report's."""
+    note = (RESULTS / "causal" / "selection_rule.md").read_text()
+    assert " ".join(line.removeprefix("> ") for line in note.splitlines() if line.startswith("> ")) == causal.SELECTION_RULE
+    outcome = note.split("| rule | runs |")[1].split("\n\n")[0]
+    assert "| rule | runs |" + outcome in (RESULTS / "causal" / "causal.md").read_text()
 
 
 @pytest.mark.parametrize(
