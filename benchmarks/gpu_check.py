@@ -7,8 +7,8 @@ write a small record.
     python -m benchmarks.gpu_check --dry-run    # anywhere: small sizes on the CPU, record in a temporary folder
 
 1. **Tests**: ``pytest -m cuda`` on :data:`CUDA_TEST_FILES` (the tests marked ``cuda``: the batched invariant pass,
-   ``compile_model=True`` with CUDA graphs, ``benchmarks/timing.py --device cuda``), counted from pytest's JUnit
-   report. Without CUDA they skip, so ``--dry-run`` runs the step but checks nothing on a GPU.
+   ``compile_model=True`` with CUDA graphs, ``python -m benchmarks.step_timing --device cuda``), counted from
+   pytest's JUnit report. Without CUDA they skip, so ``--dry-run`` runs the step but checks nothing on a GPU.
 2. **Time per env step**, value expansion on in every timed step (``sb3_invariant_mbrl.timing.time_training_steps``):
    the ``"paper"`` preset (actor and critic 4 x 512, batch 1024, GRU model 2 x 512, 4 model updates per step,
    horizon 3) as SACSVG-H3 and InvariantSACSVG-H3, eager (the invariant trainer's two model steps one after the
@@ -43,6 +43,7 @@ import torch as th
 
 from sb3_invariant_mbrl.algorithms.presets import SAC_SVG_PRESETS
 from sb3_invariant_mbrl.compilation import COMPILED_METHODS, CompiledFunction
+from sb3_invariant_mbrl.files import write_atomically
 from sb3_invariant_mbrl.timing import time_training_steps
 
 REPO = Path(__file__).resolve().parent.parent
@@ -64,18 +65,6 @@ COMPILED_AGENTS: dict[str, tuple[str, dict[str, Any]]] = {
     "SACSVG-H3 compiled": ("SACSVG", dict(horizon=3, compile_model=True)),
     "InvariantSACSVG-H3 compiled": ("InvariantSACSVG", dict(horizon=3, compile_model=True)),
 }
-
-
-def write_atomically(path: Path, text: str) -> None:
-    """Write ``text`` to a temporary file beside ``path``, then rename it over ``path``: never a torn file."""
-    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(handle, "w") as file:
-            file.write(text)
-        os.replace(temporary, path)
-    except BaseException:
-        Path(temporary).unlink(missing_ok=True)
-        raise
 
 
 def junit_summary(path: Path) -> dict[str, Any]:
@@ -216,6 +205,7 @@ def markdown(record: dict[str, Any]) -> str:
 
 
 def save(record: dict[str, Any], output: Path) -> None:
+    """Write the record's ``.json`` and its ``.md`` table, each atomically (never a torn file)."""
     write_atomically(output, json.dumps(record, indent=1) + "\n")
     write_atomically(output.with_suffix(".md"), markdown(record))
 

@@ -1,4 +1,4 @@
-"""benchmarks/gpu_check.py: it refuses without CUDA, its dry run writes the whole record; the timing script on CUDA."""
+"""python -m benchmarks.gpu_check: it refuses without CUDA, its dry run writes the whole record; the timing script on CUDA."""
 
 import copy
 import json
@@ -58,15 +58,19 @@ def test_rows_past_the_time_limit_are_recorded_as_skipped(tmp_path):
 
 def test_the_record_is_written_atomically(tmp_path, monkeypatch):
     path = tmp_path / "record.json"
-    gpu_check.write_atomically(path, '{"first": 1}')
+    settings = dict(preset="cpu", envs=[], steps=1, warmup_steps=0, random_steps=1)
+    record = dict(device="CPU", torch="x", cuda=None, commit="c", date="d", dry_run=True, settings=settings, tests=None)
+    gpu_check.save({**record, "timings": [], "complete": False}, path)
+    table = path.with_suffix(".md").read_text()
 
     def fail(*args):
         raise OSError("disk full")
 
     monkeypatch.setattr(os, "replace", fail)
     with pytest.raises(OSError, match="disk full"):
-        gpu_check.write_atomically(path, '{"second": 2}')
-    assert json.loads(path.read_text()) == {"first": 1} and [p.name for p in tmp_path.iterdir()] == ["record.json"]
+        gpu_check.save({**record, "timings": [], "complete": True}, path)
+    assert json.loads(path.read_text())["complete"] is False and path.with_suffix(".md").read_text() == table
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["record.json", "record.md"]  # no temporary file left behind
 
 
 def test_junit_summary_counts_every_outcome(tmp_path):
@@ -92,7 +96,7 @@ def test_every_file_with_cuda_tests_is_run_by_the_check():
 @pytest.mark.cuda
 def test_timing_script_runs_on_cuda(tmp_path):
     output = tmp_path / "timing.md"
-    command = [sys.executable, "benchmarks/timing.py", "--env", "Pendulum-v1", "--steps", "10", "--repeats", "1"]
+    command = [sys.executable, "-m", "benchmarks.step_timing", "--env", "Pendulum-v1", "--steps", "10", "--repeats", "1"]
     command += ["--updates", "1", "--device", "cuda", "--output", str(output)]
     environment = gpu_check.repo_environment()
     completed = subprocess.run(command, cwd=REPO, env=environment, capture_output=True, text=True, timeout=300)
