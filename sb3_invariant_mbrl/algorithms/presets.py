@@ -60,7 +60,7 @@ PAPER: dict[str, Any] = dict(
     termination_net_arch=(512, 512),
 )
 
-#: Sized for a CPU: the configuration of ``benchmarks/compare_algorithms.py`` (SB3 SAC's learning rate, batch
+#: Sized for a CPU: the configuration of ``python -m benchmarks.compare_algorithms`` (SB3 SAC's learning rate, batch
 #: and temperature, actor and critic 2 x 128, a GRU model of width 64 with 1 layer, one model update per step,
 #: value expansion after 2000 steps).
 CPU: dict[str, Any] = dict(

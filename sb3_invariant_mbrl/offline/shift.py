@@ -143,7 +143,7 @@ def testbed_data(
     :param seed: The data seed (:data:`TESTBED_SEED_OFFSETS`). None (default): every run draws its data from its own
         seed (:class:`SeededTestbedData`), so seeds vary the data as well as the models' initialisation and
         minibatches. An integer fixes the data for every run; ``seed=0`` is the data every testbed result measured
-        before the data varied was fit and scored on (``benchmarks/invariance.py``'s stages still are).
+        before the data varied was fit and scored on (the stages of ``python -m benchmarks.invariance`` still are).
     """
     if seed is None:
         return SeededTestbedData(env_id, tuple(sizes), test_size, length, max_test_windows)

@@ -28,7 +28,7 @@ class FactoredDynamics(DynamicsModel):
     :param obs_dim: Size of the observation vector (the number of per-variable networks).
     :param action_dim: Size of the action vector.
     :param hidden: Hidden widths of each variable's MLP. The default ``(32, 32)`` keeps one update of the causal
-        trainer within 2x an MLE update at the CPU preset's size (``benchmarks/causal.py --stage cost``; a quick
+        trainer within 2x an MLE update at the CPU preset's size (``python -m benchmarks.causal --stage cost``; a quick
         comparison before the mask indicators put ``(64, 64)`` at about 2x and ``(32, 32)`` near 1x), and on a
         selection seed of the testbed it found the same graph and error as ``(64, 64)``.
     :param activation: Activation class after every hidden layer.
