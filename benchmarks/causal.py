@@ -26,10 +26,14 @@ Two processes given the same ``select`` or ``testbed`` command split its runs (:
 import argparse
 import math
 import statistics
+import sys
 import time
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
+
+if not __package__:  # run by its path (python benchmarks/causal.py): the package from the repository root
+    sys.path[0] = str(Path(__file__).resolve().parents[1])
 
 import numpy as np
 import torch as th
