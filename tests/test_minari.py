@@ -300,7 +300,7 @@ def test_without_minari_the_minari_options_say_how_to_install_it(tmp_path, monke
 
     save_to_pkl(tmp_path / "buffer.pkl", buffer)
     monkeypatch.setitem(sys.modules, "minari", None)  # `import minari` now raises ImportError
-    hint = "pip install 'sb3_invariant_mbrl[minari]'"
+    hint = "pip install -e '.[minari]'"
     _fails_with(_evaluate("mujoco/pendulum/expert-v0"), capsys, hint)
     _fails_with(
         ["collect", "--env", "Pendulum-v1", "--steps", "100", "--format", "minari", "--output", "sb3/p-v0"], capsys, hint

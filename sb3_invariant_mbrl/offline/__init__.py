@@ -3,7 +3,7 @@ Saved replay buffers -> model-error tables and figures, without any environment 
 
 ``python -m sb3_invariant_mbrl.offline {collect,evaluate,mask,shift,parents}``; the first steps as functions:
 :func:`collect_buffer`, :func:`load_replay_buffer`, :func:`evaluate_trainers` and :func:`mask_experiment`.
-Minari datasets (``pip install 'sb3_invariant_mbrl[minari]'``): :func:`load_offline_data` reads a buffer file or a
+Minari datasets (``pip install -e '.[minari]'`` from a clone): :func:`load_offline_data` reads a buffer file or a
 Minari dataset, :func:`write_minari_dataset` writes a buffer as one.
 """
 

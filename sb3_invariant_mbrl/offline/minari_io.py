@@ -33,7 +33,7 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from sb3_invariant_mbrl.buffers import chronological_rows, chronological_size
 from sb3_invariant_mbrl.offline.replay import ReplayBufferError, load_replay_buffer
 
-INSTALL_HINT = "pip install 'sb3_invariant_mbrl[minari]' (or pip install 'minari[hdf5]')"
+INSTALL_HINT = "pip install 'minari[hdf5]>=0.5,<0.6' (from a clone of this repository: pip install -e '.[minari]')"
 
 #: ``(namespace/)name-vN``, Minari's dataset id form (a version is required); told apart from file paths by it.
 DATASET_ID = re.compile(r"^(?:[-\w]+/)*[-\w]+-v\d+$")

@@ -38,7 +38,7 @@ example:
 SOURCE_HELP = (
     "replay buffer file written by model.save_replay_buffer or `collect`, or a Minari dataset: a local dataset id "
     "(e.g. mujoco/pendulum/expert-v0; never downloaded) or its directory; Minari needs pip install "
-    "'sb3_invariant_mbrl[minari]'"
+    "'minari[hdf5]' (from a clone: pip install -e '.[minari]')"
 )
 
 
@@ -181,7 +181,7 @@ def build_parser() -> argparse.ArgumentParser:
         help=(
             "sb3: SB3's pickled ReplayBuffer; minari: a Minari dataset in Minari's local storage (MINARI_DATASETS_PATH, "
             "default "
-            "~/.minari/datasets), needs pip install 'sb3_invariant_mbrl[minari]' (default: %(default)s)"
+            "~/.minari/datasets), needs pip install 'minari[hdf5]' (default: %(default)s)"
         ),
     )
     collect.add_argument(
