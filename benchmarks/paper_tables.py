@@ -276,7 +276,9 @@ def make_executor(args: argparse.Namespace):
     try:
         import submitit
     except ImportError:
-        raise SystemExit("error: --launcher submitit needs submitit: pip install submitit (from a clone: pip install -e '.[cluster]')") from None
+        raise SystemExit(
+            "error: --launcher submitit needs submitit: pip install submitit (from a clone: pip install -e '.[cluster]')"
+        ) from None
 
     return submitit.AutoExecutor(folder=str(Path(args.root) / "submitit"), cluster=args.cluster)
 
