@@ -202,6 +202,7 @@ def commands(stage: str, envs: list[str], device: str, jobs: int = 1, curve_envs
                 "SAC",
                 "SACSVG-H3",
                 "InvariantSACSVG-H3",
+                *(["SACSVG-H3-causal"] if set(curve_envs or envs) <= set(FIG5_ENVS) else []),  # issue 23's envs only
                 "--seeds",
                 "0",
                 "1",

@@ -34,6 +34,8 @@ SMALL_SIZES = (5000, 10000)
 LARGEST_SIZE, MIN_SEEDS = 80000, 5
 #: The learning curves' target checkpoint and seeds, and the agents held against SAC there.
 CURVE_STEPS, CURVE_SEEDS, CURVE_AGENTS = 50000, 3, ("SACSVG-H3", "InvariantSACSVG-H3")
+#: Issue 23's learning target: SACSVG-H3 with the causal world model at or above SACSVG-H3 (MLE) on these envs.
+CAUSAL_AGENT, CAUSAL_ENVS = "SACSVG-H3-causal", ("HalfCheetah-v4", "Hopper-v4")
 GAIN_RATIO, CONVERGED = 0.9, (0.9, 1.1)
 
 
@@ -337,9 +339,42 @@ def curves_lines(records: list[dict[str, Any]]) -> list[str]:
     return lines + ["", f"Target: **{verdict}**.", ""]
 
 
+def causal_curves_lines(records: list[dict[str, Any]]) -> list[str]:
+    """
+    Per env of :data:`CAUSAL_ENVS`, the causal agent's mean return at :data:`CURVE_STEPS` against SACSVG-H3's, and the
+    verdict (none of it while no causal run is recorded).
+    """
+    if not any(r["algorithm"] == CAUSAL_AGENT for r in records):
+        return []
+    lines = [
+        f"#### Target: {CAUSAL_AGENT} at or above SACSVG-H3's mean return at {CURVE_STEPS // 1000}k steps, on each env",
+        "",
+        "| env | seeds | return | SACSVG-H3 | difference (95% Welch CI) | at or above |",
+        "|---|---|---|---|---|---|",
+    ]
+    verdicts = []
+    for env_id in CAUSAL_ENVS:
+        ours, mle = returns_at(records, env_id, CAUSAL_AGENT), returns_at(records, env_id, "SACSVG-H3")
+        if min(len(ours), len(mle)) < CURVE_SEEDS:
+            verdicts.append(None)
+            lines.append(f"| {env_id} | {len(ours)} | - | - | - | not decided ({len(ours)} and {len(mle)} seeds) |")
+            continue
+        diff, low, high = welch_difference(ours, mle)
+        verdicts.append(bool(np.mean(ours) >= np.mean(mle)))
+        lines.append(
+            f"| {env_id} | {len(ours)} | {format_mean_sem(ours)} | {format_mean_sem(mle)} "
+            f"| {diff:+.1f} ({low:+.1f} to {high:+.1f}) | {'yes' if verdicts[-1] else 'no'} |"
+        )
+    if False in verdicts:
+        verdict = "missed"
+    else:
+        verdict = "met" if all(verdicts) else "not decided"
+    return lines + ["", f"Target: **{verdict}**.", ""]
+
+
 def write_curve_tables(records: list[dict[str, Any]], path: Path) -> str:
     """Rebuild ``curves.md`` (``compare_algorithms.py``'s tables) from the records, so the report never shows stale tables."""
-    algorithms = [a for a in ("SAC", *CURVE_AGENTS) if any(r["algorithm"] == a for r in records)]
+    algorithms = [a for a in ("SAC", *CURVE_AGENTS, CAUSAL_AGENT) if any(r["algorithm"] == a for r in records)]
     text = tables(records, algorithms, list(dict.fromkeys(r["env"] for r in records)))
     path.write_text(text + "\n")
     return text
@@ -388,12 +423,16 @@ def write_report(results: Path, output: Path) -> Path:
     records = load_records(results / "curves_runs")
     if records:
         figure = plot_curves(records, results / "curves_figure.png")
-        lines += [
-            "### Learning curves (CPU-sized configuration)",
-            "",
-            write_curve_tables(records, results / "curves.md"),
-            "",
-        ] + curves_lines(records)
+        lines += (
+            [
+                "### Learning curves (CPU-sized configuration)",
+                "",
+                write_curve_tables(records, results / "curves.md"),
+                "",
+            ]
+            + curves_lines(records)
+            + causal_curves_lines(records)
+        )
         lines += [f"Figure: `{figure.resolve().relative_to(REPOSITORY)}`", ""] if figure else []
     output.write_text("\n".join(lines))
     return output

@@ -184,3 +184,21 @@ def test_report_rebuilds_the_curve_tables_from_the_records_and_never_shows_stale
         "| SAC | 3 | -110.0 ± 5.8 | 110.0 ± 5.8 |" in rebuilt and "| SACSVG-H3 | 3 | -130.0 ± 15.3 | 130.0 ± 15.3 |" in rebuilt
     )
     assert rebuilt.strip() in text and (tmp_path / "curves_figure.png").exists()
+
+
+def test_causal_curves_target_compares_with_sacsvg_at_50k_and_waits_for_three_seeds_on_both_envs():
+    finals = {
+        ("HalfCheetah-v4", "SACSVG-H3"): [10.0, 20.0, 30.0],
+        ("HalfCheetah-v4", "SACSVG-H3-causal"): [20.0, 20.0, 26.0],
+        ("Hopper-v4", "SACSVG-H3"): [5.0, 6.0, 7.0],
+        ("Hopper-v4", "SACSVG-H3-causal"): [8.0, 9.0],
+    }
+    assert report.causal_curves_lines(curve_records({("Hopper-v4", "SAC"): [1.0]})) == []  # no causal run: no section
+    lines = report.causal_curves_lines(curve_records(finals))
+    assert lines[-2] == "Target: **not decided**."  # Hopper has 2 seeds
+    row = next(line for line in lines if line.startswith("| HalfCheetah-v4 |"))
+    assert "| 22.0 ± 2.0 | 20.0 ± 5.8 | +2.0 (" in row and row.endswith("| yes |")
+    finals[("Hopper-v4", "SACSVG-H3-causal")] = [8.0, 9.0, 10.0]
+    assert report.causal_curves_lines(curve_records(finals))[-2] == "Target: **met**."
+    finals[("HalfCheetah-v4", "SACSVG-H3-causal")] = [19.0, 19.0, 19.0]  # below at 50k (above at 25k, negated)
+    assert report.causal_curves_lines(curve_records(finals))[-2] == "Target: **missed**."
