@@ -34,7 +34,7 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--env", default="Pendulum-v1", help="Gymnasium env id (default: Pendulum-v1)")
     parser.add_argument("--steps", type=int, default=8000, help="environment steps to train (default: 8000)")
-    parser.add_argument("--trainer", default="mle", help="world-model trainer: mle or invariant (default: mle)")
+    parser.add_argument("--trainer", default="mle", help="world-model trainer: any model_trainer name (default: mle)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--output-dir", type=Path, default=Path("runs"), help="TensorBoard logs and the saved model go here")
     parser.add_argument("--eval-episodes", type=int, default=5)
