@@ -12,8 +12,13 @@ Stages (each resumable: a stage skips what it has already recorded, so rerun the
   H = 1, 3, 5 both ways: on the 10k transitions right after the training slice (``in_distribution``: the newest
   data when the fit ends, as the callback scores it) and on the buffer's last 10k (``shifted``: a later policy).
   One CSV per env, written after every fit.
+- ``causal``: issue 23's Figure 5 rows on the same buffers: the causal trainer (defaults) and its dense control
+  (``discovery="dense"``), same sizes, seeds, fits and scoring, into ``causal_fig5_<env>.csv``; first one MLE fit
+  (N = 5k, seed 0) into ``causal_fig5_<env>_buffer_check.csv``, which the report compares with the committed MLE row
+  to tell whether the rebuilt buffer is the one ``fig5_<env>.csv`` was fit on.
 - ``fig4``: Figure 4 with ``offline mask`` on the Humanoid buffer, one CSV per seed.
-- ``parents``: ``offline parents`` heat maps (Humanoid with the knee figure, and HalfCheetah).
+- ``parents``: ``offline parents`` heat maps (Humanoid with the knee figure, and HalfCheetah), with the causal
+  trainer's learned masks beside them (the Humanoid left knee's learned parents against the paper's joints).
 - ``ablation``: the appendix's per-state against per-variable invariance on the Humanoid buffer (``invariant_living``
   both ways, ``invariance="per_state"`` for the second), N = 20k, 5 seeds, with MLE for scale.
 - ``curves``: learning curves with ``benchmarks.compare_algorithms`` (SB3 SAC, SACSVG-H3, InvariantSACSVG-H3, CPU-sized,
@@ -55,14 +60,25 @@ BUFFER_STEPS = 100_000
 SIZES = ["5000", "10000", "20000", "40000", "80000"]
 SEEDS = ["0", "1", "2", "3", "4"]
 TRAINERS = ["mle", "invariant_literal", "invariant", "invariant_living"]
+#: Issue 23's Figure 5 rows: the causal trainer with its defaults (drop rule, per-variable (32, 32) networks) and the
+#: same per-variable architecture with every edge (``discovery="dense"``), the control that tells the mask from the
+#: architecture. They go to ``causal_fig5_<env>.csv``, read beside the committed ``fig5_<env>.csv``'s MLE rows.
+CAUSAL_TRAINERS = ["causal", "causal_dense=causal"]
+CAUSAL_KWARGS = json.dumps({"causal_dense": {"discovery": "dense"}})
 #: One fit configuration for every trainer: 1000 gradient steps per model, width 128, windows of 5 transitions.
 FIT = ["--updates", "1000", "--batch-size", "128", "--hidden", "128", "--max-test-windows", "2000"]
 #: The invariant trainers' critic g at the CPU preset's size (64 hidden units, 32 outputs): the paper's 512 x 128
 #: critic costs about 11x an MLE update's arithmetic at these sizes, which this CPU cannot afford 200 times over.
 CRITIC = {"critic_hidden": [64], "critic_output_dim": 32}
 INVARIANT_KWARGS = json.dumps({label: CRITIC for label in ("invariant_literal", "invariant", "invariant_living")})
-#: How ``offline shift`` scores every fit here: the next and the last 10k transitions, H = 1, 3, 5, every seed, FIT.
-SHIFT_SCORING = ["--test-size", "10000", "--horizons", "1", "3", "5", "--seeds", *SEEDS, *FIT]
+
+
+def shift_scoring(seeds: list[str]) -> list[str]:
+    """How ``offline shift`` scores every fit here: the next and the last 10k transitions, H = 1, 3, 5, ``seeds``, FIT."""
+    return ["--test-size", "10000", "--horizons", "1", "3", "5", "--seeds", *seeds, *FIT]
+
+
+SHIFT_SCORING = shift_scoring(SEEDS)
 CURVE_CHECKPOINTS = [str(5000 * k) for k in range(1, 11)]
 
 
@@ -95,9 +111,10 @@ def run(stage: str, command: list[str]) -> None:
     save_record(TIMINGS, timings)
 
 
-def resumed_into(output: Path, threads: list[str]) -> list[str]:
+def resumed_into(output: Path, threads: list[str], figure: bool = True) -> list[str]:
     """An offline command's last arguments: resume into ``output``, its figure beside it (``<stem>_figure.png``)."""
-    return ["--resume", "--output", str(output), "--figure", str(output.with_name(f"{output.stem}_figure.png")), *threads]
+    drawn = ["--figure", str(output.with_name(f"{output.stem}_figure.png"))] if figure else []
+    return ["--resume", "--output", str(output), *drawn, *threads]
 
 
 def commands(stage: str, envs: list[str], device: str, jobs: int = 1, curve_envs: list[str] | None = None) -> list[list[str]]:
@@ -141,6 +158,24 @@ def commands(stage: str, envs: list[str], device: str, jobs: int = 1, curve_envs
                 *resumed_into(RESULTS / f"fig5_{env_id}.csv", threads),
             )
             for env_id in envs
+        ]
+    if stage == "causal":
+        return [
+            offline(
+                "shift",
+                str(buffer_path(env_id)),
+                *fits,
+                *resumed_into(RESULTS / f"causal_fig5_{env_id}{suffix}.csv", threads, drawn),
+            )
+            for env_id in envs
+            for suffix, fits, drawn in (
+                ("_buffer_check", ["--trainers", "mle", "--sizes", SIZES[0], *shift_scoring(["0"])], False),
+                (
+                    "",
+                    ["--trainers", *CAUSAL_TRAINERS, "--trainer-kwargs", CAUSAL_KWARGS, "--sizes", *SIZES, *SHIFT_SCORING],
+                    True,
+                ),
+            )
         ]
     if stage == "fig4":
         return [
@@ -233,6 +268,7 @@ def parents_command(env_id: str, name: str, threads: list[str], env_flag: bool) 
         "mle",
         "invariant",
         "invariant_living",
+        "causal",  # issue 23: its learned mask (``<name>_masks.npz``) beside the Jacobians
         "--seeds",
         "0",
         "1",
@@ -246,7 +282,7 @@ def parents_command(env_id: str, name: str, threads: list[str], env_flag: bool) 
     )
 
 
-STAGES = ["collect", "fig5", "fig4", "parents", "ablation", "curves", "report"]
+STAGES = ["collect", "fig5", "causal", "fig4", "parents", "ablation", "curves", "report"]
 
 
 def main() -> None:

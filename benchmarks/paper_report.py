@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from benchmarks.compare_algorithms import tables
+from benchmarks.paper_causal import KNEE_MASK_FIELDS, causal_fig5_lines, knee_mask_lines, knee_mask_rows
 from benchmarks.records import load_records, read_record
 from sb3_invariant_mbrl.offline.report import plot_error_curves, read_csv, write_csv
 from sb3_invariant_mbrl.summary import format_mean_sem, t_interval, welch_difference
@@ -395,6 +396,8 @@ def write_report(results: Path, output: Path) -> Path:
         lines += fig5_lines(read_csv(csv_path), env_id)
         figure = plot_fig5_ratios(read_csv(csv_path), env_id, results / f"fig5_{env_id}_ratio_figure.png")
         lines += [f"Figure: `{figure.resolve().relative_to(REPOSITORY)}`", ""] if figure else []
+    causal_envs = [p.stem.removeprefix("causal_fig5_") for p in sorted(results.glob("causal_fig5_*.csv"))]
+    lines += causal_fig5_lines(results, [env_id for env_id in causal_envs if not env_id.endswith("_buffer_check")])
     ablation = results / "ablation_Humanoid-v4.csv"
     if ablation.exists():
         rows = read_csv(ablation)
@@ -420,6 +423,11 @@ def write_report(results: Path, output: Path) -> Path:
         write_csv(knee_rows(results / "parents_humanoid.npz"), knee, ["trainer", "seed", "spurious", "parents", "ratio"])
     if knee.exists():
         lines += parents_lines(read_csv(knee))
+    knee_mask = results / "parents_humanoid_knee_mask.csv"
+    if (results / "parents_humanoid_masks.npz").exists():  # the causal trainer's masks (git-ignored like the .npz)
+        write_csv(knee_mask_rows(results / "parents_humanoid_masks.npz"), knee_mask, KNEE_MASK_FIELDS)
+    if knee_mask.exists():
+        lines += knee_mask_lines(read_csv(knee_mask))
     records = load_records(results / "curves_runs")
     if records:
         figure = plot_curves(records, results / "curves_figure.png")

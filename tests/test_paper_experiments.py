@@ -39,3 +39,21 @@ def test_curves_run_on_the_fig5_envs_unless_curve_envs_says_otherwise():
 
     assert curve_envs() == experiments.FIG5_ENVS
     assert curve_envs(curve_envs=["Walker2d-v4"]) == ["Walker2d-v4"]
+
+
+def test_causal_rows_are_fit_and_scored_exactly_as_the_committed_figure_5_rows_they_are_divided_by():
+    fig5 = experiments.commands("fig5", ["Hopper-v4"], "cpu")[0]
+    check, causal = experiments.commands("causal", ["Hopper-v4"], "cpu")
+
+    def after(command: list[str], flag: str) -> list[str]:  # the settings that follow a flag, up to the next flag
+        start = command.index(flag) + 1
+        end = next((i for i in range(start, len(command)) if command[i].startswith("--")), len(command))
+        return command[start:end]
+
+    for flag in ("--test-size", "--horizons", "--updates", "--batch-size", "--hidden", "--max-test-windows", "--device"):
+        assert after(causal, flag) == after(fig5, flag) == after(check, flag), flag
+    assert after(causal, "--sizes") == after(fig5, "--sizes") and after(causal, "--seeds") == after(fig5, "--seeds")
+    assert causal[3] == fig5[3] == check[3]  # the same buffer
+    assert after(causal, "--trainers") == ["causal", "causal_dense=causal"]
+    assert after(check, "--trainers") == ["mle"] and after(check, "--seeds") == ["0"] and after(check, "--sizes") == ["5000"]
+    assert after(causal, "--output") == [str(experiments.RESULTS / "causal_fig5_Hopper-v4.csv")]
