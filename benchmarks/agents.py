@@ -76,6 +76,12 @@ AGENTS: dict[str, Agent] = {
     "SACSVG-H0-small": Agent("SACSVG", dict(SMALL, horizon=0, ent_coef="auto")),
     "SACSVG-H3-small": Agent("SACSVG", dict(SMALL, horizon=3, preset="cpu", ent_coef="auto")),
     "InvariantSACSVG-H3-small": Agent("InvariantSACSVG", dict(SMALL, horizon=3, preset="cpu", ent_coef="auto")),
+    # issue 24's diagnosis: the horizon (1: the model is fit, the actor is SAC's), and a late start of the expansion
+    "SACSVG-H1-small": Agent("SACSVG", dict(SMALL, horizon=1, preset="cpu", ent_coef="auto")),
+    "SACSVG-H2-small": Agent("SACSVG", dict(SMALL, horizon=2, preset="cpu", ent_coef="auto")),
+    "SACSVG-H3-late-small": Agent(
+        "SACSVG", dict(SMALL, horizon=3, preset="cpu", ent_coef="auto", value_expansion_starts=10_000)
+    ),
     # SACSVG-H3-small with the causal world model (issue 23's learning curves)
     "SACSVG-H3-causal-small": Agent("SACSVG", dict(SMALL, horizon=3, preset="cpu", ent_coef="auto", model_trainer="causal")),
 }
@@ -109,8 +115,30 @@ def make_agent(name: str, env_id: str, seed: int, device: str = "cpu", **overrid
     return cls(*positional, seed=seed, device=device, **kwargs)
 
 
+@dataclass(frozen=True)
+class Diagnostics:
+    """
+    What :func:`run_one` keeps of the agent's log besides its returns (record key ``metrics``): per checkpoint interval,
+    the mean over ``train()`` calls of every key starting with one of ``train_prefixes``, and of the world model's
+    held-out error, scored every ``model_error_every`` steps (:class:`~sb3_invariant_mbrl.callbacks.ModelTestErrorCallback`,
+    ``h1..model_error_horizon``, ``model_error/*``). The callback starts afresh in each ``learn()`` call (one per
+    checkpoint), so with ``model_error_every`` half the interval it scores once per interval: the model frozen at the
+    interval's middle, on the transitions after it.
+    """
+
+    train_prefixes: tuple[str, ...] = ("train/",)
+    model_error_every: int | None = 2500
+    model_error_horizon: int = 3
+
+
 def run_one(
-    label: str, env_id: str, seed: int, checkpoints: list[int], eval_episodes: int, agent: str | None = None
+    label: str,
+    env_id: str,
+    seed: int,
+    checkpoints: list[int],
+    eval_episodes: int,
+    agent: str | None = None,
+    diagnostics: Diagnostics | None = None,
 ) -> dict[str, Any]:
     """
     Train one run on one thread, evaluating the deterministic policy at each checkpoint (evaluation time is left out
@@ -118,20 +146,33 @@ def run_one(
 
     :param label: The row label the record carries (``algorithm``).
     :param agent: The :data:`AGENTS` name to train (default: ``label``).
+    :param diagnostics: Also keep what the agent logs (:class:`Diagnostics`); its callback's time counts as training.
     :return: The JSON record.
     """
     import gymnasium as gym
     import torch as th
     from stable_baselines3.common.evaluation import evaluate_policy
 
+    from benchmarks.logged_metrics import StepValues, interval_means, recording_logger
+    from sb3_invariant_mbrl.callbacks import ModelTestErrorCallback
+
     th.set_num_threads(1)
     model = make_agent(agent or label, env_id, seed)
+    recorder, observations = None, []
+    if diagnostics is not None:
+        logger, recorder = recording_logger(("model_error/",))
+        model.set_logger(logger)
     eval_env = gym.make(env_id)
     eval_env.reset(seed=10_000 + seed)
     returns, train_seconds, done = [], 0.0, 0
     for checkpoint in checkpoints:
+        callback = []
+        if diagnostics is not None:
+            callback.append(StepValues(diagnostics.train_prefixes, observations))
+            if diagnostics.model_error_every and getattr(model, "world_model", None) is not None:
+                callback.append(ModelTestErrorCallback(diagnostics.model_error_every, horizon=diagnostics.model_error_horizon))
         start = time.perf_counter()
-        model.learn(checkpoint - done, reset_num_timesteps=done == 0)
+        model.learn(checkpoint - done, reset_num_timesteps=done == 0, callback=callback or None)
         train_seconds += time.perf_counter() - start
         done = checkpoint
         mean_return, _ = evaluate_policy(model, eval_env, n_eval_episodes=eval_episodes, deterministic=True)
@@ -145,6 +186,8 @@ def run_one(
         train_seconds=train_seconds,
         seconds_per_step=train_seconds / checkpoints[-1],
     )
+    if recorder is not None:
+        record["metrics"] = interval_means(observations + recorder.dumps, checkpoints)
     timer = getattr(model, "phase_timer", None)
     if timer is not None:
         record["phase_seconds"] = dict(timer.seconds)

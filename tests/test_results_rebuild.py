@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from benchmarks import causal, invariance, paper_report, presets_vs_sac
+from benchmarks import causal, expansion, invariance, paper_report, presets_vs_sac
 from sb3_invariant_mbrl.offline.report import markdown_table, read_csv
 
 RESULTS = Path(__file__).resolve().parents[1] / "benchmarks" / "results"
@@ -33,7 +33,15 @@ HAND_WRITTEN = {
     "causal/selection_rule.md": "the selection rule written before the runs, quoting the outcome table of causal.md",
 }
 #: Tables rebuilt from their records by the tests below.
-REBUILT = {"presets.md", "paper_experiments.md", "paper/curves.md", "invariance.md", "model_error.md", "causal/causal.md"}
+REBUILT = {
+    "presets.md",
+    "paper_experiments.md",
+    "paper/curves.md",
+    "invariance.md",
+    "model_error.md",
+    "causal/causal.md",
+    "expansion.md",
+}
 
 
 def test_every_table_is_rebuilt_below_or_listed_with_its_reason():
@@ -57,6 +65,11 @@ def test_paper_report_and_its_curve_tables_are_rebuilt_from_their_records(tmp_pa
     paper_report.write_report(results / "paper", tmp_path / "paper_experiments.md")  # `paper_experiments report`
     assert (tmp_path / "paper_experiments.md").read_text() == (RESULTS / "paper_experiments.md").read_text()
     assert (results / "paper" / "curves.md").read_text() == (RESULTS / "paper" / "curves.md").read_text()
+
+
+def test_expansion_tables_are_rebuilt_from_their_records(tmp_path):
+    expansion.write_tables(tmp_path / "expansion.md")  # `python -m benchmarks.expansion report`
+    assert (tmp_path / "expansion.md").read_text() == (RESULTS / "expansion.md").read_text()
 
 
 def test_invariance_report_is_rebuilt_from_its_records(tmp_path, monkeypatch):

@@ -1,0 +1,138 @@
+"""
+Issue 24: why value expansion hurts on Humanoid and Walker2d, measured before anything changes.
+
+    OMP_NUM_THREADS=1 python -m benchmarks.expansion diagnose   # the runs below, one JSON record each
+    python -m benchmarks.expansion report                       # only rebuild the tables
+
+``diagnose`` trains each run of :data:`DIAGNOSIS` (seed 0, 30k steps, the CPU-sized configuration of the learning
+curves: ``benchmarks.agents.SMALL``, the model-based agents with ``preset="cpu"``), evaluates the deterministic policy
+(5 episodes) at every 5k, and keeps per 5k interval, through ``benchmarks.agents.Diagnostics``:
+
+- the world model's held-out error (``model_error/model/h1..h3``: the model frozen at the interval's middle, on the
+  transitions collected after it; normalised MSE);
+- the value expansion's terms as the agent logs them (``train/expansion_*`` and ``train/rollout_out_of_range``,
+  when the agent has them; see ``docs/expansion_trust.md``), the actor and critic losses.
+
+It compares the full 376-d ``Humanoid-v4`` with MBPO's 45-d ``HumanoidTruncatedObs-v4`` (the observation SAC-SVG
+and the paper used), the horizon (1: the model is fit but the actor is SAC's; 2; 3), and a late start of the expansion
+(``value_expansion_starts=10000`` against the preset's), with SAC on each Humanoid observation for scale. One seed
+decides nothing: these runs say where to look, the evidence stage decides.
+
+Records go to ``benchmarks/results/expansion/diagnose/`` (committed; a rerun skips what is recorded, and the same
+command in a second process runs the other runs alongside); the tables to ``benchmarks/results/expansion.md``.
+"""
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+if not __package__:  # run by its path (python benchmarks/expansion.py): the package from the repository root
+    sys.path[0] = str(Path(__file__).resolve().parents[1])
+
+from benchmarks.agents import Diagnostics, run_one
+from benchmarks.jobs import Job, run_jobs
+from benchmarks.records import load_records
+from sb3_invariant_mbrl.files import write_atomically
+
+RESULTS = Path(__file__).resolve().parent / "results"
+RUNS = RESULTS / "expansion"
+OUTPUT = RESULTS / "expansion.md"
+CHECKPOINTS = [5000 * k for k in range(1, 7)]
+EVAL_EPISODES = 5
+#: Row label -> the :data:`benchmarks.agents.AGENTS` name it trains.
+AGENT_OF = {
+    "SAC": "SAC-small",
+    "SACSVG-H1": "SACSVG-H1-small",
+    "SACSVG-H2": "SACSVG-H2-small",
+    "SACSVG-H3": "SACSVG-H3-small",
+    "SACSVG-H3-late": "SACSVG-H3-late-small",
+}
+#: (env, row label) of every diagnosis run.
+DIAGNOSIS = [
+    *[("Humanoid-v4", label) for label in AGENT_OF],
+    ("HumanoidTruncatedObs-v4", "SAC"),
+    ("HumanoidTruncatedObs-v4", "SACSVG-H3"),
+    *[("Walker2d-v4", label) for label in ("SACSVG-H1", "SACSVG-H2", "SACSVG-H3", "SACSVG-H3-late")],
+]
+DIAGNOSIS_SEED = 0
+#: The logged values the tables show, by column title (a run without a key shows "-").
+SHOWN = {
+    "model h1": "model_error/model/h1",
+    "model h3": "model_error/model/h3",
+    "model share": "train/expansion_model_share",
+    "out of range": "train/rollout_out_of_range",
+    "trust weight": "train/expansion_trust_weight",
+    "actor loss": "train/actor_loss",
+    "critic loss": "train/critic_loss",
+}
+
+
+def diagnosis_record(label: str, env_id: str, seed: int) -> dict[str, Any]:
+    return run_one(label, env_id, seed, CHECKPOINTS, EVAL_EPISODES, agent=AGENT_OF[label], diagnostics=Diagnostics())
+
+
+def run_path(part: str, label: str, env_id: str, seed: int) -> Path:
+    return RUNS / part / f"{label}__{env_id}__{seed}.json"
+
+
+def cell(values: list[float | None] | None, index: int, digits: int = 3) -> str:
+    value = None if values is None or index >= len(values) else values[index]
+    return "-" if value is None else f"{value:.{digits}g}"
+
+
+def diagnosis_lines(records: list[dict[str, Any]]) -> list[str]:
+    """One table per env: per run and checkpoint, the return and the interval's logged values."""
+    lines = [
+        "## Diagnosis (seed 0, 30k steps, one record per run)",
+        "",
+        "Per 5k interval ending at the checkpoint: the deterministic return at it (5 episodes), the world model's "
+        "held-out error (normalised MSE, h1 and h3), the model terms' share of the expansion, the share of imagined "
+        "states out of range, the trust weight, and the losses (means over the interval's train() calls).",
+        "",
+    ]
+    for env_id in dict.fromkeys(env for env, _ in DIAGNOSIS):
+        runs = [r for r in records if r["env"] == env_id]
+        if not runs:
+            continue
+        lines += [f"### {env_id}", "", "| run | steps | return | " + " | ".join(SHOWN) + " |", "|---" * (len(SHOWN) + 3) + "|"]
+        for record in sorted(runs, key=lambda r: list(AGENT_OF).index(r["algorithm"])):
+            metrics = record.get("metrics", {})
+            for index, checkpoint in enumerate(record["checkpoints"]):
+                values = " | ".join(cell(metrics.get(key), index) for key in SHOWN.values())
+                lines.append(f"| {record['algorithm']} | {checkpoint // 1000}k | {record['returns'][index]:.1f} | {values} |")
+        lines += [
+            "",
+            "Minutes of training: "
+            + ", ".join(f"{r['algorithm']} {r['train_seconds'] / 60:.0f}" for r in runs)
+            + " (2-core CPU machine, one thread per run, two runs at a time).",
+            "",
+        ]
+    return lines
+
+
+def write_tables(output: Path = OUTPUT) -> str:
+    records = load_records(RUNS / "diagnose")
+    text = "\n".join(["# Value expansion on Humanoid and Walker2d (issue 24): `python -m benchmarks.expansion`", ""])
+    text += "\n" + "\n".join(diagnosis_lines(records)) if records else "\nNothing recorded yet.\n"
+    write_atomically(output, text)
+    return text
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("stage", choices=["diagnose", "report"])
+    args = parser.parse_args()
+    (RUNS / "diagnose").mkdir(parents=True, exist_ok=True)  # fail now, not after an hour of training
+    if args.stage == "report":
+        print(write_tables())
+        return
+    jobs: list[Job] = [
+        (run_path("diagnose", label, env_id, DIAGNOSIS_SEED), (diagnosis_record, label, env_id, DIAGNOSIS_SEED))
+        for env_id, label in DIAGNOSIS
+    ]
+    run_jobs(jobs, "diagnosis", write_tables)
+
+
+if __name__ == "__main__":
+    main()
