@@ -84,6 +84,18 @@ AGENTS: dict[str, Agent] = {
     ),
     # SACSVG-H3-small with the causal world model (issue 23's learning curves)
     "SACSVG-H3-causal-small": Agent("SACSVG", dict(SMALL, horizon=3, preset="cpu", ent_coef="auto", model_trainer="causal")),
+    # ... and with every edge: the per-variable architecture without the mask (issue 23's learning diagnosis)
+    "SACSVG-H3-causal-dense-small": Agent(
+        "SACSVG",
+        dict(
+            SMALL,
+            horizon=3,
+            preset="cpu",
+            ent_coef="auto",
+            model_trainer="causal",
+            model_trainer_kwargs=dict(discovery="dense"),
+        ),
+    ),
 }
 
 

@@ -2,6 +2,7 @@
 Issue 24: why value expansion hurts on Humanoid and Walker2d, measured before anything changes.
 
     OMP_NUM_THREADS=1 python -m benchmarks.expansion diagnose   # the runs below, one JSON record each
+    OMP_NUM_THREADS=1 python -m benchmarks.expansion causal     # issue 23's causal agent on HalfCheetah, the same way
     python -m benchmarks.expansion report                       # only rebuild the tables
 
 ``diagnose`` trains each run of :data:`DIAGNOSIS` (seed 0, 30k steps, the CPU-sized configuration of the learning
@@ -18,7 +19,10 @@ and the paper used), the horizon (1: the model is fit but the actor is SAC's; 2;
 (``value_expansion_starts=10000`` against the preset's), with SAC on each Humanoid observation for scale. One seed
 decides nothing: these runs say where to look, the evidence stage decides.
 
-Records go to ``benchmarks/results/expansion/diagnose/`` (committed; a rerun skips what is recorded, and the same
+``causal`` runs the same diagnosis for issue 23's causal agent on HalfCheetah-v4, where it does not learn, beside
+the MLE agent and the causal model with every edge (the architecture without the mask).
+
+Records go to ``benchmarks/results/expansion/<stage>/`` (committed; a rerun skips what is recorded, and the same
 command in a second process runs the other runs alongside); the tables to ``benchmarks/results/expansion.md``.
 """
 
@@ -47,14 +51,21 @@ AGENT_OF = {
     "SACSVG-H2": "SACSVG-H2-small",
     "SACSVG-H3": "SACSVG-H3-small",
     "SACSVG-H3-late": "SACSVG-H3-late-small",
+    "SACSVG-H3-causal": "SACSVG-H3-causal-small",
+    "SACSVG-H3-causal-dense": "SACSVG-H3-causal-dense-small",
 }
 #: (env, row label) of every diagnosis run.
 DIAGNOSIS = [
-    *[("Humanoid-v4", label) for label in AGENT_OF],
+    *[("Humanoid-v4", label) for label in ("SAC", "SACSVG-H1", "SACSVG-H2", "SACSVG-H3", "SACSVG-H3-late")],
     ("HumanoidTruncatedObs-v4", "SAC"),
     ("HumanoidTruncatedObs-v4", "SACSVG-H3"),
     *[("Walker2d-v4", label) for label in ("SACSVG-H1", "SACSVG-H2", "SACSVG-H3", "SACSVG-H3-late")],
 ]
+#: Issue 23's causal agent, which does not learn on HalfCheetah-v4 (its learning curves): the same diagnosis beside
+#: the MLE agent and the causal model with every edge (``discovery="dense"``), which tells the mask from the
+#: memoryless per-variable architecture.
+CAUSAL_DIAGNOSIS = [("HalfCheetah-v4", label) for label in ("SACSVG-H3", "SACSVG-H3-causal", "SACSVG-H3-causal-dense")]
+STAGES = {"diagnose": DIAGNOSIS, "causal": CAUSAL_DIAGNOSIS}
 DIAGNOSIS_SEED = 0
 #: The logged values the tables show, by column title (a run without a key shows "-").
 SHOWN = {
@@ -81,17 +92,19 @@ def cell(values: list[float | None] | None, index: int, digits: int = 3) -> str:
     return "-" if value is None else f"{value:.{digits}g}"
 
 
-def diagnosis_lines(records: list[dict[str, Any]]) -> list[str]:
-    """One table per env: per run and checkpoint, the return and the interval's logged values."""
+def diagnosis_lines(
+    records: list[dict[str, Any]], runs_planned: list[tuple[str, str]] = DIAGNOSIS, title: str = "Diagnosis"
+) -> list[str]:
+    """One table per env of ``runs_planned``: per run and checkpoint, the return and the interval's logged values."""
     lines = [
-        "## Diagnosis (seed 0, 30k steps, one record per run)",
+        f"## {title} (seed 0, 30k steps, one record per run)",
         "",
         "Per 5k interval ending at the checkpoint: the deterministic return at it (5 episodes), the world model's "
         "held-out error (normalised MSE, h1 and h3), the model terms' share of the expansion, the share of imagined "
         "states out of range, the trust weight, and the losses (means over the interval's train() calls).",
         "",
     ]
-    for env_id in dict.fromkeys(env for env, _ in DIAGNOSIS):
+    for env_id in dict.fromkeys(env for env, _ in runs_planned):
         runs = [r for r in records if r["env"] == env_id]
         if not runs:
             continue
@@ -111,25 +124,35 @@ def diagnosis_lines(records: list[dict[str, Any]]) -> list[str]:
     return lines
 
 
+#: Each stage's section title.
+TITLES = {"diagnose": "Diagnosis", "causal": "The causal world model in learning (issue 23)"}
+
+
 def write_tables(output: Path = OUTPUT) -> str:
-    records = load_records(RUNS / "diagnose")
-    text = "\n".join(["# Value expansion on Humanoid and Walker2d (issue 24): `python -m benchmarks.expansion`", ""])
-    text += "\n" + "\n".join(diagnosis_lines(records)) if records else "\nNothing recorded yet.\n"
+    lines = ["# Value expansion on Humanoid and Walker2d (issue 24): `python -m benchmarks.expansion`", ""]
+    for stage, planned in STAGES.items():
+        records = load_records(RUNS / stage)
+        lines += (
+            diagnosis_lines(records, planned, TITLES[stage])
+            if records
+            else [f"## {TITLES[stage]}", "", "Nothing recorded yet.", ""]
+        )
+    text = "\n".join(lines)
     write_atomically(output, text)
     return text
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("stage", choices=["diagnose", "report"])
+    parser.add_argument("stage", choices=[*STAGES, "report"])
     args = parser.parse_args()
-    (RUNS / "diagnose").mkdir(parents=True, exist_ok=True)  # fail now, not after an hour of training
     if args.stage == "report":
         print(write_tables())
         return
+    (RUNS / args.stage).mkdir(parents=True, exist_ok=True)  # fail now, not after an hour of training
     jobs: list[Job] = [
-        (run_path("diagnose", label, env_id, DIAGNOSIS_SEED), (diagnosis_record, label, env_id, DIAGNOSIS_SEED))
-        for env_id, label in DIAGNOSIS
+        (run_path(args.stage, label, env_id, DIAGNOSIS_SEED), (diagnosis_record, label, env_id, DIAGNOSIS_SEED))
+        for env_id, label in STAGES[args.stage]
     ]
     run_jobs(jobs, "diagnosis", write_tables)
 

@@ -5,8 +5,11 @@ from benchmarks import agents, expansion
 
 def test_every_diagnosis_run_trains_a_registered_agent_once():
     assert len(set(expansion.DIAGNOSIS)) == len(expansion.DIAGNOSIS)
-    for _, label in expansion.DIAGNOSIS:
+    for _, label in expansion.DIAGNOSIS + expansion.CAUSAL_DIAGNOSIS:
         assert expansion.AGENT_OF[label] in agents.AGENTS
+    assert len(expansion.DIAGNOSIS) == 11 and not any("causal" in label for _, label in expansion.DIAGNOSIS)
+    dense = agents.AGENTS["SACSVG-H3-causal-dense-small"].kwargs
+    assert dense["model_trainer"] == "causal" and dense["model_trainer_kwargs"] == {"discovery": "dense"}
     late = agents.AGENTS["SACSVG-H3-late-small"].kwargs
     assert late["value_expansion_starts"] == 10_000 and late["horizon"] == 3
     assert [agents.AGENTS[f"SACSVG-H{h}-small"].kwargs["horizon"] for h in (1, 2, 3)] == [1, 2, 3]
