@@ -176,7 +176,7 @@ def run_one(
         model.set_logger(logger)
     eval_env = gym.make(env_id)
     eval_env.reset(seed=10_000 + seed)
-    returns, train_seconds, done = [], 0.0, 0
+    returns, train_seconds, done, checkpoint_seconds = [], 0.0, 0, []
     for checkpoint in checkpoints:
         callback = []
         if diagnostics is not None:
@@ -186,6 +186,7 @@ def run_one(
         start = time.perf_counter()
         model.learn(checkpoint - done, reset_num_timesteps=done == 0, callback=callback or None)
         train_seconds += time.perf_counter() - start
+        checkpoint_seconds.append(train_seconds)
         done = checkpoint
         mean_return, _ = evaluate_policy(model, eval_env, n_eval_episodes=eval_episodes, deterministic=True)
         returns.append(float(mean_return))
@@ -196,6 +197,7 @@ def run_one(
         checkpoints=checkpoints,
         returns=returns,
         train_seconds=train_seconds,
+        checkpoint_seconds=checkpoint_seconds,
         seconds_per_step=train_seconds / checkpoints[-1],
     )
     if recorder is not None:

@@ -3,6 +3,8 @@ Issue 24: why value expansion hurts on Humanoid and Walker2d, measured before an
 
     OMP_NUM_THREADS=1 python -m benchmarks.expansion diagnose   # the runs below, one JSON record each
     OMP_NUM_THREADS=1 python -m benchmarks.expansion causal     # issue 23's causal agent on HalfCheetah, the same way
+    OMP_NUM_THREADS=1 python -m benchmarks.expansion evidence   # 50k x 3 seeds, with and without each trust rule
+    OMP_NUM_THREADS=1 python -m benchmarks.expansion cost       # seconds per env step with and without each rule
     python -m benchmarks.expansion report                       # only rebuild the tables
 
 ``diagnose`` trains each run of :data:`DIAGNOSIS` (seed 0, 30k steps, the CPU-sized configuration of the learning
@@ -22,6 +24,8 @@ decides nothing: these runs say where to look, the evidence stage decides.
 ``causal`` runs the same diagnosis for issue 23's causal agent on HalfCheetah-v4, where it does not learn, beside
 the MLE agent and the causal model with every edge (the architecture without the mask).
 
+``evidence`` and ``cost``, and the rules that decide the default, are described in ``benchmarks/expansion_evidence.py``.
+
 Records go to ``benchmarks/results/expansion/<stage>/`` (committed; a rerun skips what is recorded, and the same
 command in a second process runs the other runs alongside); the tables to ``benchmarks/results/expansion.md``.
 """
@@ -34,6 +38,7 @@ from typing import Any
 if not __package__:  # run by its path (python benchmarks/expansion.py): the package from the repository root
     sys.path[0] = str(Path(__file__).resolve().parents[1])
 
+from benchmarks import expansion_evidence as evidence
 from benchmarks.agents import Diagnostics, run_one
 from benchmarks.jobs import Job, run_jobs
 from benchmarks.records import load_records
@@ -137,6 +142,11 @@ def write_tables(output: Path = OUTPUT) -> str:
             if records
             else [f"## {TITLES[stage]}", "", "Nothing recorded yet.", ""]
         )
+    costs = load_records(RUNS / "cost")
+    lines += evidence.evidence_lines(
+        load_records(RUNS / "evidence") + load_records(evidence.CURVES_RUNS), evidence.cost_ratios(costs)
+    )
+    lines += evidence.cost_lines(costs)
     text = "\n".join(lines)
     write_atomically(output, text)
     return text
@@ -144,16 +154,21 @@ def write_tables(output: Path = OUTPUT) -> str:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("stage", choices=[*STAGES, "report"])
+    parser.add_argument("stage", choices=[*STAGES, "evidence", "cost", "report"])
     args = parser.parse_args()
     if args.stage == "report":
         print(write_tables())
         return
     (RUNS / args.stage).mkdir(parents=True, exist_ok=True)  # fail now, not after an hour of training
-    jobs: list[Job] = [
-        (run_path(args.stage, label, env_id, DIAGNOSIS_SEED), (diagnosis_record, label, env_id, DIAGNOSIS_SEED))
-        for env_id, label in STAGES[args.stage]
-    ]
+    if args.stage == "evidence":
+        jobs: list[Job] = [(evidence.run_path(*run), (evidence.evidence_record, *run)) for run in evidence.planned_runs()]
+    elif args.stage == "cost":
+        jobs = [(evidence.cost_path(*run), (evidence.cost_record, *run)) for run in evidence.planned_costs()]
+    else:
+        jobs = [
+            (run_path(args.stage, label, env_id, DIAGNOSIS_SEED), (diagnosis_record, label, env_id, DIAGNOSIS_SEED))
+            for env_id, label in STAGES[args.stage]
+        ]
     run_jobs(jobs, "diagnosis", write_tables)
 
 

@@ -1,6 +1,7 @@
 """benchmarks/expansion.py: every diagnosis run is planned once, and the tables show what its record holds."""
 
 from benchmarks import agents, expansion
+from benchmarks import expansion_evidence as evidence
 
 
 def test_every_diagnosis_run_trains_a_registered_agent_once():
@@ -30,3 +31,77 @@ def test_diagnosis_table_shows_each_interval_of_each_run_and_a_dash_where_nothin
     assert "| SACSVG-H3 | 5k | 12.0 | - | - | 0.5 | - | - | - | - |" in text
     assert "| SACSVG-H3 | 10k | 345.6 | 0.0123 | - | 0.25 | - | - | - | - |" in text
     assert "SACSVG-H3 10" in text  # minutes of training
+
+
+def end_record(label: str, env_id: str, seed: int, final: float, **extra) -> dict:
+    checkpoints = evidence.CHECKPOINTS
+    returns = [final * (i + 1) / len(checkpoints) for i in range(len(checkpoints))]
+    return dict(
+        algorithm=label, env=env_id, seed=seed, checkpoints=checkpoints, returns=returns, seconds_per_step=0.01, **extra
+    )
+
+
+def evidence_records(final_of) -> list[dict]:
+    """Every planned run, its return at 50k ``final_of(label, env, seed)``."""
+    return [end_record(label, env_id, seed, final_of(label, env_id, seed)) for label, env_id, seed in evidence.planned_runs()]
+
+
+ALL_CHEAP = {rule: 1.1 for rule in evidence.RULES}
+
+
+def test_a_rule_that_helps_everywhere_and_costs_little_becomes_the_default():
+    def final(label, env_id, seed):
+        return (
+            100.0 + seed + (50.0 if label.endswith("-in_range") else 0.0) + (5.0 if label.endswith("-disagreement") else 0.0)
+        )
+
+    default, lines = evidence.choose_default(evidence_records(final), ALL_CHEAP)
+    assert default == "in_range" and all("eligible" in line for line in lines)
+    assert evidence.choose_default(evidence_records(final), {**ALL_CHEAP, "in_range": 1.3})[0] == "disagreement"
+
+
+def test_a_rule_that_hurts_one_cell_beyond_its_interval_is_not_eligible_and_no_gain_keeps_none():
+    def final(label, env_id, seed):
+        hurt = label == "InvariantSACSVG-H3-in_range" and env_id == "Walker2d-v4"
+        return 100.0 + seed + (-60.0 if hurt else (80.0 if label.endswith("-in_range") else 0.0))
+
+    default, lines = evidence.choose_default(evidence_records(final), ALL_CHEAP)
+    assert default is None  # in_range hurt one cell; disagreement gains nothing
+    assert "InvariantSACSVG-H3 on Walker2d-v4" in [line for line in lines if "`in_range`" in line][0]
+
+
+def test_the_default_waits_for_every_seed_and_every_cost():
+    records = evidence_records(lambda label, env_id, seed: 100.0 + seed)
+    assert evidence.choose_default(records[:-1], ALL_CHEAP)[0] == "not decided"
+    assert evidence.choose_default(records, {**ALL_CHEAP, "disagreement": None})[0] == "not decided"
+
+
+def test_minutes_to_reach_use_the_first_checkpoint_at_the_target():
+    record = end_record("SACSVG-H3", "Walker2d-v4", 0, 1000.0, checkpoint_seconds=[60.0 * (i + 1) for i in range(10)])
+    assert evidence.minutes_to_reach(record, 300.0) == 3.0  # 100, 200, 300: the third checkpoint
+    assert evidence.minutes_to_reach(record, 2000.0) is None
+    del record["checkpoint_seconds"]  # a learning-curves record: from its mean rate, 0.01 s per step
+    assert evidence.minutes_to_reach(record, 300.0) == 15000 * 0.01 / 60
+
+
+def test_walker2d_runs_without_a_rule_are_the_learning_curves_records():
+    assert evidence.run_path("SACSVG-H3", "Walker2d-v4", 2).parent == evidence.CURVES_RUNS
+    assert evidence.run_path("SACSVG-H3-in_range", "Walker2d-v4", 2).parent.name == "evidence"
+    assert evidence.run_path("SAC", "HumanoidTruncatedObs-v4", 0).parent.name == "evidence"
+    runs = evidence.planned_runs()
+    assert len(runs) == len(set(runs)) == 3 * 2 * 7 and [seed for _, _, seed in runs[:14]] == [0] * 14
+
+
+def test_target_needs_every_env_and_humanoid_at_one_and_a_half_times_sac():
+    def final(label, env_id, seed):
+        return 100.0 if label == "SAC" else (140.0 if env_id.startswith("Humanoid") else 120.0)
+
+    records = [
+        end_record(label, env_id, seed, final(label, env_id, seed))
+        for label in ("SAC", *evidence.BASE_AGENTS)
+        for env_id in evidence.TARGET_ENVS
+        for seed in evidence.SEEDS
+    ]
+    text = "\n".join(evidence.target_lines(records, None))
+    assert "Target: **missed**" in text and "| 1.40 | no (needs 1.5x) |" in text and "| 1.20 | yes (needs 1.0x) |" in text
+    assert "not decided" in "\n".join(evidence.target_lines(records[1:], None))

@@ -1,0 +1,262 @@
+"""
+Issue 24's evidence: the model-based agents with and without a trust rule against SAC, and the rules that decide
+which rule becomes the presets' default and which Humanoid observation the docs use (fixed before the runs).
+
+- ``evidence``: 50k steps, seeds 0-2, the learning curves' CPU-sized configuration, on :data:`ENVS`: SAC, SACSVG-H3,
+  InvariantSACSVG-H3 (its default trainer at the time: ``"invariant"``), each model-based agent also with each rule
+  of :data:`RULES`. The runs go seed by seed, so that a partial run covers every cell. The Walker2d-v4 runs without a
+  rule are the learning curves' own (``benchmarks/results/paper/curves_runs/``, the same configuration and
+  evaluation): those recorded are used, the missing ones are run into that folder the same way.
+- ``cost``: seconds per env step of each model-based agent with each rule against the same agent without one
+  (:func:`sb3_invariant_mbrl.timing.time_training_steps`: expansion on in every timed step), interleaved repeats.
+"""
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from benchmarks.agents import run_one
+from sb3_invariant_mbrl.summary import format_mean_sem, welch_difference
+
+RESULTS = Path(__file__).resolve().parent / "results"
+RUNS = RESULTS / "expansion"
+CURVES_RUNS = RESULTS / "paper" / "curves_runs"
+ENVS = ["HumanoidTruncatedObs-v4", "Walker2d-v4"]
+#: Envs whose runs without a rule are the learning curves' records.
+CURVE_ENVS = {"Walker2d-v4"}
+SEEDS = [0, 1, 2]
+CHECKPOINTS = [5000 * k for k in range(1, 11)]
+EVAL_EPISODES = 5
+RULES = ["disagreement", "in_range"]
+BASE_AGENTS = ["SACSVG-H3", "InvariantSACSVG-H3"]
+#: Row label -> the :data:`benchmarks.agents.AGENTS` name it trains.
+AGENT_OF = {
+    "SAC": "SAC-small",
+    **{agent: f"{agent}-small" for agent in BASE_AGENTS},
+    **{f"{agent}-{rule}": f"{agent}-{rule}-small" for agent in BASE_AGENTS for rule in RULES},
+}
+LABELS = list(AGENT_OF)
+COST_TARGET = 1.2
+COST_REPEATS, COST_STEPS = 3, 200
+
+DEFAULT_RULE = (
+    "For each trust rule r and each cell (env of ENVS, model-based agent), take the mean return at 50k over seeds 0-2 "
+    "with r minus without r, with its 95% Welch interval. r is eligible when in no cell that interval lies wholly below "
+    "0 and its cost per env step is at most 1.2x the same agent's without it on every env. The presets' default becomes "
+    "the eligible rule with the highest mean over the cells of (difference / SAC's mean return on that env); if that "
+    "mean is not above 0, the default stays None (no trust rule)."
+)
+HUMANOID_RULE = (
+    "Humanoid's evidence runs on HumanoidTruncatedObs-v4 (MBPO's 45-d observation, which SAC-SVG and the paper report "
+    "Humanoid on), SAC included. The zoo yml entries and the docs' Humanoid examples switch to it when, at 50k over "
+    "seeds 0-2 with the defaults then, SACSVG-H3's mean return there is at or above SAC's."
+)
+
+
+def run_path(label: str, env_id: str, seed: int) -> Path:
+    """A run's record: the learning curves' for the runs without a rule on :data:`CURVE_ENVS`, else ``evidence/``."""
+    if env_id in CURVE_ENVS and label in ("SAC", *BASE_AGENTS):
+        return CURVES_RUNS / f"{label}__{env_id}__{seed}.json"
+    return RUNS / "evidence" / f"{label}__{env_id}__{seed}.json"
+
+
+def evidence_record(label: str, env_id: str, seed: int) -> dict[str, Any]:
+    return run_one(label, env_id, seed, CHECKPOINTS, EVAL_EPISODES, agent=AGENT_OF[label])
+
+
+def planned_runs() -> list[tuple[str, str, int]]:
+    """Every (label, env, seed), seed by seed."""
+    return [(label, env_id, seed) for seed in SEEDS for env_id in ENVS for label in LABELS]
+
+
+def returns_at_end(records: list[dict[str, Any]], label: str, env_id: str) -> list[float]:
+    return [
+        r["returns"][-1]
+        for r in records
+        if r["algorithm"] == label and r["env"] == env_id and r["checkpoints"][-1] == CHECKPOINTS[-1]
+    ]
+
+
+def minutes_to_reach(record: dict[str, Any], target: float) -> float | None:
+    """
+    Training minutes until the first checkpoint whose return reaches ``target`` (None: never), from the record's
+    cumulative ``checkpoint_seconds`` (older records: its mean seconds per step times the steps).
+    """
+    seconds = record.get("checkpoint_seconds") or [record["seconds_per_step"] * c for c in record["checkpoints"]]
+    for value, elapsed in zip(record["returns"], seconds):
+        if value >= target:
+            return elapsed / 60
+    return None
+
+
+def rule_differences(records: list[dict[str, Any]], rule: str) -> dict[tuple[str, str], tuple[float, float, float] | None]:
+    """Per (env, agent): with ``rule`` minus without, at 50k (difference, Welch 95% low, high); None below 2 seeds each."""
+    cells: dict[tuple[str, str], tuple[float, float, float] | None] = {}
+    for env_id in ENVS:
+        for agent in BASE_AGENTS:
+            ours, base = returns_at_end(records, f"{agent}-{rule}", env_id), returns_at_end(records, agent, env_id)
+            cells[(env_id, agent)] = welch_difference(ours, base) if min(len(ours), len(base)) >= 2 else None
+    return cells
+
+
+def choose_default(records: list[dict[str, Any]], cost_ratios: dict[str, float | None]) -> tuple[str | None, list[str]]:
+    """
+    :data:`DEFAULT_RULE` applied; decided (first value not ``"not decided"``) only with every cell at 3 seeds and
+    every rule's cost measured. Returns the default (None: no rule) and one line per rule.
+    """
+    complete = all(len(returns_at_end(records, label, env_id)) >= len(SEEDS) for label in LABELS for env_id in ENVS) and all(
+        cost_ratios.get(rule) is not None for rule in RULES
+    )
+    lines, scores = [], {}
+    for rule in RULES:
+        cells = rule_differences(records, rule)
+        harmful = [cell for cell, diff in cells.items() if diff is not None and diff[2] < 0]
+        cost = cost_ratios.get(rule)
+        eligible = not harmful and cost is not None and cost <= COST_TARGET
+        sac = {env_id: np.mean(returns_at_end(records, "SAC", env_id) or [np.nan]) for env_id in ENVS}
+        gains = [diff[0] / abs(sac[env_id]) for (env_id, _), diff in cells.items() if diff is not None]
+        score = float(np.mean(gains)) if gains else float("nan")
+        if eligible:
+            scores[rule] = score
+        lines.append(
+            f"- `{rule}`: mean gain over SAC's return {'-' if np.isnan(score) else f'{score:+.3f}'}; cells wholly below 0: "
+            + (", ".join(f"{a} on {e}" for e, a in harmful) or "none")
+            + f"; cost {'-' if cost is None else f'{cost:.2f}x'}; {'eligible' if eligible else 'not eligible'}"
+        )
+    if not complete:
+        return "not decided", lines
+    best = max(scores, key=scores.get) if scores else None
+    return (best if best is not None and scores[best] > 0 else None), lines
+
+
+def evidence_lines(records: list[dict[str, Any]], cost_ratios: dict[str, float | None]) -> list[str]:
+    """Per env, each agent's return at 50k and its minutes to reach SAC's 50k return; the rule's verdicts."""
+    lines = ["## Evidence (50k steps, seeds 0-2)", "", f"Rule for the default, fixed before the runs: {DEFAULT_RULE}", ""]
+    lines += [f"Rule for Humanoid's observation: {HUMANOID_RULE}", ""]
+    for env_id in ENVS:
+        sac = returns_at_end(records, "SAC", env_id)
+        target = float(np.mean(sac)) if sac else None
+        lines += [f"### {env_id}", "", "| agent | seeds | return at 50k | minutes to reach SAC's 50k return (per seed) |"]
+        if any("checkpoint_seconds" not in r for r in records if r["env"] == env_id):
+            lines[-1:-1] = [
+                "Records without per-checkpoint times (the learning curves') give minutes from their mean rate.",
+                "",
+            ]
+        lines.append("|---|---|---|---|")
+        for label in LABELS:
+            found = [r for r in records if r["algorithm"] == label and r["env"] == env_id]
+            values = returns_at_end(records, label, env_id)
+            if not found:
+                continue
+            reach = (
+                ", ".join("never" if (m := minutes_to_reach(r, target)) is None else f"{m:.0f}" for r in found)
+                if target is not None
+                else "-"
+            )
+            lines.append(f"| {label} | {len(values)} | {format_mean_sem(values, lone_value=True)} | {reach} |")
+        lines.append("")
+    default, rule_lines = choose_default(records, cost_ratios)
+    lines += ["### The default trust rule", "", *rule_lines, "", f"Default: **{default}**.", ""]
+    return lines + target_lines(records, None if default == "not decided" else default)
+
+
+def cost_path(label: str, env_id: str, repeat: int) -> Path:
+    return RUNS / "cost" / f"{label}__{env_id}__r{repeat}.json"
+
+
+def planned_costs() -> list[tuple[str, str, int]]:
+    """Every (model-based label, env, repeat), interleaved: each repeat times every agent once."""
+    return [(label, env_id, r) for r in range(COST_REPEATS) for env_id in ENVS for label in LABELS if label != "SAC"]
+
+
+def cost_record(label: str, env_id: str, repeat: int) -> dict[str, Any]:
+    """Seconds per env step of one agent, value expansion on in every timed step (the first training steps untimed)."""
+    import torch as th
+
+    from benchmarks.agents import make_agent
+    from sb3_invariant_mbrl.timing import time_training_steps
+
+    th.set_num_threads(1)
+    timing = time_training_steps(make_agent(AGENT_OF[label], env_id, seed=repeat), COST_STEPS)
+    return dict(algorithm=label, env=env_id, repeat=repeat, seconds_per_step=timing.seconds_per_step)
+
+
+def cost_ratios(records: list[dict[str, Any]]) -> dict[str, float | None]:
+    """
+    Per rule: the largest, over envs and agents, of the median seconds per step with it over the median without it
+    (None until every repeat of every pair is recorded).
+    """
+    median: dict[tuple[str, str], float] = {}
+    for label in LABELS[1:]:
+        for env_id in ENVS:
+            found = [r["seconds_per_step"] for r in records if r["algorithm"] == label and r["env"] == env_id]
+            if len(found) >= COST_REPEATS:
+                median[(label, env_id)] = float(np.median(found))
+    ratios: dict[str, float | None] = {}
+    for rule in RULES:
+        pairs = [(f"{agent}-{rule}", agent, env_id) for agent in BASE_AGENTS for env_id in ENVS]
+        if all((ours, env_id) in median and (base, env_id) in median for ours, base, env_id in pairs):
+            ratios[rule] = max(median[(ours, env_id)] / median[(base, env_id)] for ours, base, env_id in pairs)
+        else:
+            ratios[rule] = None
+    return ratios
+
+
+def cost_lines(records: list[dict[str, Any]]) -> list[str]:
+    lines = [
+        f"## Cost per env step (expansion on; {COST_STEPS} timed steps, median of {COST_REPEATS} interleaved repeats)",
+        "",
+        "| agent | " + " | ".join(ENVS) + " |",
+        "|---" * (len(ENVS) + 1) + "|",
+    ]
+    for label in LABELS[1:]:
+        cells = []
+        for env_id in ENVS:
+            found = [r["seconds_per_step"] for r in records if r["algorithm"] == label and r["env"] == env_id]
+            cells.append(f"{1000 * float(np.median(found)):.1f} ms ({len(found)})" if found else "-")
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    ratios = cost_ratios(records)
+    lines += [
+        "",
+        "Largest ratio to the same agent without the rule (target at most 1.2x): "
+        + ", ".join(f"{rule} {'-' if value is None else f'{value:.2f}x'}" for rule, value in ratios.items()),
+        "",
+    ]
+    return lines
+
+
+#: Every env of issue 24's first target, and the multiple of SAC's return each model-based agent must reach there.
+TARGET_ENVS = {"HalfCheetah-v4": 1.0, "Hopper-v4": 1.0, "Walker2d-v4": 1.0, "HumanoidTruncatedObs-v4": 1.5}
+
+
+def target_lines(records: list[dict[str, Any]], default: str | None) -> list[str]:
+    """
+    Issue 24's first target with the defaults (``default``: the trust rule chosen, None for none): per env and
+    model-based agent, its mean return at 50k over SAC's (3 seeds each, else not decided).
+    """
+    rule = "no trust rule" if default is None else f"expansion_trust={default!r}"
+    lines = [
+        f"### Target: with the defaults ({rule}), each model-based agent at or above SAC at 50k on every env (Humanoid: 1.5x)",
+        "",
+        "| env | agent | return | SAC | ratio | met |",
+        "|---|---|---|---|---|---|",
+    ]
+    verdicts = []
+    for env_id, multiple in TARGET_ENVS.items():
+        sac = returns_at_end(records, "SAC", env_id)
+        for agent in BASE_AGENTS:
+            label = agent if default is None else f"{agent}-{default}"
+            ours = returns_at_end(records, label, env_id)
+            if min(len(ours), len(sac)) < len(SEEDS):
+                verdicts.append(None)
+                lines.append(f"| {env_id} | {label} | - | - | - | not decided ({len(ours)} and {len(sac)} seeds) |")
+                continue
+            ratio = float(np.mean(ours) / np.mean(sac))
+            verdicts.append(ratio >= multiple)
+            lines.append(
+                f"| {env_id} | {label} | {format_mean_sem(ours)} | {format_mean_sem(sac)} | {ratio:.2f} "
+                f"| {'yes' if verdicts[-1] else 'no'} (needs {multiple}x) |"
+            )
+    verdict = "missed" if False in verdicts else ("met" if all(verdicts) else "not decided")
+    return lines + ["", f"Target: **{verdict}**.", ""]
