@@ -13,8 +13,8 @@ curves: ``benchmarks.agents.SMALL``, the model-based agents with ``preset="cpu"`
 
 - the world model's held-out error (``model_error/model/h1..h3``: the model frozen at the interval's middle, on the
   transitions collected after it; normalised MSE);
-- the value expansion's terms as the agent logs them (``train/expansion_*`` and ``train/rollout_out_of_range``,
-  when the agent has them; see ``docs/expansion_trust.md``), the actor and critic losses.
+- the value expansion's terms as the agent logs them (``train/expansion_*``: the model terms' share, the imagined
+  states out of range, the trust weight; see ``docs/expansion_trust.md``), the actor and critic losses.
 
 It compares the full 376-d ``Humanoid-v4`` with MBPO's 45-d ``HumanoidTruncatedObs-v4`` (the observation SAC-SVG
 and the paper used), the horizon (1: the model is fit but the actor is SAC's; 2; 3), and a late start of the expansion
@@ -77,7 +77,7 @@ SHOWN = {
     "model h1": "model_error/model/h1",
     "model h3": "model_error/model/h3",
     "model share": "train/expansion_model_share",
-    "out of range": "train/rollout_out_of_range",
+    "out of range": "train/expansion_out_of_range",
     "trust weight": "train/expansion_trust_weight",
     "actor loss": "train/actor_loss",
     "critic loss": "train/critic_loss",
