@@ -80,7 +80,7 @@ def maybe_compiled(function: Callable[..., Any], enabled: bool, device: th.devic
 
 
 #: The SACSVG methods that ``compile_model=True`` replaces, per instance, with compiled versions (never saved).
-COMPILED_METHODS = ("_critic_loss", "_value_expansion_loss")
+COMPILED_METHODS = ("_critic_loss", "_value_expansion")
 
 
 def compile_algorithm(algorithm: Any) -> None:

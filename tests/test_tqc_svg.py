@@ -94,7 +94,7 @@ def test_value_expansion_ends_on_the_mean_of_all_quantiles_of_all_critics():
     alpha = th.tensor(0.3)
     quantiles = model.critic(data.observations, actions)  # batch x critics x quantiles
     expected = sac_actor_loss(log_prob.reshape(-1, 1), quantiles.mean(dim=(1, 2)).reshape(-1, 1), alpha)
-    got = model._value_expansion_loss(data.observations, actions, log_prob, alpha)
+    got, _ = model._value_expansion(data.observations, actions, log_prob, alpha)
     assert th.allclose(got, expected, atol=1e-5)
     # a terminal value of the truncated mean or of the lowest critic would differ
     truncated = th.sort(quantiles.reshape(64, -1)).values[:, : quantiles.shape[1] * (quantiles.shape[2] - 1)].mean(dim=1)

@@ -7,6 +7,7 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.vec_env import VecNormalize
 
+from sb3_invariant_mbrl.algorithms.expansion_trust import make_expansion_trust
 from sb3_invariant_mbrl.trainers import ModelTrainer, make_trainer
 from sb3_invariant_mbrl.trainers.base import REFERENCE_BATCH_SIZE, REFERENCE_LEARNING_RATE, REFERENCE_MAX_GRAD_NORM
 
@@ -96,6 +97,19 @@ def check_world_model_arguments(
         batch_size=model_trainer.batch_size,
         max_grad_norm=model_trainer.max_grad_norm,
     )
+
+
+def check_expansion_trust(expansion_trust: Any, expansion_trust_kwargs: dict[str, Any] | None, horizon: int) -> None:
+    """
+    Refuse an unknown ``expansion_trust`` rule or options it does not take (one line naming the valid ones), and warn
+    where no value expansion would use it (``horizon <= 1``).
+    """
+    if make_expansion_trust(expansion_trust, expansion_trust_kwargs) is not None and horizon <= 1:
+        warnings.warn(
+            f"expansion_trust={expansion_trust!r} has no effect with horizon={horizon}: value expansion needs horizon >= 2.",
+            UserWarning,
+            stacklevel=3,
+        )
 
 
 def check_buffer_holds_a_window(buffer_rows: int, n_envs: int, window_length: int, base_name: str = "SAC") -> None:

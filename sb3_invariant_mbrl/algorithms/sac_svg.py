@@ -39,6 +39,12 @@ class SACSVG(WorldModelMixin, SAC):
     All networks see observations normalized by running statistics (std clipped to [0.1, 10]); the world
     model works in that normalized space, rewards stay raw and actions are SB3's [-1, 1] actions.
 
+    While value expansion is on, TensorBoard gets (means per ``train()`` call): ``train/expansion_trust_weight``
+    (the weight on ``J_H``), ``train/expansion_effective_horizon`` (``sum_h w_h h``), ``train/expansion_model_share``
+    (the model's reward terms against the critic's term) and ``train/expansion_out_of_range`` (the share of
+    predicted states beyond the bound); without a trust rule they are 1, H and the two measurements of today's
+    expansion. See ``docs/expansion_trust.md``.
+
     :param policy: The policy model ("MlpPolicy" or a SACPolicy class). ``SACSVG("Pendulum-v1")`` is also
         accepted: a lone environment (id or instance) is taken as ``env`` with "MlpPolicy".
     :param env: The environment to learn from (a Gymnasium env, a VecEnv or a registered id).
@@ -64,6 +70,14 @@ class SACSVG(WorldModelMixin, SAC):
     :param model_max_grad_norm: Gradient-norm clip of each dynamics-model update (1.0).
     :param value_expansion_starts: Environment steps during which the actor uses the plain SAC loss before
         switching to value expansion (reference: 10,000).
+    :param expansion_trust: How far the value expansion trusts the model, per sample: None (the default: all
+        weight on the H-action objective ``J_H``, as SAC-SVG), ``"disagreement"`` (STEVE-like: the objectives
+        ``J_1 .. J_H`` weighed by the inverse of their variance across the critic ensemble) or ``"in_range"``
+        (M2AC-like: the expansion truncated at the last predicted state within ``bound`` running std of the data).
+        The rules are in ``sb3_invariant_mbrl.algorithms.expansion_trust``; which one should be the default is not
+        measured yet (``docs/expansion_trust.md``).
+    :param expansion_trust_kwargs: Options of the rule: ``eps`` (``"disagreement"``, 1e-6), ``bound``
+        (``"in_range"``, 5.0, also the bound of ``train/expansion_out_of_range``).
     :param target_entropy: "auto" (-dim(A)), a float, or the reference's schedule: a
         ``TargetEntropySchedule``, an ``(init, final, decay[, total_steps])`` tuple or a dict with those keys
         (without ``total_steps`` the schedule spans each ``learn()`` call).
@@ -122,6 +136,8 @@ class SACSVG(WorldModelMixin, SAC):
         model_horizon: int | None = None,
         model_max_grad_norm: float | None = None,
         value_expansion_starts: int = PAPER["value_expansion_starts"],
+        expansion_trust: str | None = None,
+        expansion_trust_kwargs: dict[str, Any] | None = None,
         obs_std_bounds: tuple[float, float] = (0.1, 10.0),
         preset: str = "paper",
         cost_warning_hours: float | None = DEFAULT_WARNING_HOURS,
@@ -153,7 +169,11 @@ class SACSVG(WorldModelMixin, SAC):
         current_q_values = self.critic(replay_data.observations, replay_data.actions)
         return 0.5 * sum(F.mse_loss(current_q, target_q_values) for current_q in current_q_values)  # type: ignore[return-value]
 
-    def _actor_q_value(self, observations: th.Tensor, actions: th.Tensor) -> th.Tensor:
+    def _critic_member_values(self, observations: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        """Each Q-network's value, ``(batch, n_critics)``."""
+        return th.cat(self.critic(observations, actions), dim=1)
+
+    def _combine_critic_members(self, members: th.Tensor) -> th.Tensor:
         """``min(Q1, Q2)(x, u)``, ``(batch, 1)``, as in SB3's SAC actor loss."""
-        min_qf_pi, _ = th.min(th.cat(self.critic(observations, actions), dim=1), dim=1, keepdim=True)
+        min_qf_pi, _ = th.min(members, dim=1, keepdim=True)
         return min_qf_pi

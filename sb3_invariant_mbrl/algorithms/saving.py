@@ -76,6 +76,7 @@ class SaveLoadMixin:
             "obs_normalizer",
             "_input_statistics",
             "phase_timer",
+            "expansion_trust_rule",
             *COMPILED_METHODS,
         ]
 

@@ -97,6 +97,10 @@ class TQCSVG(WorldModelMixin, TQC):
     :param model_max_grad_norm: Gradient-norm clip of each dynamics-model update (1.0).
     :param value_expansion_starts: Environment steps during which the actor uses TQC's plain actor loss before
         switching to value expansion.
+    :param expansion_trust: How far the value expansion trusts the model: None (all weight on ``J_H``),
+        ``"disagreement"`` (inverse-variance weights across the critics, each critic's mean quantile a member) or
+        ``"in_range"``; as SACSVG's (see there and ``docs/expansion_trust.md``).
+    :param expansion_trust_kwargs: Options of the rule (``eps``, ``bound``), as SACSVG's.
     :param obs_std_bounds: ``(min, max)`` clip of the running observation std.
     :param preset: The set of defaults for every argument the call does not give: ``"paper"`` or ``"cpu"`` (see
         above). Explicit arguments win; dict arguments are merged key by key.
@@ -159,6 +163,8 @@ class TQCSVG(WorldModelMixin, TQC):
         model_horizon: int | None = None,
         model_max_grad_norm: float | None = None,
         value_expansion_starts: int = PAPER["value_expansion_starts"],
+        expansion_trust: str | None = None,
+        expansion_trust_kwargs: dict[str, Any] | None = None,
         obs_std_bounds: tuple[float, float] = (0.1, 10.0),
         preset: str = "paper",
         cost_warning_hours: float | None = DEFAULT_WARNING_HOURS,
@@ -202,9 +208,13 @@ class TQCSVG(WorldModelMixin, TQC):
         current_quantiles = self.critic(replay_data.observations, replay_data.actions)
         return quantile_huber_loss(current_quantiles, target_quantiles, sum_over_quantiles=False)
 
-    def _actor_q_value(self, observations: th.Tensor, actions: th.Tensor) -> th.Tensor:
+    def _critic_member_values(self, observations: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        """Each critic's mean over its quantiles, ``(batch, n_critics)``."""
+        return self.critic(observations, actions).mean(dim=2)
+
+    def _combine_critic_members(self, members: th.Tensor) -> th.Tensor:
         """The mean over all quantiles of all critics, ``(batch, 1)``, as in sb3-contrib's TQC actor loss."""
-        return self.critic(observations, actions).mean(dim=2).mean(dim=1, keepdim=True)
+        return members.mean(dim=1, keepdim=True)
 
 
 def check_quantile_critics(top_quantiles_to_drop_per_net: Any, policy_kwargs: dict[str, Any]) -> None:

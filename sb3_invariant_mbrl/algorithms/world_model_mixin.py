@@ -7,12 +7,14 @@ owns the constructor's checks and world-model arguments, builds the one
 the ``train()`` phases through it, the VecNormalize refusal and ``set_env``. Its bases add the rest of the SB3 side:
 ``learn()``'s defaults, cost estimate and episode-break marks (:class:`~sb3_invariant_mbrl.algorithms.learning.LearnMixin`),
 ``load`` and the saved state (:class:`~sb3_invariant_mbrl.algorithms.saving.SaveLoadMixin`). The algorithm supplies
-its explicit constructor signature (decorated with ``uses_presets``) and three things:
+its explicit constructor signature (decorated with ``uses_presets``) and four things:
 
 - ``_critic_loss(replay_data, ent_coef)``: its critic loss on a real batch, exactly as its SB3 class computes it;
-- ``_actor_q_value(observations, actions)``: the value its actor maximizes, ``(batch, 1)`` (SAC: the min of
-  the two Q-values; TQC: the mean of all quantiles of all critics). It is the actor's objective before value
-  expansion starts and the terminal value of the expansion;
+- ``_critic_member_values(observations, actions)``: the value of each member of its critic ensemble, ``(batch, k)``
+  (SAC: each Q-network; TQC: each critic's mean quantile), what the expansion's trust rules compare;
+- ``_combine_critic_members(members)``: the value its actor maximizes from them, ``(batch, 1)`` (SAC: the min of
+  the two Q-values; TQC: their mean, the mean of all quantiles of all critics). ``_actor_q_value`` is the two
+  together: the actor's objective before value expansion starts and the terminal value of the expansion;
 - ``base_name``, the SB3 algorithm that ``horizon=0`` reproduces (for messages), and its ``presets`` tables.
 """
 
@@ -30,16 +32,18 @@ from stable_baselines3.common.vec_env import unwrap_vec_normalize
 
 from sb3_invariant_mbrl.algorithms.arguments import (
     check_buffer_holds_a_window,
+    check_expansion_trust,
     check_no_observation_normalization,
     check_world_model_arguments,
 )
 from sb3_invariant_mbrl.algorithms.entropy import TargetEntropySchedule, parse_target_entropy
 from sb3_invariant_mbrl.algorithms.environment import check_horizon_and_replay_options, check_spaces, resolve_policy_and_env
+from sb3_invariant_mbrl.algorithms.expansion_trust import make_expansion_trust
 from sb3_invariant_mbrl.algorithms.learning import LearnMixin
 from sb3_invariant_mbrl.algorithms.policies import NormalizedFlattenExtractor
 from sb3_invariant_mbrl.algorithms.presets import explicit_arguments
 from sb3_invariant_mbrl.algorithms.saving import SaveLoadMixin
-from sb3_invariant_mbrl.algorithms.value_expansion import sac_actor_loss, value_expansion_loss
+from sb3_invariant_mbrl.algorithms.value_expansion import DIAGNOSTICS, sac_actor_loss, value_expansion
 from sb3_invariant_mbrl.buffers import TransitionWindows, chronological_size, sample_windows
 from sb3_invariant_mbrl.compilation import compile_algorithm
 from sb3_invariant_mbrl.learned_world_model import WorldModel
@@ -79,6 +83,8 @@ class WorldModelMixin(SaveLoadMixin, LearnMixin):
         model_horizon: int | None,
         model_max_grad_norm: float | None,
         value_expansion_starts: int,
+        expansion_trust: str | None,
+        expansion_trust_kwargs: dict[str, Any] | None,
         obs_std_bounds: tuple[float, float],
         preset: str,
         cost_warning_hours: float | None,
@@ -109,6 +115,7 @@ class WorldModelMixin(SaveLoadMixin, LearnMixin):
             model_batch_size=model_batch_size,
             model_max_grad_norm=model_max_grad_norm,
         )
+        check_expansion_trust(expansion_trust, expansion_trust_kwargs, horizon)
         self._target_entropy_spec = target_entropy
         policy_kwargs = {"features_extractor_class": NormalizedFlattenExtractor, **(policy_kwargs or {})}
         super().__init__(
@@ -135,6 +142,8 @@ class WorldModelMixin(SaveLoadMixin, LearnMixin):
         #: Critic, actor, temperature and reward/termination steps skipped because of a non-finite loss.
         self.skipped_updates = dict.fromkeys(("critic", "actor", "temperature", "reward_termination"), 0)
         self.value_expansion_starts = value_expansion_starts
+        self.expansion_trust = expansion_trust
+        self.expansion_trust_kwargs = dict(expansion_trust_kwargs or {})
         self.obs_std_bounds = tuple(obs_std_bounds)
         self.preset = preset
         self.cost_warning_hours = cost_warning_hours
@@ -158,6 +167,8 @@ class WorldModelMixin(SaveLoadMixin, LearnMixin):
                 f"{type(self).__name__}: the policy has no NormalizedFlattenExtractor; actor and critic see raw observations."
             )
         self.phase_timer = PhaseTimer()
+        # built from the saved spec (a load() may override it), never saved itself
+        self.expansion_trust_rule = make_expansion_trust(self.expansion_trust, self.expansion_trust_kwargs)
         self._check_env(self._vec_normalize_env)
         if self.compile_model:
             compile_algorithm(self)
@@ -252,6 +263,7 @@ class WorldModelMixin(SaveLoadMixin, LearnMixin):
             self.target_entropy = self.target_entropy_schedule.at(self.num_timesteps, self._current_progress_remaining)
         use_expansion = self.horizon > 1 and self.num_timesteps >= self.value_expansion_starts
         metrics: dict[str, list[float]] = {}
+        expansion_diagnostics: list[th.Tensor] = []  # one stacked tensor per step, read back once per call
         timer = self.phase_timer
 
         world_model = self.world_model
@@ -275,7 +287,8 @@ class WorldModelMixin(SaveLoadMixin, LearnMixin):
 
             with timer.measure("actor"):
                 if use_expansion:
-                    actor_loss = self._value_expansion_loss(replay_data.observations, actions_pi, log_prob, ent_coef)
+                    actor_loss, diagnostics = self._value_expansion(replay_data.observations, actions_pi, log_prob, ent_coef)
+                    expansion_diagnostics.append(th.stack([diagnostics[key] for key in DIAGNOSTICS]))
                 else:
                     actor_loss = sac_actor_loss(log_prob, self._actor_q_value(replay_data.observations, actions_pi), ent_coef)
                 self._finite_step("actor", actor_loss, self.actor.optimizer, inputs=list(self.actor.parameters()))
@@ -313,6 +326,10 @@ class WorldModelMixin(SaveLoadMixin, LearnMixin):
         self.logger.record("train/value_expansion", float(use_expansion))
         for key, values in metrics.items():
             self.logger.record(f"train/{key}", float(np.mean(values)))
+        if expansion_diagnostics:
+            means = th.stack(expansion_diagnostics).mean(dim=0).tolist()
+            for key, value in zip(DIAGNOSTICS, means):
+                self.logger.record(f"train/{key}", value)
         for part, count in self.skipped_updates.items():
             self.logger.record(f"train/{part}_skipped_updates", count)
         if world_model is not None:
@@ -344,19 +361,35 @@ class WorldModelMixin(SaveLoadMixin, LearnMixin):
         """The base algorithm's critic loss on a real batch, exactly as its SB3 class computes it."""
         raise NotImplementedError
 
+    def _critic_member_values(self, observations: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        """``(batch, k)``: the value of each member of the online critic ensemble at ``(observations, actions)``."""
+        raise NotImplementedError
+
+    def _combine_critic_members(self, members: th.Tensor) -> th.Tensor:
+        """``(batch, 1)``: the value the actor maximizes, from the members' ``(batch, k)``, as the base algorithm's."""
+        raise NotImplementedError
+
+    def _critic_ensemble_values(self, observations: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """The actor's value ``(batch, 1)`` and each critic member's ``(batch, k)``, from one critic evaluation."""
+        members = self._critic_member_values(observations, actions)
+        return self._combine_critic_members(members), members
+
     def _actor_q_value(self, observations: th.Tensor, actions: th.Tensor) -> th.Tensor:
         """
         ``(batch, 1)``: what the actor maximizes at ``(observations, actions)``, exactly as the base algorithm's actor
         loss.
         """
-        raise NotImplementedError
+        return self._combine_critic_members(self._critic_member_values(observations, actions))
 
-    def _value_expansion_loss(
+    def _value_expansion(
         self, observations: th.Tensor, actions_pi: th.Tensor, log_prob: th.Tensor, ent_coef: th.Tensor
-    ) -> th.Tensor:
-        """The actor's value expansion from real ``observations`` through the world model (see ``value_expansion_loss``)."""
+    ) -> tuple[th.Tensor, dict[str, th.Tensor]]:
+        """
+        The actor's value-expansion loss from real ``observations`` through the world model, weighed by the
+        ``expansion_trust`` rule, and its diagnostics (see ``value_expansion``).
+        """
         assert self.world_model is not None
-        return value_expansion_loss(
+        expansion = value_expansion(
             self.actor.action_log_prob,
             self._actor_q_value,
             self.world_model,
@@ -366,4 +399,7 @@ class WorldModelMixin(SaveLoadMixin, LearnMixin):
             horizon=self.horizon,
             alpha=ent_coef,
             gamma=self.gamma,
+            trust=self.expansion_trust_rule,
+            critic_ensemble=self._critic_ensemble_values,
         )
+        return expansion.loss, expansion.diagnostics

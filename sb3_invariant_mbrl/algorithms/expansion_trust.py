@@ -1,0 +1,134 @@
+"""
+How far the actor's value expansion trusts the world model: one strategy per rule, by name (``expansion_trust=``).
+
+A rule sees every candidate objective ``J_h`` of one imagined rollout (:class:`CandidateObjectives`, computed by
+:func:`~sb3_invariant_mbrl.algorithms.value_expansion.candidate_objectives`) and returns per-sample weights over
+``h = 1 .. H`` that sum to 1; the actor's loss is ``-mean_b sum_h w_{b,h} J_{b,h} / h``. Weights are taken without
+gradients. ``J_1`` is SAC's actor objective (the critic alone), ``J_H`` SAC-SVG's (``H - 1`` model steps).
+
+- ``"disagreement"`` (STEVE's, Buckman et al. 2018): ``w_h`` proportional to ``1 / (Var_h + eps)``, ``Var_h`` the
+  variance of ``J_h`` across the critic ensemble (SAC: its Q-networks; TQC: each critic's mean quantile).
+- ``"in_range"`` (M2AC-like, Pan et al. 2020): all weight on ``h_b = 1 + `` the number of consecutive predicted
+  states, from the first, whose normalised coordinates are all within ``bound`` (5 running std by default).
+
+See ``docs/expansion_trust.md``.
+"""
+
+import inspect
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import torch as th
+
+#: Normalised coordinates beyond this many running std count as out of range (``expansion_out_of_range``; the
+#: ``"in_range"`` rule's default). Real data is rarely beyond 5 std of its own running statistics.
+DEFAULT_OUT_OF_RANGE_BOUND = 5.0
+
+
+@dataclass
+class CandidateObjectives:
+    """
+    Every candidate objective of one imagined rollout of ``H`` actions, for ``batch`` start states.
+
+    :param objectives: ``J_{b,h}`` with the actor's own value (SAC: min of the Q's), ``(batch, H)``.
+    :param member_objectives: ``J_{b,h}`` with each critic ensemble member's value instead, ``(batch, H, k)``.
+    :param model_terms: The reward terms of ``J_{b,h}``, ``sum_{t<h-1} gamma^t c_t r_t``, ``(batch, H)``.
+    :param critic_terms: The critic's term of ``J_{b,h}``, ``gamma^{h-1} c_{h-1} Q(x_{h-1}, u_{h-1})``, ``(batch, H)``.
+    :param states: The imagined states in the model's normalised space, ``(H, batch, obs_dim)`` (``states[0]`` real).
+    """
+
+    objectives: th.Tensor
+    member_objectives: th.Tensor
+    model_terms: th.Tensor
+    critic_terms: th.Tensor
+    states: th.Tensor
+
+
+class ExpansionTrust(ABC):
+    """A rule that weighs the candidate objectives ``J_1 .. J_H`` of each sample (see the module docstring)."""
+
+    #: The rule's name in ``expansion_trust=``.
+    name: ClassVar[str]
+    #: The bound of the ``expansion_out_of_range`` diagnostic, in running std.
+    out_of_range_bound: float = DEFAULT_OUT_OF_RANGE_BOUND
+
+    @abstractmethod
+    def weights(self, candidates: CandidateObjectives) -> th.Tensor:
+        """Per-sample weights over ``h``, ``(batch, H)``, each row summing to 1 (called without gradients)."""
+
+
+class DisagreementTrust(ExpansionTrust):
+    """
+    STEVE's inverse-variance weights: ``w_{b,h}`` proportional to ``1 / (Var_k J^k_{b,h} + eps)``, the (unbiased)
+    variance of ``J_h`` across the critic ensemble's members ``k``. Only the critic ensemble: the reward terms of
+    ``J_h`` are shared by every member, so ``Var_h = gamma^{2(h-1)} c_{h-1}^2 Var_k Q^k(x_{h-1}, u_{h-1})``.
+
+    :param eps: Added to each variance (reward units squared), so that members that agree exactly stay finite.
+    """
+
+    name = "disagreement"
+
+    def __init__(self, eps: float = 1e-6) -> None:
+        if not eps > 0:
+            raise ValueError(f"expansion_trust_kwargs eps must be > 0, got {eps!r}.")
+        self.eps = float(eps)
+
+    def weights(self, candidates: CandidateObjectives) -> th.Tensor:
+        members = candidates.member_objectives
+        if members.shape[-1] < 2:
+            raise ValueError('expansion_trust="disagreement" needs a critic ensemble of at least 2 members.')
+        precision = 1.0 / (members.var(dim=-1) + self.eps)
+        return precision / precision.sum(dim=1, keepdim=True)
+
+
+class InRangeTrust(ExpansionTrust):
+    """
+    Truncation where the model leaves its data (M2AC-like): per sample, all weight on ``h_b = 1 + n_b``, ``n_b`` the
+    number of consecutive predicted states ``x_1, x_2, ..`` whose normalised coordinates are all within ``bound``
+    (a NaN state is out of range). ``x_0`` is real, so ``h_b >= 1``: SAC's objective where the first prediction leaves.
+
+    :param bound: In running std of the observations (the normaliser's std, clipped by ``obs_std_bounds``).
+    """
+
+    name = "in_range"
+
+    def __init__(self, bound: float = DEFAULT_OUT_OF_RANGE_BOUND) -> None:
+        if not bound > 0:
+            raise ValueError(f"expansion_trust_kwargs bound must be > 0 (running std), got {bound!r}.")
+        self.out_of_range_bound = float(bound)
+
+    def weights(self, candidates: CandidateObjectives) -> th.Tensor:
+        states = candidates.states
+        in_range = (states[1:].abs() <= self.out_of_range_bound).all(dim=-1)  # (H - 1, batch)
+        consecutive = th.cumprod(in_range.to(states.dtype), dim=0).sum(dim=0).long()  # (batch,)
+        return th.nn.functional.one_hot(consecutive, num_classes=states.shape[0]).to(states.dtype)
+
+
+#: The rules by name.
+EXPANSION_TRUST: dict[str, type[ExpansionTrust]] = {rule.name: rule for rule in (DisagreementTrust, InRangeTrust)}
+
+
+def make_expansion_trust(rule: Any, kwargs: dict[str, Any] | None = None) -> ExpansionTrust | None:
+    """
+    The rule ``expansion_trust=rule`` names with its options ``kwargs``; None for ``rule=None`` (no trust rule). Bad
+    input is one ``ValueError`` line naming what is valid.
+    """
+    kwargs = dict(kwargs or {})
+    if rule is None:
+        if kwargs:
+            raise ValueError(f"expansion_trust_kwargs {sorted(kwargs)} need an expansion_trust rule: one of {valid_rules()}.")
+        return None
+    if not isinstance(rule, str) or rule not in EXPANSION_TRUST:
+        raise ValueError(f"Unknown expansion_trust {rule!r}: use one of {valid_rules()}.")
+    cls = EXPANSION_TRUST[rule]
+    options = [name for name in inspect.signature(cls.__init__).parameters if name != "self"]
+    unknown = sorted(set(kwargs) - set(options))
+    if unknown:
+        raise ValueError(f"expansion_trust_kwargs {unknown} are not options of {rule!r} (its options: {options}).")
+    return cls(**kwargs)
+
+
+def valid_rules() -> str:
+    """The valid values of ``expansion_trust``, for messages."""
+    return ", ".join(["None", *(repr(name) for name in EXPANSION_TRUST)])
