@@ -19,10 +19,12 @@ from sb3_invariant_mbrl.algorithms.value_expansion import (
     value_expansion,
     value_expansion_loss,
     weighted_loss,
+    with_model_ensemble,
 )
 from tests.conftest import tiny_sac_svg_kwargs
 from tests.test_tqc_svg import tiny as tiny_tqc
-from tests.test_value_expansion import constant_policy, toy_world_model
+from tests.test_value_expansion import AddActionDynamics, ToyTrainer, constant_policy, toy_world_model
+from tests.test_zoo import experiment_manager
 
 GAMMA, ALPHA = 0.5, 0.1
 
@@ -162,6 +164,53 @@ def test_disagreement_moves_the_weight_to_h1_where_the_critics_disagree_on_imagi
     assert loss.item() == pytest.approx(-10.1, rel=1e-3)
 
 
+class ShiftedDynamics(AddActionDynamics):
+    """x_{t+1} = x_t + u_t + 1: a second model that disagrees with the first on every prediction."""
+
+    def step(self, states, actions, hidden):
+        return states + actions + 1.0, hidden
+
+
+class TwoModelTrainer(ToyTrainer):
+    """The toy trainer with a second dynamics model beside the rolled one (as the invariant trainer's f and h)."""
+
+    def _build(self):
+        super()._build()
+        self.model_h = ShiftedDynamics()
+
+    def components(self):
+        return {"model": self.model, "model_h": self.model_h}
+
+
+def test_disagreement_with_include_models_adds_the_other_models_rollout():
+    # identical critics (10 x twice), so only the models can disagree; the second model adds 1 per step: from x0 = 1
+    # its states are 1, 2.5, 4, and J_2 = 1.6 + 0.5 (0.9 Q(2.5) + 0.2) = 12.95, J_3 = 1.6 + 0.5 (0.9 * 3 + 0.2) +
+    # 0.25 (0.81 Q(4) + 0.2) = 11.2, against the first model's 8.45 and 6.7: members (a, a, b, b) with b - a = 4.5
+    two_models = toy_world_model(trainer=TwoModelTrainer())
+    same_critics = offset_critics(lambda x: 0 * x, lambda x: 0 * x)
+    arguments, ensemble = toy_arguments([1.0], 3, critic_ensemble=same_critics, world_model=two_models)
+    imagined = two_models.imagine(arguments["x0"], arguments["first_action"], arguments["first_log_prob"], 3, constant_policy)
+    candidates = candidate_objectives(imagined, two_models, ensemble, arguments["alpha"], GAMMA)
+    with th.no_grad():
+        both = with_model_ensemble(candidates, imagined, two_models, ensemble, arguments["alpha"], GAMMA)
+    th.testing.assert_close(
+        both.member_objectives, th.tensor([[[10.1] * 4, [8.45, 8.45, 12.95, 12.95], [6.7, 6.7, 11.2, 11.2]]])
+    )
+    # unbiased variance of (a, a, b, b): 4 (4.5 / 2)^2 / 3 = 6.75 at h = 2, 3; 0 at h = 1
+    precision = th.tensor([1 / 1e-6, 1 / (6.75 + 1e-6), 1 / (6.75 + 1e-6)])
+    th.testing.assert_close(DisagreementTrust(eps=1e-6).weights(both), (precision / precision.sum()).unsqueeze(0))
+    # through value_expansion: without include_models (or with one model) the identical critics weigh h uniformly
+    for world_model, include, weight_on_h in (
+        (two_models, True, (precision / precision.sum())[2].item()),
+        (two_models, False, 1 / 3),
+        (toy_world_model(), True, 1 / 3),
+    ):
+        arguments, ensemble = toy_arguments([1.0], 3, critic_ensemble=same_critics, world_model=world_model)
+        trust = DisagreementTrust(eps=1e-6, include_models=include)
+        diagnostics = value_expansion(**arguments, trust=trust, critic_ensemble=ensemble).diagnostics
+        assert diagnostics["expansion_trust_weight"].item() == pytest.approx(weight_on_h, rel=1e-4)
+
+
 def test_disagreement_needs_an_ensemble():
     one_member = toy_candidates([1.0], 3, critic_ensemble=offset_critics(lambda x: 0 * x))
     with pytest.raises(ValueError, match="at least 2 members"):
@@ -248,6 +297,7 @@ def test_train_logs_the_mean_of_each_steps_diagnostics():
         (TQCSVG, "disagreement", {}),
         (TQCSVG, "in_range", dict(bound=0.5)),
         (InvariantSACSVG, "in_range", dict(bound=0.5)),
+        (InvariantSACSVG, "disagreement", dict(include_models=True)),
     ],
 )
 def test_agents_learn_with_each_rule_and_log_its_metrics(cls, rule, kwargs):
@@ -315,3 +365,14 @@ def test_bad_options_are_one_line_errors(rule, kwargs, message):
 def test_a_rule_without_value_expansion_warns():
     with pytest.warns(UserWarning, match="no effect with horizon=1"):
         SACSVG("Pendulum-v1", **tiny_sac_svg_kwargs(horizon=1, expansion_trust="in_range"))
+
+
+def test_rl_zoo3_passes_the_option_from_the_hyperparameters(tmp_path):
+    overrides = dict(buffer_size=1000, expansion_trust="in_range", expansion_trust_kwargs=dict(bound=3.0))
+    manager = experiment_manager("tqc_svg", "Pendulum-v1", tmp_path, overrides)
+    manager.read_hyperparameters()
+    model, _saved = manager.setup_experiment()
+    try:
+        assert isinstance(model.expansion_trust_rule, InRangeTrust) and model.expansion_trust_rule.out_of_range_bound == 3.0
+    finally:
+        model.env.close()

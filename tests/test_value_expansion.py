@@ -40,12 +40,14 @@ class ToyTrainer(ModelTrainer):
         return {"model": self.model}
 
 
-def toy_world_model(observations: list[float] | None = None) -> WorldModel:
+def toy_world_model(observations: list[float] | None = None, trainer: ModelTrainer | None = None) -> WorldModel:
     """
-    The toy dynamics, reward ``x + u`` and continuation 0.9 (exact linear heads), on normalized states; the
-    normalizer is the identity unless ``observations`` give it statistics.
+    The toy dynamics (``trainer``'s, by default :class:`ToyTrainer`'s), reward ``x + u`` and continuation 0.9 (exact
+    linear heads), on normalized states; the normalizer is the identity unless ``observations`` give it statistics.
     """
-    world_model = WorldModel(ToyTrainer(), 1, 1, reward_net_arch=(), termination_net_arch=(), obs_std_bounds=(0.0, 100.0))
+    world_model = WorldModel(
+        trainer or ToyTrainer(), 1, 1, reward_net_arch=(), termination_net_arch=(), obs_std_bounds=(0.0, 100.0)
+    )
     with th.no_grad():
         reward, termination = world_model.reward_model.net[0], world_model.termination_model.net[0]
         reward.weight.fill_(1.0), reward.bias.zero_()

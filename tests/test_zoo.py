@@ -95,28 +95,35 @@ def test_default_conf_file_only_when_missing():
         assert with_default_conf_file(given) == given
 
 
+def experiment_manager(algo: str, env_id: str, folder: Path, hyperparams: dict):
+    """rl-zoo3's ExperimentManager for one step of ``algo`` on ``env_id`` from our yml, with ``hyperparams`` overrides."""
+    from rl_zoo3.exp_manager import ExperimentManager
+
+    register()
+    return ExperimentManager(
+        argparse.Namespace(),
+        algo,
+        env_id,
+        str(folder),
+        n_timesteps=1,
+        eval_freq=-1,
+        verbose=0,
+        hyperparams=hyperparams,
+        config=str(default_conf_file(algo)),
+        seed=0,
+        device="cpu",
+    )
+
+
 @pytest.mark.parametrize(("algo", "env_id"), _yml_entries())
 def test_every_yml_entry_loads_and_builds(algo, env_id, tmp_path):
     """rl-zoo3 reads and pre-processes the entry, every key is a constructor argument, and the model builds."""
-    from rl_zoo3.exp_manager import ExperimentManager
 
     register()
     accepted = set(inspect.signature(SACSVG.__init__).parameters) | set(
         inspect.signature(algorithm_class(algo).__init__).parameters
     )
-    manager = ExperimentManager(
-        argparse.Namespace(),
-        algo,
-        env_id,
-        str(tmp_path),
-        n_timesteps=1,
-        eval_freq=-1,
-        verbose=0,
-        hyperparams={"buffer_size": 1000},
-        config=str(default_conf_file(algo)),
-        seed=0,
-        device="cpu",
-    )
+    manager = experiment_manager(algo, env_id, tmp_path, {"buffer_size": 1000})
     hyperparams, _saved = manager.read_hyperparameters()
     processed, _wrapper, callbacks, _vec_wrapper = manager._preprocess_hyperparams(dict(hyperparams))
     assert set(processed) <= accepted, set(processed) - accepted

@@ -7,7 +7,8 @@ A rule sees every candidate objective ``J_h`` of one imagined rollout (:class:`C
 gradients. ``J_1`` is SAC's actor objective (the critic alone), ``J_H`` SAC-SVG's (``H - 1`` model steps).
 
 - ``"disagreement"`` (STEVE's, Buckman et al. 2018): ``w_h`` proportional to ``1 / (Var_h + eps)``, ``Var_h`` the
-  variance of ``J_h`` across the critic ensemble (SAC: its Q-networks; TQC: each critic's mean quantile).
+  variance of ``J_h`` across the critic ensemble (SAC: its Q-networks; TQC: each critic's mean quantile) and, with
+  ``include_models=True``, across the trainer's dynamics models too (the invariant trainer's ``f`` and ``h``).
 - ``"in_range"`` (M2AC-like, Pan et al. 2020): all weight on ``h_b = 1 + `` the number of consecutive predicted
   states, from the first, whose normalised coordinates are all within ``bound`` (5 running std by default).
 
@@ -52,6 +53,8 @@ class ExpansionTrust(ABC):
     name: ClassVar[str]
     #: The bound of the ``expansion_out_of_range`` diagnostic, in running std.
     out_of_range_bound: float = DEFAULT_OUT_OF_RANGE_BOUND
+    #: Whether :attr:`CandidateObjectives.member_objectives` should also hold every other dynamics model's rollout.
+    uses_model_ensemble: bool = False
 
     @abstractmethod
     def weights(self, candidates: CandidateObjectives) -> th.Tensor:
@@ -61,18 +64,28 @@ class ExpansionTrust(ABC):
 class DisagreementTrust(ExpansionTrust):
     """
     STEVE's inverse-variance weights: ``w_{b,h}`` proportional to ``1 / (Var_k J^k_{b,h} + eps)``, the (unbiased)
-    variance of ``J_h`` across the critic ensemble's members ``k``. Only the critic ensemble: the reward terms of
-    ``J_h`` are shared by every member, so ``Var_h = gamma^{2(h-1)} c_{h-1}^2 Var_k Q^k(x_{h-1}, u_{h-1})``.
+    variance of ``J_h`` across the ensemble's members ``k``.
+
+    By default the ensemble is the critic's alone: the reward terms of ``J_h`` are then shared by every member, so
+    ``Var_h = gamma^{2(h-1)} c_{h-1}^2 Var_k Q^k(x_{h-1}, u_{h-1})``: how much the critics disagree on the predicted
+    state. With ``include_models=True`` every other dynamics model of the trainer (the invariant trainer's ``h``
+    beside the rolled ``f``) is also rolled, open-loop under the same actions and without gradients, and each
+    (model, critic) pair is a member: the model's disagreement enters through the states, rewards and continuations.
+    With one dynamics model (the MLE trainer) that is the critic ensemble alone.
 
     :param eps: Added to each variance (reward units squared), so that members that agree exactly stay finite.
+    :param include_models: Also across the trainer's dynamics models (one more model rollout per step, no backward).
     """
 
     name = "disagreement"
 
-    def __init__(self, eps: float = 1e-6) -> None:
+    def __init__(self, eps: float = 1e-6, include_models: bool = False) -> None:
         if not eps > 0:
             raise ValueError(f"expansion_trust_kwargs eps must be > 0, got {eps!r}.")
+        if not isinstance(include_models, bool):
+            raise ValueError(f"expansion_trust_kwargs include_models must be True or False, got {include_models!r}.")
         self.eps = float(eps)
+        self.uses_model_ensemble = include_models
 
     def weights(self, candidates: CandidateObjectives) -> th.Tensor:
         members = candidates.member_objectives

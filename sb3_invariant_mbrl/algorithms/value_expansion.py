@@ -12,6 +12,7 @@ as it always was (one critic evaluation, at the last state); a trust rule
 (:mod:`~sb3_invariant_mbrl.algorithms.expansion_trust`) chooses ``w`` from every ``J_h``.
 """
 
+import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -120,6 +121,32 @@ def candidate_objectives(
     )
 
 
+def with_model_ensemble(
+    candidates: CandidateObjectives,
+    imagined: Imagination,
+    world_model: WorldModel,
+    critic_ensemble: CriticEnsemble,
+    alpha: th.Tensor,
+    gamma: float,
+) -> CandidateObjectives:
+    """
+    ``candidates`` whose ``member_objectives`` also hold, for every dynamics model of the trainer other than the one
+    rolled, the members' ``J_h`` along that model's open-loop rollout under the same actions (``k`` times the number
+    of models in all). Call it without gradients.
+    """
+    rolled = world_model.dynamics
+    others = [model for model in world_model.dynamics_models().values() if model is not rolled]
+    if not others or len(imagined.actions) < 2:
+        return candidates
+    x0, actions = imagined.states[0], th.stack(imagined.actions[:-1])
+    members = [candidates.member_objectives]
+    for model in others:
+        rollout = model.rollout(x0, actions.shape[0], actions=actions)
+        alternative = Imagination(states=rollout.states, actions=imagined.actions, log_probs=imagined.log_probs)
+        members.append(candidate_objectives(alternative, world_model, critic_ensemble, alpha, gamma).member_objectives)
+    return dataclasses.replace(candidates, member_objectives=th.cat(members, dim=-1))
+
+
 def value_expansion(
     actor: RolloutPolicy,
     critic_value: CriticValue,
@@ -172,6 +199,8 @@ def value_expansion(
             raise ValueError("A trust rule needs critic_ensemble: the value of every critic ensemble member.")
         candidates = candidate_objectives(imagined, world_model, critic_ensemble, alpha, gamma)
         with th.no_grad():
+            if trust.uses_model_ensemble:
+                candidates = with_model_ensemble(candidates, imagined, world_model, critic_ensemble, alpha, gamma)
             weights = trust.weights(candidates).detach()
         loss = weighted_loss(candidates.objectives, weights)
         with th.no_grad():
