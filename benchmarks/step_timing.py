@@ -18,7 +18,9 @@ and at the reference model size;
 the FLOPs of an update (forward and backward) are counted with ``torch.utils.flop_counter.FlopCounterMode``,
 which gives the achieved fraction of the peak. ``--device cuda`` synchronises the device around every timed
 phase. ``--compile-model`` adds rows with ``compile_model=True`` (SACSVG-H3, InvariantSACSVG-H3 and both trainers alone;
-the first calls, which compile, are not timed).
+the first calls, which compile, are not timed). ``--expansion-trust RULE ...`` adds rows of SACSVG-H3 and
+InvariantSACSVG-H3 with that ``expansion_trust`` rule (``disagreement``, ``disagreement+models``: with
+``include_models=True``, ``in_range``), and their cost against the same agent without it (issue 24's target: <= 1.2x).
 Writes ``benchmarks/results/timing.md`` and ``timing.csv`` (or ``--output`` and its ``.csv`` sibling).
 """
 
@@ -61,6 +63,14 @@ COMPILED_TRAINERS: dict[str, tuple[str, dict[str, Any]]] = {
     "mle, compiled": ("mle", dict(compile_model=True)),
     "invariant, compiled (batched pass)": ("invariant", dict(compile_model=True)),
 }
+#: With ``--expansion-trust``, the rules (a row label each) and the constructor arguments that choose them.
+TRUST_RULES: dict[str, dict[str, Any]] = {
+    "disagreement": dict(expansion_trust="disagreement"),
+    "disagreement+models": dict(expansion_trust="disagreement", expansion_trust_kwargs=dict(include_models=True)),
+    "in_range": dict(expansion_trust="in_range"),
+}
+#: The agents timed with each rule, beside their rows without one.
+TRUST_AGENTS = ("SACSVG-H3", "InvariantSACSVG-H3")
 SIZE_LABELS = {
     "CPU-sized": "CPU-sized (width 64, 1 GRU layer, batch 256)",
     "reference": "reference (width 512, 2 GRU layers, batch 512)",
@@ -151,6 +161,13 @@ def main() -> None:
     parser.add_argument(
         "--compile-model", action="store_true", help="also time the model-based algorithms with compile_model=True"
     )
+    parser.add_argument(
+        "--expansion-trust",
+        nargs="+",
+        default=[],
+        choices=list(TRUST_RULES),
+        help="also time SACSVG-H3 and InvariantSACSVG-H3 with these expansion_trust rules",
+    )
     parser.add_argument("--output", type=Path, default=RESULTS / "timing.md")
     args = parser.parse_args()
     if th.device(args.device).type == "cuda" and not th.cuda.is_available():
@@ -165,6 +182,8 @@ def main() -> None:
     runs: dict[str, tuple[str, dict[str, Any]]] = {name: (name, {}) for name in ALGORITHMS}
     if args.compile_model:
         runs.update({f"{name} compiled": (name, dict(compile_model=True)) for name in ("SACSVG-H3", "InvariantSACSVG-H3")})
+    trust_runs = {f"{name} trust={rule}": name for rule in args.expansion_trust for name in TRUST_AGENTS}
+    runs.update({label: (name, TRUST_RULES[label.split("=", 1)[1]]) for label, name in trust_runs.items()})
 
     per_step: dict[str, list[float]] = {name: [] for name in runs}
     per_update: dict[str, list[float]] = {name: [] for name in runs}
@@ -275,6 +294,10 @@ def main() -> None:
         f"{flops['reference', 'mle'] / median(lone['reference', 'mle']) / peak:.0%} at the reference size (target >= 75%), "
         f"{flops['CPU-sized', 'mle'] / median(lone['CPU-sized', 'mle']) / peak:.0%} at the CPU size (target >= 40%).",
         f"- SACSVG with horizon 0: {ratio['SACSVG-H0']:.2f}x SAC per env step (target <= 1.05x).",
+    ]
+    lines += [
+        f"- {label}: {ratio[label] / ratio[name]:.2f}x {name} per env step (issue 24's target <= 1.2x)."
+        for label, name in trust_runs.items()
     ]
     text = "\n".join(lines)
     print(text)
