@@ -20,7 +20,8 @@ which gives the achieved fraction of the peak. ``--device cuda`` synchronises th
 phase. ``--compile-model`` adds rows with ``compile_model=True`` (SACSVG-H3, InvariantSACSVG-H3 and both trainers alone;
 the first calls, which compile, are not timed). ``--expansion-trust RULE ...`` adds rows of SACSVG-H3 and
 InvariantSACSVG-H3 with that ``expansion_trust`` rule (``disagreement``, ``disagreement+models``: with
-``include_models=True``, ``in_range``), and their cost against the same agent without it (issue 24's target: <= 1.2x).
+``include_models=True``, ``in_range``, ``error``), and their cost against the same agent without it (issue 24's
+target: <= 1.2x).
 Writes ``benchmarks/results/timing.md`` and ``timing.csv`` (or ``--output`` and its ``.csv`` sibling).
 """
 
@@ -68,6 +69,7 @@ TRUST_RULES: dict[str, dict[str, Any]] = {
     "disagreement": dict(expansion_trust="disagreement"),
     "disagreement+models": dict(expansion_trust="disagreement", expansion_trust_kwargs=dict(include_models=True)),
     "in_range": dict(expansion_trust="in_range"),
+    "error": dict(expansion_trust="error"),
 }
 #: The agents timed with each rule, beside their rows without one.
 TRUST_AGENTS = ("SACSVG-H3", "InvariantSACSVG-H3")

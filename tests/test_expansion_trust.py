@@ -10,6 +10,7 @@ from sb3_invariant_mbrl.algorithms.expansion_trust import (
     DisagreementTrust,
     ExpansionTrust,
     InRangeTrust,
+    ModelErrorTrust,
     make_expansion_trust,
 )
 from sb3_invariant_mbrl.algorithms.value_expansion import (
@@ -21,6 +22,7 @@ from sb3_invariant_mbrl.algorithms.value_expansion import (
     weighted_loss,
     with_model_ensemble,
 )
+from sb3_invariant_mbrl.buffers import TransitionWindows
 from tests.conftest import tiny_sac_svg_kwargs
 from tests.test_tqc_svg import tiny as tiny_tqc
 from tests.test_value_expansion import AddActionDynamics, ToyTrainer, constant_policy, toy_world_model
@@ -240,6 +242,59 @@ def test_in_range_truncates_at_the_first_out_of_range_prediction_per_sample():
     assert InRangeTrust(bound=5.0).weights(candidates).argmax(dim=1)[0] == 1
 
 
+def hand_windows(jumps: tuple[float, float, float]) -> TransitionWindows:
+    """One window of 3 transitions from x0 = 0 under u = 0.5, the true state jumping by ``jumps`` beyond the toy's x + u."""
+    states = [0.0]
+    for jump in jumps:
+        states.append(states[-1] + 0.5 + jump)
+    return TransitionWindows(th.tensor(states).reshape(4, 1, 1), th.full((3, 1, 1), 0.5), th.zeros(3, 1), th.zeros(3, 1))
+
+
+def test_error_rule_trusts_the_steps_whose_measured_error_is_within_the_tolerance():
+    # the toy predicts 0.5, 1.0, 1.5; the truth 0.5, 1.2, 2.7: k-step errors 0, 0.04, 1.44 (identity normaliser)
+    world_model = toy_world_model()
+    asked = []
+
+    def recent_windows(rows, length, at_most):
+        asked.append((rows, length, at_most))
+        return hand_windows((0.0, 0.2, 1.0))
+
+    for tolerance, trusted in ((0.1, 3), (0.01, 2), (0.0, 2), (2.0, 4)):
+        rule = ModelErrorTrust(tolerance=tolerance, newest=500, max_windows=64)
+        rule.refresh(5000, 4, world_model, recent_windows)
+        assert rule.trusted_horizon == trusted, tolerance
+    np.testing.assert_allclose(rule.errors, [0.0, 0.04, 1.44], atol=1e-6)
+    assert asked[-1] == (500, 3, 64)
+    weights = rule.weights(toy_candidates([1.0, 2.0], 4))
+    th.testing.assert_close(weights, th.tensor([[0.0, 0.0, 0.0, 1.0]] * 2))
+    # measured again only every refresh_every env steps; no window at all: the critic alone
+    rule = ModelErrorTrust(tolerance=0.1, refresh_every=1000)
+    rule.refresh(5000, 4, world_model, recent_windows)
+    rule.refresh(5999, 4, world_model, lambda *args: hand_windows((0.0, 0.0, 0.0)))
+    assert rule.trusted_horizon == 3
+    rule.refresh(6000, 4, world_model, lambda *args: hand_windows((0.0, 0.0, 0.0)))
+    assert rule.trusted_horizon == 4
+    rule.refresh(7000, 4, world_model, lambda *args: None)
+    assert rule.trusted_horizon == 1 and rule.errors is None
+    assert ModelErrorTrust().weights(toy_candidates([1.0], 3)).tolist() == [[1.0, 0.0, 0.0]]  # before any measurement
+
+
+def test_the_algorithm_measures_the_error_rule_on_its_newest_windows():
+    sac = SACSVG("Pendulum-v1", **tiny_sac_svg_kwargs())
+    sac.learn(300)  # Pendulum's episodes last 200 steps: rows 250..299 are one episode
+    windows = sac._recent_windows(50, 2, 1000)
+    assert windows.batch_size == 49
+    th.testing.assert_close(windows.observations[0, 0], th.as_tensor(sac.replay_buffer.observations[250, 0]))
+    assert sac._recent_windows(50, 2, 10).batch_size == 10 and sac._recent_windows(1, 2, 10) is None
+    for tolerance, horizon in ((1e9, 3.0), (0.0, 1.0)):
+        model = SACSVG(
+            "Pendulum-v1", **tiny_sac_svg_kwargs(expansion_trust="error", expansion_trust_kwargs=dict(tolerance=tolerance))
+        )
+        model.learn(200)
+        assert model.logger.name_to_value["train/expansion_effective_horizon"] == horizon
+        assert model.expansion_trust_rule.errors.shape == (2,)
+
+
 # ---------------------------------------------------------------- diagnostics
 
 
@@ -294,6 +349,7 @@ def test_train_logs_the_mean_of_each_steps_diagnostics():
         (SACSVG, None, {}),
         (SACSVG, "disagreement", {}),
         (SACSVG, "in_range", dict(bound=0.5)),
+        (SACSVG, "error", dict(tolerance=1e-4)),
         (TQCSVG, "disagreement", {}),
         (TQCSVG, "in_range", dict(bound=0.5)),
         (InvariantSACSVG, "in_range", dict(bound=0.5)),
@@ -347,7 +403,8 @@ def test_save_and_load_keep_the_rule_and_a_load_may_override_it(tmp_path):
 @pytest.mark.parametrize(
     "rule, kwargs, message",
     [
-        ("steve", None, "Unknown expansion_trust 'steve': use one of None, 'disagreement', 'in_range'"),
+        ("steve", None, "Unknown expansion_trust 'steve': use one of None, 'disagreement', 'in_range', 'error'"),
+        ("error", dict(refresh_every=0), "refresh_every must be an integer >= 1"),
         (1, None, "Unknown expansion_trust 1: use one of None"),
         ("in_range", dict(bound=-1.0), "bound must be > 0"),
         ("in_range", dict(eps=1.0), r"\['eps'\] are not options of 'in_range' \(its options: \['bound'\]\)"),

@@ -11,20 +11,34 @@ gradients. ``J_1`` is SAC's actor objective (the critic alone), ``J_H`` SAC-SVG'
   ``include_models=True``, across the trainer's dynamics models too (the invariant trainer's ``f`` and ``h``).
 - ``"in_range"`` (M2AC-like, Pan et al. 2020): all weight on ``h_b = 1 + `` the number of consecutive predicted
   states, from the first, whose normalised coordinates are all within ``bound`` (5 running std by default).
+- ``"error"`` (MVE-like, Feinberg et al. 2018): one horizon for every sample, ``1 +`` the number of consecutive
+  ``k``-step open-loop errors of the rollout model on the newest transitions within ``tolerance``, measured again
+  every ``refresh_every`` env steps.
 
 See ``docs/expansion_trust.md``.
 """
 
 import inspect
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
+import numpy as np
 import torch as th
+
+from sb3_invariant_mbrl.buffers import TransitionWindows
+
+if TYPE_CHECKING:
+    from sb3_invariant_mbrl.learned_world_model import WorldModel
 
 #: Normalised coordinates beyond this many running std count as out of range (``expansion_out_of_range``; the
 #: ``"in_range"`` rule's default). Real data is rarely beyond 5 std of its own running statistics.
 DEFAULT_OUT_OF_RANGE_BOUND = 5.0
+
+#: ``recent_windows(rows, length, at_most)``: at most ``at_most`` windows of ``length`` real transitions (raw
+#: observations) lying wholly in the newest ``rows`` rows of the replay buffer, spread evenly; None where none fits.
+RecentWindows = Callable[[int, int, int], TransitionWindows | None]
 
 
 @dataclass
@@ -59,6 +73,18 @@ class ExpansionTrust(ABC):
     @abstractmethod
     def weights(self, candidates: CandidateObjectives) -> th.Tensor:
         """Per-sample weights over ``h``, ``(batch, H)``, each row summing to 1 (called without gradients)."""
+
+    def refresh(self, num_timesteps: int, horizon: int, world_model: "WorldModel", recent_windows: RecentWindows) -> None:
+        """
+        Called at the start of every ``train()`` with value expansion on, before any weights: a rule that measures
+        the model (``"error"``) does it here; the others keep no state.
+
+        :param num_timesteps: The algorithm's env steps so far.
+        :param horizon: ``H``, the expansion's number of actions.
+        :param world_model: The world model the expansion rolls through.
+        :param recent_windows: Windows of the newest real transitions (see :data:`RecentWindows`).
+        """
+        return None
 
 
 class DisagreementTrust(ExpansionTrust):
@@ -118,8 +144,61 @@ class InRangeTrust(ExpansionTrust):
         return th.nn.functional.one_hot(consecutive, num_classes=states.shape[0]).to(states.dtype)
 
 
+class ModelErrorTrust(ExpansionTrust):
+    """
+    One horizon for every sample from the model's measured error (MVE's idea, Feinberg et al. 2018): every
+    ``refresh_every`` env steps, the rollout model's open-loop ``k``-step errors (mean squared error over the
+    normalised coordinates, :meth:`WorldModel.prediction_error`) on at most ``max_windows`` windows of ``H - 1``
+    transitions among the newest ``newest`` rows; all weight on ``h = 1 + `` the number of consecutive ``k``
+    (from 1) whose error is within ``tolerance``. These transitions are the newest, not held out: the model has
+    been fit on some of them a few times. Until a first measurement (and where no window fits) ``h = 1``, the
+    critic alone; the measurement is not saved, so a loaded model measures again at its first ``train()``.
+
+    :param tolerance: Largest trusted ``k``-step error, in squared running std (0.1: an RMSE of 0.32 std).
+    :param refresh_every: Env steps between measurements.
+    :param newest: How many of the newest buffer rows (per env) the windows are taken from.
+    :param max_windows: At most this many windows, spread evenly over those rows.
+    """
+
+    name = "error"
+
+    def __init__(self, tolerance: float = 0.1, refresh_every: int = 1000, newest: int = 1000, max_windows: int = 256):
+        if not tolerance >= 0:
+            raise ValueError(f"expansion_trust_kwargs tolerance must be >= 0 (squared running std), got {tolerance!r}.")
+        for option, value in (("refresh_every", refresh_every), ("newest", newest), ("max_windows", max_windows)):
+            if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < 1:
+                raise ValueError(f"expansion_trust_kwargs {option} must be an integer >= 1, got {value!r}.")
+        self.tolerance, self.refresh_every, self.newest, self.max_windows = (
+            float(tolerance),
+            refresh_every,
+            newest,
+            max_windows,
+        )
+        #: ``h``, the trusted horizon of the last measurement; 1 before any.
+        self.trusted_horizon = 1
+        #: The last measurement's ``k``-step errors, ``k = 1 .. H - 1`` (None before any or where no window fit).
+        self.errors: np.ndarray | None = None
+        self._measured_at: int | None = None
+
+    def refresh(self, num_timesteps: int, horizon: int, world_model: "WorldModel", recent_windows: RecentWindows) -> None:
+        if self._measured_at is not None and num_timesteps - self._measured_at < self.refresh_every:
+            return
+        self._measured_at = num_timesteps
+        windows = recent_windows(self.newest, horizon - 1, self.max_windows) if horizon > 1 else None
+        self.errors = None if windows is None else world_model.prediction_error(windows).normalized
+        trusted_steps = 0 if self.errors is None else int(np.cumprod(self.errors <= self.tolerance).sum())
+        self.trusted_horizon = 1 + trusted_steps
+
+    def weights(self, candidates: CandidateObjectives) -> th.Tensor:
+        weights = th.zeros_like(candidates.objectives)
+        weights[:, min(self.trusted_horizon, weights.shape[1]) - 1] = 1.0
+        return weights
+
+
 #: The rules by name.
-EXPANSION_TRUST: dict[str, type[ExpansionTrust]] = {rule.name: rule for rule in (DisagreementTrust, InRangeTrust)}
+EXPANSION_TRUST: dict[str, type[ExpansionTrust]] = {
+    rule.name: rule for rule in (DisagreementTrust, InRangeTrust, ModelErrorTrust)
+}
 
 
 def make_expansion_trust(rule: Any, kwargs: dict[str, Any] | None = None) -> ExpansionTrust | None:

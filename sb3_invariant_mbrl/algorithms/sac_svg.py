@@ -72,12 +72,16 @@ class SACSVG(WorldModelMixin, SAC):
         switching to value expansion (reference: 10,000).
     :param expansion_trust: How far the value expansion trusts the model, per sample: None (the default: all
         weight on the H-action objective ``J_H``, as SAC-SVG), ``"disagreement"`` (STEVE-like: the objectives
-        ``J_1 .. J_H`` weighed by the inverse of their variance across the critic ensemble) or ``"in_range"``
-        (M2AC-like: the expansion truncated at the last predicted state within ``bound`` running std of the data).
-        The rules are in ``sb3_invariant_mbrl.algorithms.expansion_trust``; which one should be the default is not
-        measured yet (``docs/expansion_trust.md``).
-    :param expansion_trust_kwargs: Options of the rule: ``eps`` (``"disagreement"``, 1e-6), ``bound``
-        (``"in_range"``, 5.0, also the bound of ``train/expansion_out_of_range``).
+        ``J_1 .. J_H`` weighed by the inverse of their variance across the critic ensemble), ``"in_range"``
+        (M2AC-like: the expansion truncated at the last predicted state within ``bound`` running std of the data)
+        or ``"error"`` (MVE-like: one horizon for all, from the model's measured k-step error on the newest
+        transitions, every ``refresh_every`` steps). The rules are in
+        ``sb3_invariant_mbrl.algorithms.expansion_trust``; which one should be the default is not measured yet
+        (``docs/expansion_trust.md``).
+    :param expansion_trust_kwargs: Options of the rule: ``eps`` (1e-6) and ``include_models`` (False: the critic
+        ensemble alone) of ``"disagreement"``; ``bound`` (5.0, also the bound of ``train/expansion_out_of_range``) of
+        ``"in_range"``; ``tolerance`` (0.1), ``refresh_every`` (1000), ``newest`` (1000), ``max_windows`` (256) of
+        ``"error"``.
     :param target_entropy: "auto" (-dim(A)), a float, or the reference's schedule: a
         ``TargetEntropySchedule``, an ``(init, final, decay[, total_steps])`` tuple or a dict with those keys
         (without ``total_steps`` the schedule spans each ``learn()`` call).

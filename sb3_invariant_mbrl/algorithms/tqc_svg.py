@@ -98,9 +98,9 @@ class TQCSVG(WorldModelMixin, TQC):
     :param value_expansion_starts: Environment steps during which the actor uses TQC's plain actor loss before
         switching to value expansion.
     :param expansion_trust: How far the value expansion trusts the model: None (all weight on ``J_H``),
-        ``"disagreement"`` (inverse-variance weights across the critics, each critic's mean quantile a member) or
-        ``"in_range"``; as SACSVG's (see there and ``docs/expansion_trust.md``).
-    :param expansion_trust_kwargs: Options of the rule (``eps``, ``bound``), as SACSVG's.
+        ``"disagreement"`` (inverse-variance weights across the critics, each critic's mean quantile a member),
+        ``"in_range"`` or ``"error"``; as SACSVG's (see there and ``docs/expansion_trust.md``).
+    :param expansion_trust_kwargs: Options of the rule, as SACSVG's.
     :param obs_std_bounds: ``(min, max)`` clip of the running observation std.
     :param preset: The set of defaults for every argument the call does not give: ``"paper"`` or ``"cpu"`` (see
         above). Explicit arguments win; dict arguments are merged key by key.

@@ -44,8 +44,15 @@ from sb3_invariant_mbrl.algorithms.policies import NormalizedFlattenExtractor
 from sb3_invariant_mbrl.algorithms.presets import explicit_arguments
 from sb3_invariant_mbrl.algorithms.saving import SaveLoadMixin
 from sb3_invariant_mbrl.algorithms.value_expansion import DIAGNOSTICS, sac_actor_loss, value_expansion
-from sb3_invariant_mbrl.buffers import TransitionWindows, chronological_size, sample_windows
+from sb3_invariant_mbrl.buffers import (
+    TransitionWindows,
+    all_window_starts,
+    chronological_size,
+    gather_windows,
+    sample_windows,
+)
 from sb3_invariant_mbrl.compilation import compile_algorithm
+from sb3_invariant_mbrl.evaluation import evenly_spaced
 from sb3_invariant_mbrl.learned_world_model import WorldModel
 from sb3_invariant_mbrl.timing import PhaseTimer
 from sb3_invariant_mbrl.trainers import ModelTrainer, make_trainer
@@ -250,6 +257,15 @@ class WorldModelMixin(SaveLoadMixin, LearnMixin):
         """Raw windows of ``model_horizon`` real transitions from the replay buffer (the world model normalizes them)."""
         return sample_windows(self.replay_buffer, batch_size, self._window_length, device=self.device)  # type: ignore[arg-type]
 
+    def _recent_windows(self, rows: int, length: int, at_most: int) -> TransitionWindows | None:
+        """At most ``at_most`` windows of ``length`` transitions in the newest ``rows`` rows, spread evenly; None if none."""
+        buffer, n_rows = self.replay_buffer, chronological_size(self.replay_buffer)  # type: ignore[arg-type]
+        starts, envs = all_window_starts(buffer, length, (n_rows - rows, n_rows))  # type: ignore[arg-type]
+        if len(starts) == 0:
+            return None
+        keep = evenly_spaced(len(starts), at_most)
+        return gather_windows(buffer, starts[keep], envs[keep], length, device=self.device)  # type: ignore[arg-type]
+
     # ------------------------------------------------------------------ training
 
     def train(self, gradient_steps: int, batch_size: int = 64) -> None:
@@ -267,6 +283,8 @@ class WorldModelMixin(SaveLoadMixin, LearnMixin):
         timer = self.phase_timer
 
         world_model = self.world_model
+        if use_expansion and self.expansion_trust_rule is not None:
+            self.expansion_trust_rule.refresh(self.num_timesteps, self.horizon, world_model, self._recent_windows)
         for gradient_step in range(gradient_steps):
             if world_model is not None and chronological_size(self.replay_buffer) >= self._window_length:  # type: ignore[arg-type]
                 with timer.measure("model"):
