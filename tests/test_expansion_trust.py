@@ -16,6 +16,7 @@ from sb3_invariant_mbrl.algorithms.expansion_trust import (
 from sb3_invariant_mbrl.algorithms.value_expansion import (
     DIAGNOSTICS,
     candidate_objectives,
+    out_of_range_share,
     sac_actor_loss,
     value_expansion,
     value_expansion_loss,
@@ -240,6 +241,8 @@ def test_in_range_truncates_at_the_first_out_of_range_prediction_per_sample():
     th.testing.assert_close(InRangeTrust(bound=2.5).weights(candidates).argmax(dim=1), th.tensor([1, 0, 0, 0]))
     candidates.states[2, 0, 0] = float("nan")
     assert InRangeTrust(bound=5.0).weights(candidates).argmax(dim=1)[0] == 1
+    # the diagnostic counts the same states: x2 of sample 1, x1 of sample 4, and the NaN, of 12 predictions
+    assert out_of_range_share(candidates.states, 5.0).item() == pytest.approx(3 / 12)
 
 
 def hand_windows(jumps: tuple[float, float, float]) -> TransitionWindows:

@@ -58,11 +58,14 @@ def sac_actor_loss(log_prob: th.Tensor, min_q: th.Tensor, alpha: th.Tensor) -> t
 
 
 def out_of_range_share(states: th.Tensor, bound: float) -> th.Tensor:
-    """The share of predicted states ``states[1:]`` (normalised) with any coordinate beyond ``bound``; 0 without any."""
+    """
+    The share of predicted states ``states[1:]`` (normalised) with any coordinate beyond ``bound`` or NaN (as the
+    ``"in_range"`` rule counts them); 0 without any.
+    """
     predicted = states[1:]
     if predicted.shape[0] == 0:
         return states.new_zeros(())
-    return (predicted.abs() > bound).any(dim=-1).float().mean()
+    return (~(predicted.abs() <= bound).all(dim=-1)).float().mean()
 
 
 def model_share(model_terms: th.Tensor, critic_terms: th.Tensor) -> th.Tensor:
