@@ -397,7 +397,7 @@ class WorldModelMixin(SaveLoadMixin, LearnMixin):
         ``(batch, 1)``: what the actor maximizes at ``(observations, actions)``, exactly as the base algorithm's actor
         loss.
         """
-        return self._combine_critic_members(self._critic_member_values(observations, actions))
+        return self._critic_ensemble_values(observations, actions)[0]
 
     def _value_expansion(
         self, observations: th.Tensor, actions_pi: th.Tensor, log_prob: th.Tensor, ent_coef: th.Tensor
