@@ -422,6 +422,20 @@ def test_bad_options_are_one_line_errors(rule, kwargs, message):
         make_expansion_trust(rule, kwargs)
 
 
+def test_disagreement_refuses_a_single_critic_at_construction():
+    for cls, make in ((SACSVG, tiny_sac_svg_kwargs), (TQCSVG, tiny_tqc)):
+        kwargs = make(expansion_trust="disagreement")
+        kwargs["policy_kwargs"] = {**kwargs["policy_kwargs"], "n_critics": 1}
+        with pytest.raises(ValueError, match=r"at least 2 members, here 1 critic\(s\): use policy_kwargs n_critics >= 2"):
+            cls("Pendulum-v1", **kwargs)
+    kwargs = tiny_sac_svg_kwargs(expansion_trust="disagreement", expansion_trust_kwargs=dict(include_models=True))
+    kwargs["policy_kwargs"] = {**kwargs["policy_kwargs"], "n_critics": 1}
+    with pytest.raises(ValueError, match=r"1 critic\(s\) and 1 dynamics model\(s\)"):
+        SACSVG("Pendulum-v1", **kwargs)
+    kwargs["model_trainer_kwargs"] = dict(critic_hidden=(16,), critic_output_dim=8)
+    assert InvariantSACSVG("Pendulum-v1", **kwargs).critic.n_critics == 1  # f and h make 2 members
+
+
 def test_a_rule_without_value_expansion_warns():
     with pytest.warns(UserWarning, match="no effect with horizon=1"):
         SACSVG("Pendulum-v1", **tiny_sac_svg_kwargs(horizon=1, expansion_trust="in_range"))

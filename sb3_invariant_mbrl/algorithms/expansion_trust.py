@@ -74,6 +74,10 @@ class ExpansionTrust(ABC):
     def weights(self, candidates: CandidateObjectives) -> th.Tensor:
         """Per-sample weights over ``h``, ``(batch, H)``, each row summing to 1 (called without gradients)."""
 
+    def check_ensemble(self, n_critics: int, n_models: int) -> None:
+        """Refuse, in one line, an algorithm whose ``n_critics`` critics and ``n_models`` dynamics models cannot serve."""
+        return None
+
     def refresh(self, num_timesteps: int, horizon: int, world_model: "WorldModel", recent_windows: RecentWindows) -> None:
         """
         Called at the start of every ``train()`` with value expansion on, before any weights: a rule that measures
@@ -112,6 +116,14 @@ class DisagreementTrust(ExpansionTrust):
             raise ValueError(f"expansion_trust_kwargs include_models must be True or False, got {include_models!r}.")
         self.eps = float(eps)
         self.uses_model_ensemble = include_models
+
+    def check_ensemble(self, n_critics: int, n_models: int) -> None:
+        if n_critics * (n_models if self.uses_model_ensemble else 1) < 2:
+            raise ValueError(
+                f'expansion_trust="disagreement" needs an ensemble of at least 2 members, here {n_critics} critic(s)'
+                + (f" and {n_models} dynamics model(s)" if self.uses_model_ensemble else "")
+                + ": use policy_kwargs n_critics >= 2 or another rule."
+            )
 
     def weights(self, candidates: CandidateObjectives) -> th.Tensor:
         members = candidates.member_objectives

@@ -181,6 +181,8 @@ class WorldModelMixin(SaveLoadMixin, LearnMixin):
             compile_algorithm(self)
         # plain SAC (or TQC) at horizon 0: no world model at all, only the statistics of the input layers
         self.world_model: WorldModel | None = self._build_world_model() if self.horizon > 0 else None
+        if self.expansion_trust_rule is not None and self.world_model is not None:
+            self.expansion_trust_rule.check_ensemble(self.critic.n_critics, len(self.world_model.dynamics_models()))
         self.obs_normalizer = (
             self.world_model.normalizer
             if self.world_model is not None
