@@ -82,6 +82,12 @@ AGENTS: dict[str, Agent] = {
     "SACSVG-H3-late-small": Agent(
         "SACSVG", dict(SMALL, horizon=3, preset="cpu", ent_coef="auto", value_expansion_starts=10_000)
     ),
+    # issue 24's evidence: the curves' model-based agents with each trust rule of their value expansion
+    **{
+        f"{name}-{rule}-small": Agent(algorithm, dict(SMALL, horizon=3, preset="cpu", ent_coef="auto", expansion_trust=rule))
+        for name, algorithm in (("SACSVG-H3", "SACSVG"), ("InvariantSACSVG-H3", "InvariantSACSVG"))
+        for rule in ("disagreement", "in_range")
+    },
     # SACSVG-H3-small with the causal world model (issue 23's learning curves)
     "SACSVG-H3-causal-small": Agent("SACSVG", dict(SMALL, horizon=3, preset="cpu", ent_coef="auto", model_trainer="causal")),
     # ... and with every edge: the per-variable architecture without the mask (issue 23's learning diagnosis)

@@ -84,6 +84,17 @@ def test_minutes_to_reach_use_the_first_checkpoint_at_the_target():
     assert evidence.minutes_to_reach(record, 300.0) == 15000 * 0.01 / 60
 
 
+def test_every_evidence_label_is_the_curves_agent_with_only_its_trust_rule_added():
+    for label in evidence.LABELS:
+        agent = agents.AGENTS[evidence.AGENT_OF[label]]
+        base = agents.AGENTS[evidence.AGENT_OF[label.rsplit("-", 1)[0] if label.endswith(tuple(evidence.RULES)) else label]]
+        rule = next((r for r in evidence.RULES if label.endswith(r)), None)
+        assert agent.algorithm == base.algorithm
+        assert agent.kwargs == ({**base.kwargs, "expansion_trust": rule} if rule else base.kwargs), label
+    model = agents.make_agent(evidence.AGENT_OF["InvariantSACSVG-H3-in_range"], "Pendulum-v1", 0)
+    assert type(model).__name__ == "InvariantSACSVG" and model.expansion_trust == "in_range"
+
+
 def test_walker2d_runs_without_a_rule_are_the_learning_curves_records():
     assert evidence.run_path("SACSVG-H3", "Walker2d-v4", 2).parent == evidence.CURVES_RUNS
     assert evidence.run_path("SACSVG-H3-in_range", "Walker2d-v4", 2).parent.name == "evidence"
