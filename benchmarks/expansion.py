@@ -79,6 +79,7 @@ SHOWN = {
     "model share": "train/expansion_model_share",
     "out of range": "train/expansion_out_of_range",
     "trust weight": "train/expansion_trust_weight",
+    "edges": "train/n_edges",  # the causal trainer's parent mask
     "actor loss": "train/actor_loss",
     "critic loss": "train/critic_loss",
 }

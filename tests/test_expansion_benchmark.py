@@ -28,8 +28,8 @@ def test_diagnosis_table_shows_each_interval_of_each_run_and_a_dash_where_nothin
     )
     text = "\n".join(expansion.diagnosis_lines([record]))
     assert "### Walker2d-v4" in text and "### Humanoid-v4" not in text
-    assert "| SACSVG-H3 | 5k | 12.0 | - | - | 0.5 | - | - | - | - |" in text
-    assert "| SACSVG-H3 | 10k | 345.6 | 0.0123 | - | 0.25 | - | - | - | - |" in text
+    assert "| SACSVG-H3 | 5k | 12.0 | - | - | 0.5 | - | - | - | - | - |" in text
+    assert "| SACSVG-H3 | 10k | 345.6 | 0.0123 | - | 0.25 | - | - | - | - | - |" in text
     assert "SACSVG-H3 10" in text  # minutes of training
 
 
