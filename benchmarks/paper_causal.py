@@ -6,11 +6,13 @@ The rules were fixed before the runs:
 
 - **Figure 5 with the causal trainer** (issue 23's target: the shifted-slice error at most 1.0x MLE's at every N, and
   at most 0.9x at N <= 20k on at least one env). Per env, N and H, the causal fit's shifted error over MLE's is taken
-  per seed (same seed, size and data; MLE from the committed ``fig5_<env>.csv``) and averaged over the seeds. The
-  first part holds when every such mean, on both envs, is at most 1.0; the second when on at least one env every mean
-  at N <= 20k is at most 0.9. Decided once both envs have every size with every seed of the MLE rows at every H, and
-  only where the one MLE refit on the rebuilt buffer (``causal_fig5_<env>_buffer_check.csv``) gives the committed MLE
-  errors: otherwise the two files were fit on different data and the ratios mean nothing.
+  per seed (same seed, size and data: MLE refit on the same buffer, in ``causal_fig5_<env>.csv``) and averaged over
+  the seeds. The first part holds when every such mean, on both envs, is at most 1.0; the second when on at least one
+  env every mean at N <= 20k is at most 0.9. Decided once both envs have, for MLE and the causal trainer, every size,
+  seed and H of the committed ``fig5_<env>.csv``'s MLE rows (the protocol's grid).
+- **Which buffer**: ``offline collect`` is not bit-reproducible across machines, so a rebuilt buffer need not be the
+  one ``fig5_<env>.csv`` was fit on. The MLE rows of both files are compared (the MLE fit is deterministic:
+  ``benchmarks.mle_checksum``) and the report says whether the committed Figure 5 table describes the same data.
 - **The Humanoid left knee's learned parents**: no target; per fit, the edges the mask keeps into the knee's position
   from the paper's spurious joints (``Mask``: left shoulder and elbow) and from its parents (``Mask_2``: left hip and
   knee), beside the Jacobian ratio of ``parents_lines``.
@@ -29,13 +31,11 @@ AT_MOST_EVERYWHERE, AT_MOST_SMALL, SMALL_UP_TO = 1.0, 0.9, 20000
 #: A rebuilt buffer is the committed one when the MLE refit's errors agree with the committed ones to this relative
 #: tolerance (the MLE path is bit-identical across the refactors: ``benchmarks.mle_checksum``).
 SAME_BUFFER_TOLERANCE = 1e-6
-#: The committed Figure 5 rows read beside the causal ones.
-REFERENCE_TRAINERS = ("mle", "invariant_living")
 CAUSAL_LABEL = "causal"
 
 
-def causal_fig5_path(results: Path, env_id: str, suffix: str = "") -> Path:
-    return results / f"causal_fig5_{env_id}{suffix}.csv"
+def causal_fig5_path(results: Path, env_id: str) -> Path:
+    return results / f"causal_fig5_{env_id}.csv"
 
 
 def mle_errors(path: Path) -> dict[tuple[int, int, str, int], float]:
@@ -45,29 +45,37 @@ def mle_errors(path: Path) -> dict[tuple[int, int, str, int], float]:
 
 def buffer_check(results: Path, env_id: str) -> tuple[bool | None, str]:
     """
-    Whether the buffer the causal rows were fit on is the one of ``fig5_<env>.csv`` (None: not checked yet), and a line
-    saying so with the largest relative difference of the MLE refit's errors.
+    Whether ``causal_fig5_<env>.csv`` was fit on the buffer of ``fig5_<env>.csv`` (None: no MLE row to compare yet),
+    and a line saying so with the largest relative difference of the two files' MLE errors.
     """
-    check, committed = causal_fig5_path(results, env_id, "_buffer_check"), results / f"fig5_{env_id}.csv"
-    if not check.exists() or not committed.exists():
-        return None, f"Buffer check for {env_id}: not run yet."
-    refit, reference = mle_errors(check), mle_errors(committed)
-    if not refit or any(key not in reference for key in refit):
-        return None, f"Buffer check for {env_id}: the MLE refit has no committed row to compare with."
-    worst = max(abs(error - reference[key]) / abs(reference[key]) for key, error in refit.items())
-    seed, size = next(iter(refit))[:2]
+    refit = mle_errors(causal_fig5_path(results, env_id))
+    committed = results / f"fig5_{env_id}.csv"
+    reference = mle_errors(committed) if committed.exists() else {}
+    shared = [key for key in refit if key in reference]
+    if not shared:
+        return None, f"Buffer check for {env_id}: no MLE fit in both files yet."
+    worst = max(abs(refit[key] - reference[key]) / abs(reference[key]) for key in shared)
     same = worst <= SAME_BUFFER_TOLERANCE
     return same, (
-        f"Buffer check for {env_id}: the MLE refit (N={size}, seed {seed}) differs from the "
-        f"committed MLE errors by at most {worst:.1e} (relative): "
-        + ("the same buffer." if same else "**another buffer**: the causal ratios below compare fits on different data.")
+        f"Buffer check for {env_id}: the MLE rows here differ from `fig5_{env_id}.csv`'s by at most {worst:.1e} "
+        f"(relative, {len(shared)} shared fits): "
+        + (
+            "the same buffer."
+            if same
+            else "**another buffer** (the rebuilt one): every row here is fit on it, so the ratios hold; the committed "
+            "Figure 5 table describes other data."
+        )
     )
 
 
-def combined_rows(results: Path, env_id: str) -> list[dict[str, Any]]:
-    """The committed MLE and ``invariant_living`` Figure 5 rows, then the causal trainer's and its dense control's."""
-    committed = [r for r in read_csv(results / f"fig5_{env_id}.csv") if r["trainer"] in REFERENCE_TRAINERS]
-    return committed + read_csv(causal_fig5_path(results, env_id))
+def protocol_grid(results: Path, env_id: str) -> dict[tuple[int, int], set[int]]:
+    """The seeds of every (size, horizon) cell of the committed ``fig5_<env>.csv``'s shifted MLE rows."""
+    committed = results / f"fig5_{env_id}.csv"
+    grid: dict[tuple[int, int], set[int]] = {}
+    for seed, size, test, horizon in mle_errors(committed) if committed.exists() else {}:
+        if test == "shifted":
+            grid.setdefault((size, horizon), set()).add(seed)
+    return grid
 
 
 def shifted_means(rows: list[dict[str, Any]], trainer: str = CAUSAL_LABEL) -> dict[tuple[int, int], tuple[float, int]]:
@@ -77,23 +85,18 @@ def shifted_means(rows: list[dict[str, Any]], trainer: str = CAUSAL_LABEL) -> di
     return {key: (float(np.mean(values)), len(values)) for key, values in paired_ratios(rows, trainer, "shifted").items()}
 
 
-def causal_fig5_verdict(per_env: dict[str, list[dict[str, Any]]], same_buffer: dict[str, bool | None]) -> str:
+def causal_fig5_verdict(results: Path, per_env: dict[str, list[dict[str, Any]]]) -> str:
     """The target's verdict (module docstring) over the envs in ``per_env``, with what decides it."""
-    if any(same is False for same in same_buffer.values()):
-        return "not decided: a rebuilt buffer is not the committed one"
-    if any(same is None for same in same_buffer.values()):
-        return "not decided: the buffer check has not run on every env"
     everywhere: list[bool] = []
     small_on: list[bool] = []
     for env_id, rows in per_env.items():
-        mle_seeds: dict[tuple[int, int], set[int]] = {}
-        for r in rows:
-            if r["trainer"] == "mle" and r["test"] == "shifted":
-                mle_seeds.setdefault((r["size"], r["horizon"]), set()).add(r["seed"])
+        grid = protocol_grid(results, env_id)
+        if not grid:
+            return f"not decided: {env_id} has no committed Figure 5 grid to complete"
         means = shifted_means(rows)
-        missing = [key for key, seeds in mle_seeds.items() if means.get(key, (0.0, 0))[1] < len(seeds)]
+        missing = [key for key, seeds in grid.items() if means.get(key, (0.0, 0))[1] < len(seeds)]
         if missing:
-            return f"not decided: {env_id} lacks seeds at {len(missing)} of {len(mle_seeds)} (N, H) cells"
+            return f"not decided: {env_id} lacks seeds at {len(missing)} of {len(grid)} (N, H) cells"
         everywhere.append(all(mean <= AT_MOST_EVERYWHERE for mean, _ in means.values()))
         small_on.append(all(mean <= AT_MOST_SMALL for (size, _), (mean, _) in means.items() if size <= SMALL_UP_TO))
     worst = max(mean for rows in per_env.values() for mean, _ in shifted_means(rows).values())
@@ -109,15 +112,15 @@ def causal_fig5_lines(results: Path, envs: list[str]) -> list[str]:
     envs = [env_id for env_id in envs if causal_fig5_path(results, env_id).exists()]
     if not envs:
         return []
-    lines, per_env, same_buffer = [], {}, {}
+    lines, per_env = [], {}
     for env_id in envs:
-        rows = per_env[env_id] = combined_rows(results, env_id)
-        same_buffer[env_id], check_line = buffer_check(results, env_id)
+        rows = per_env[env_id] = read_csv(causal_fig5_path(results, env_id))
+        check_line = buffer_check(results, env_id)[1]
         lines += fig5_lines(rows, env_id, title="Figure 5 with the causal world model (issue 23)", with_verdict=False)
         lines += [check_line, ""]
         figure = plot_fig5_ratios(rows, env_id, results / f"causal_fig5_{env_id}_ratio_figure.png")
         lines += [f"Figure: `{figure.resolve().relative_to(REPOSITORY)}`", ""] if figure else []
-    verdict = causal_fig5_verdict(per_env, same_buffer)
+    verdict = causal_fig5_verdict(results, per_env)
     return lines + [
         f"Target (issue 23, shifted slice: causal at most {AT_MOST_EVERYWHERE}x MLE at every N and H, at most "
         f"{AT_MOST_SMALL}x at N <= {SMALL_UP_TO // 1000}k on at least one env): **{verdict}**.",

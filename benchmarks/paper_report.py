@@ -397,7 +397,7 @@ def write_report(results: Path, output: Path) -> Path:
         figure = plot_fig5_ratios(read_csv(csv_path), env_id, results / f"fig5_{env_id}_ratio_figure.png")
         lines += [f"Figure: `{figure.resolve().relative_to(REPOSITORY)}`", ""] if figure else []
     causal_envs = [p.stem.removeprefix("causal_fig5_") for p in sorted(results.glob("causal_fig5_*.csv"))]
-    lines += causal_fig5_lines(results, [env_id for env_id in causal_envs if not env_id.endswith("_buffer_check")])
+    lines += causal_fig5_lines(results, causal_envs)
     ablation = results / "ablation_Humanoid-v4.csv"
     if ablation.exists():
         rows = read_csv(ablation)

@@ -21,8 +21,13 @@ def mle_error(seed: int, size: int, test: str, horizon: int) -> float:
     return 1.0 + 0.1 * seed + size / 1e5 + horizon + (test == "shifted")
 
 
-def write_env(results: Path, env_id: str, ratio_at: dict[int, float], seeds=SEEDS, refit_error_scale: float = 1.0) -> None:
-    """A committed fig5 CSV (MLE and invariant_living), the causal CSV at ``ratio_at[size]`` x MLE, and the buffer check."""
+def write_env(
+    results: Path, env_id: str, ratio_at: dict[int, float], seeds=SEEDS, refit_error_scale: float = 1.0, mle_seeds=SEEDS
+) -> None:
+    """
+    A committed fig5 CSV (MLE), and the causal CSV: MLE refit (``refit_error_scale`` x the committed errors: another
+    buffer unless 1), ``invariant_living`` at 2x and the causal trainer at ``ratio_at[size]`` x the refit MLE.
+    """
     committed, ours = [], []
     for seed in SEEDS:
         for size in SIZES:
@@ -30,26 +35,14 @@ def write_env(results: Path, env_id: str, ratio_at: dict[int, float], seeds=SEED
                 for h in HORIZONS:
                     base = dict(seed=seed, size=size, test=test, horizon=h, raw_error=0.0)
                     committed += [dict(trainer="mle", error=mle_error(seed, size, test, h), **base)]
-                    committed += [dict(trainer="invariant_living", error=2 * mle_error(seed, size, test, h), **base)]
+                    refit = refit_error_scale * mle_error(seed, size, test, h)
+                    ours += [dict(trainer="mle", error=refit, **base)] if seed in mle_seeds else []
+                    ours += [dict(trainer="invariant_living", error=2 * refit, **base)]
                     if seed in seeds:
-                        ours += [dict(trainer="causal", error=ratio_at[size] * mle_error(seed, size, test, h), **base)]
-                        ours += [dict(trainer="causal_dense", error=1.5 * mle_error(seed, size, test, h), **base)]
+                        ours += [dict(trainer="causal", error=ratio_at[size] * refit, **base)]
+                        ours += [dict(trainer="causal_dense", error=1.5 * refit, **base)]
     write_csv(committed, results / f"fig5_{env_id}.csv", FIELDS)
     write_csv(ours, causal.causal_fig5_path(results, env_id), FIELDS)
-    check = [
-        dict(
-            trainer="mle",
-            seed=0,
-            size=SIZES[0],
-            test=t,
-            horizon=h,
-            raw_error=0.0,
-            error=refit_error_scale * mle_error(0, SIZES[0], t, h),
-        )
-        for t in ("in_distribution", "shifted")
-        for h in HORIZONS
-    ]
-    write_csv(check, causal.causal_fig5_path(results, env_id, "_buffer_check"), FIELDS)
 
 
 def verdict(results: Path, envs=("A-v0", "B-v0")) -> str:
@@ -79,17 +72,25 @@ def test_missed_when_above_mle_anywhere_or_no_env_has_the_small_data_gain(result
     assert "**missed" in line and "everywhere: yes" in line and "on one env: no" in line
 
 
-def test_not_decided_with_missing_seeds_or_another_buffer(results):
+def test_not_decided_until_mle_and_causal_cover_the_committed_grid(results):
     write_env(results, "A-v0", {5000: 0.8, 20000: 0.8, 80000: 0.8}, seeds=[0, 1])
     write_env(results, "B-v0", {5000: 0.8, 20000: 0.8, 80000: 0.8})
     assert "not decided: A-v0 lacks seeds" in verdict(results)
-    write_env(results, "A-v0", {5000: 0.8, 20000: 0.8, 80000: 0.8}, refit_error_scale=1.001)
+    write_env(results, "A-v0", {5000: 0.8, 20000: 0.8, 80000: 0.8}, mle_seeds=[0, 2])  # a causal fit without its MLE
+    assert "not decided: A-v0 lacks seeds" in verdict(results)
+    (results / "fig5_A-v0.csv").unlink()
+    assert "not decided: A-v0 has no committed Figure 5 grid" in verdict(results)
+
+
+def test_another_buffer_is_said_and_the_ratios_use_the_mle_refit_on_it(results):
+    write_env(results, "A-v0", {5000: 0.8, 20000: 0.85, 80000: 1.0}, refit_error_scale=1.5)
+    write_env(results, "B-v0", {5000: 0.95, 20000: 0.97, 80000: 0.99})
     lines = causal.causal_fig5_lines(results, ["A-v0", "B-v0"])
-    assert any("**another buffer**" in line for line in lines)
-    assert any("the same buffer." in line and "B-v0" in line for line in lines)
-    assert "not decided: a rebuilt buffer is not the committed one" in verdict(results)
-    (causal.causal_fig5_path(results, "A-v0", "_buffer_check")).unlink()
-    assert "not decided: the buffer check has not run" in verdict(results)
+    assert any("A-v0" in line and "by at most 5.0e-01" in line and "**another buffer**" in line for line in lines)
+    assert any("B-v0" in line and "the same buffer." in line for line in lines)
+    # divided by the committed MLE, A's causal rows would be 1.2x to 1.5x MLE: a miss
+    assert "**met" in verdict(results)
+    assert "| causal | 1 | 0.800 ± 0.000 (3)" in "\n".join(lines)
 
 
 def test_tables_hold_the_committed_and_the_causal_trainers(results):

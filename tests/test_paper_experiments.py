@@ -41,9 +41,9 @@ def test_curves_run_on_the_fig5_envs_unless_curve_envs_says_otherwise():
     assert curve_envs(curve_envs=["Walker2d-v4"]) == ["Walker2d-v4"]
 
 
-def test_causal_rows_are_fit_and_scored_exactly_as_the_committed_figure_5_rows_they_are_divided_by():
+def test_causal_rows_are_fit_and_scored_exactly_as_the_committed_figure_5_rows():
     fig5 = experiments.commands("fig5", ["Hopper-v4"], "cpu")[0]
-    check, causal = experiments.commands("causal", ["Hopper-v4"], "cpu")
+    (causal,) = experiments.commands("causal", ["Hopper-v4"], "cpu")
 
     def after(command: list[str], flag: str) -> list[str]:  # the settings that follow a flag, up to the next flag
         start = command.index(flag) + 1
@@ -51,9 +51,11 @@ def test_causal_rows_are_fit_and_scored_exactly_as_the_committed_figure_5_rows_t
         return command[start:end]
 
     for flag in ("--test-size", "--horizons", "--updates", "--batch-size", "--hidden", "--max-test-windows", "--device"):
-        assert after(causal, flag) == after(fig5, flag) == after(check, flag), flag
+        assert after(causal, flag) == after(fig5, flag), flag
     assert after(causal, "--sizes") == after(fig5, "--sizes") and after(causal, "--seeds") == after(fig5, "--seeds")
-    assert causal[3] == fig5[3] == check[3]  # the same buffer
-    assert after(causal, "--trainers") == ["causal", "causal_dense=causal"]
-    assert after(check, "--trainers") == ["mle"] and after(check, "--seeds") == ["0"] and after(check, "--sizes") == ["5000"]
+    assert causal[3] == fig5[3]  # the same buffer path
+    # MLE and invariant_living refit beside the causal rows, the latter with fig5's critic
+    assert after(causal, "--trainers") == ["mle", "invariant_living", "causal", "causal_dense=causal"]
+    kwargs, fig5_kwargs = (json.loads(after(c, "--trainer-kwargs")[0]) for c in (causal, fig5))
+    assert kwargs["invariant_living"] == fig5_kwargs["invariant_living"] and kwargs["causal_dense"] == {"discovery": "dense"}
     assert after(causal, "--output") == [str(experiments.RESULTS / "causal_fig5_Hopper-v4.csv")]
