@@ -55,7 +55,8 @@ def test_causal_rows_are_fit_and_scored_exactly_as_the_committed_figure_5_rows()
     assert after(causal, "--sizes") == after(fig5, "--sizes") and after(causal, "--seeds") == after(fig5, "--seeds")
     assert causal[3] == fig5[3]  # the same buffer path
     # MLE and invariant_living refit beside the causal rows, the latter with fig5's critic
-    assert after(causal, "--trainers") == ["mle", "invariant_living", "causal", "causal_dense=causal"]
+    assert after(causal, "--trainers") == ["mle", "invariant_living", "causal", "causal_gated=causal", "causal_dense=causal"]
     kwargs, fig5_kwargs = (json.loads(after(c, "--trainer-kwargs")[0]) for c in (causal, fig5))
     assert kwargs["invariant_living"] == fig5_kwargs["invariant_living"] and kwargs["causal_dense"] == {"discovery": "dense"}
+    assert kwargs["causal_gated"] == {"discovery": "gated"}
     assert after(causal, "--output") == [str(experiments.RESULTS / "causal_fig5_Hopper-v4.csv")]
