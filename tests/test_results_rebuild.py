@@ -11,7 +11,8 @@ from pathlib import Path
 
 import pytest
 
-from benchmarks import causal, expansion, invariance, paper_report, presets_vs_sac
+from benchmarks import causal, causal_edges, expansion, invariance, paper_report, presets_vs_sac
+from benchmarks.records import load_records
 from sb3_invariant_mbrl.offline.report import markdown_table, read_csv
 
 RESULTS = Path(__file__).resolve().parents[1] / "benchmarks" / "results"
@@ -40,6 +41,7 @@ REBUILT = {
     "invariance.md",
     "model_error.md",
     "causal/causal.md",
+    "causal/mujoco_edges.md",
     "expansion.md",
 }
 
@@ -65,6 +67,11 @@ def test_paper_report_and_its_curve_tables_are_rebuilt_from_their_records(tmp_pa
     paper_report.write_report(results / "paper", tmp_path / "paper_experiments.md")  # `paper_experiments report`
     assert (tmp_path / "paper_experiments.md").read_text() == (RESULTS / "paper_experiments.md").read_text()
     assert (results / "paper" / "curves.md").read_text() == (RESULTS / "paper" / "curves.md").read_text()
+
+
+def test_causal_edges_table_is_rebuilt_from_its_records():
+    # `python -m benchmarks.causal_edges --report`
+    assert causal_edges.table(load_records(causal_edges.RUNS)) == (RESULTS / "causal/mujoco_edges.md").read_text()
 
 
 def test_expansion_tables_are_rebuilt_from_their_records(tmp_path):
