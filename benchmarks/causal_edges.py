@@ -1,5 +1,6 @@
 """
-Issue 23: which parents the causal trainer's default rule (drop) keeps on MuJoCo, and from which data.
+Issue 23: which parents the causal trainer's discovery rules (drop, the default, and gated) keep on MuJoCo, and from
+which data.
 
 In learning, SACSVG fixes the causal mask 500 model updates after the first (the CPU preset: ``learning_starts=1000``,
 one model update per env step), so on about 1500 transitions, 1000 of them from random actions. Each run here fits
@@ -45,6 +46,8 @@ RESULTS = Path(__file__).resolve().parent / "results" / "causal"
 RUNS = RESULTS / "edges"
 OUTPUT = RESULTS / "mujoco_edges.md"
 ENVS = ["HalfCheetah-v4", "Hopper-v4"]
+#: The discovery rules with a warm-up (``"drop"`` is the default), at their defaults.
+RULES = ["drop", "gated"]
 #: About what an online run has when its mask is fixed: learning_starts (1000) + the warm-up's 500 model updates.
 ONLINE_FIX_STEPS = 1500
 SAC_SIZES = [ONLINE_FIX_STEPS, 20_000, 80_000]
@@ -104,13 +107,14 @@ def learned_mask(buffer: ReplayBuffer, size: int, seed: int, **trainer_kwargs: A
     return trainer.parent_mask()
 
 
-def mask_record(env_id: str, data: str, size: int, seed: int, mask: np.ndarray, seconds: float) -> dict[str, Any]:
+def mask_record(env_id: str, rule: str, data: str, size: int, seed: int, mask: np.ndarray, seconds: float) -> dict[str, Any]:
     """What a table needs of one learned mask."""
     obs_dim = mask.shape[0]
     names = observation_names(env_id, obs_dim)
     alone = [names[i] for i in range(obs_dim) if mask[i].sum() == 1 and mask[i, i]]
     return {
         "env": env_id,
+        "rule": rule,
         "data": data,
         "size": size,
         "seed": seed,
@@ -124,7 +128,7 @@ def mask_record(env_id: str, data: str, size: int, seed: int, mask: np.ndarray, 
     }
 
 
-def run(env_id: str, data: str, size: int, seed: int) -> dict[str, Any]:
+def run(env_id: str, rule: str, data: str, size: int, seed: int) -> dict[str, Any]:
     start = time.perf_counter()
     if data == "random":
         buffer = random_action_buffer(env_id, size, seed)
@@ -132,35 +136,35 @@ def run(env_id: str, data: str, size: int, seed: int) -> dict[str, Any]:
         from stable_baselines3.common.save_util import load_from_pkl
 
         buffer = load_from_pkl(buffer_path(env_id))
-    mask = learned_mask(buffer, size, seed)
-    return mask_record(env_id, data, size, seed, mask, time.perf_counter() - start)
+    mask = learned_mask(buffer, size, seed, discovery=rule)
+    return mask_record(env_id, rule, data, size, seed, mask, time.perf_counter() - start)
 
 
-def record_path(env_id: str, data: str, size: int, seed: int) -> Path:
-    return RUNS / f"{env_id}__{data}__{size}__{seed}.json"
+def record_path(env_id: str, rule: str, data: str, size: int, seed: int) -> Path:
+    return RUNS / f"{env_id}__{rule}__{data}__{size}__{seed}.json"
 
 
 def table(records: list[dict[str, Any]]) -> str:
-    """Mean edges per (env, data, N) over seeds, and the variables every seed predicts from themselves alone."""
-    groups: dict[tuple[str, str, int], list[dict[str, Any]]] = {}
+    """Mean edges per (env, rule, data, N) over seeds, and the variables every seed predicts from themselves alone."""
+    groups: dict[tuple[str, str, str, int], list[dict[str, Any]]] = {}
     for record in records:
-        groups.setdefault((record["env"], record["data"], record["size"]), []).append(record)
+        groups.setdefault((record["env"], record["rule"], record["data"], record["size"]), []).append(record)
     lines = [
         "# The causal trainer's learned parents on MuJoCo (issue 23)",
         "",
         "Printed by `python -m benchmarks.causal_edges --report` from the records in `benchmarks/results/causal/edges/`:",
-        "the default (drop) rule fit as in learning (windows of 3, batches of 256, the mask fixed after the 500-update",
-        "warm-up), on random-action data or the first N transitions of the 100k SAC buffer. Self-edges are always kept.",
+        "each rule at its defaults, fit as in learning (windows of 3, batches of 256, the mask fixed after the",
+        "500-update warm-up), on random-action data or the first N transitions of the 100k SAC buffer. Self-edges are",
+        "always kept.",
         "",
-        "| env | data | N | seeds | edges (mean) | of | action edges (mean) | from themselves alone, in every seed |",
-        "|---|---|---|---|---|---|---|---|",
+        "| env | rule | data | N | seeds | edges (mean) | of | action edges (mean) | from themselves alone, in every seed |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
-    for (env_id, data, size), group in sorted(
-        groups.items(), key=lambda item: (item[0][0], item[0][1] != "random", item[0][2])
-    ):
+    order = sorted(groups.items(), key=lambda item: (item[0][0], RULES.index(item[0][1]), item[0][2] != "random", item[0][3]))
+    for (env_id, rule, data, size), group in order:
         alone = set.intersection(*(set(record["from_themselves_alone"]) for record in group))
         lines.append(
-            f"| {env_id} | {data} | {size} | {len(group)} | {np.mean([r['edges'] for r in group]):.1f} | "
+            f"| {env_id} | {rule} | {data} | {size} | {len(group)} | {np.mean([r['edges'] for r in group]):.1f} | "
             f"{group[0]['possible']} | {np.mean([r['action_edges'] for r in group]):.1f} | "
             + (", ".join(sorted(alone)) or "none")
             + " |"
@@ -178,20 +182,21 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--envs", nargs="+", default=ENVS, choices=ENVS)
     parser.add_argument("--seeds", nargs="+", type=int, default=SEEDS)
+    parser.add_argument("--rules", nargs="+", default=RULES, choices=RULES)
     parser.add_argument("--report", action="store_true", help="only rebuild the table from the records")
     args = parser.parse_args(argv)
     if args.report:
         print(write_table())
         return
     th.set_num_threads(1)
-    runs = [(env_id, "random", ONLINE_FIX_STEPS) for env_id in args.envs]
+    runs = [(env_id, rule, "random", ONLINE_FIX_STEPS) for env_id in args.envs for rule in args.rules]
     for env_id in args.envs:
         if not buffer_path(env_id).exists():
             print(
                 f"{buffer_path(env_id)} is missing: its sac runs are skipped (python -m benchmarks.paper_experiments collect)"
             )
             continue
-        runs += [(env_id, "sac", size) for size in SAC_SIZES]
+        runs += [(env_id, rule, "sac", size) for rule in args.rules for size in SAC_SIZES]
     jobs = [(record_path(*spec, seed), (run, *spec, seed)) for spec in runs for seed in args.seeds]
     run_jobs(jobs, "learned-mask", write_table)
 

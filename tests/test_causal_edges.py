@@ -30,20 +30,28 @@ def test_record_names_the_variables_predicted_from_themselves_alone():
     mask = np.zeros((17, 23), dtype=bool)
     mask[np.arange(17), np.arange(17)] = True
     mask[0, 3] = mask[1, 17] = mask[1, 18] = True  # rows 0 and 1 read more than themselves
-    record = causal_edges.mask_record("HalfCheetah-v4", "sac", 20000, 0, mask, 1.0)
+    record = causal_edges.mask_record("HalfCheetah-v4", "drop", "sac", 20000, 0, mask, 1.0)
     assert (record["edges"], record["possible"], record["action_edges"]) == (20, 391, 2)
     assert "rootz position" not in record["from_themselves_alone"] and "rooty position" not in record["from_themselves_alone"]
     assert len(record["from_themselves_alone"]) == 15 and "rootx velocity" in record["from_themselves_alone"]
 
 
 def test_table_averages_over_seeds_and_keeps_what_every_seed_shares():
-    def record(data, size, seed, edges, alone):
-        return dict(
-            env="A-v0", data=data, size=size, seed=seed, edges=edges, possible=10, action_edges=1, from_themselves_alone=alone
-        )
+    def record(data, size, seed, edges, alone, rule="drop"):
+        kept = dict(edges=edges, possible=10, action_edges=1, from_themselves_alone=alone)
+        return dict(env="A-v0", rule=rule, data=data, size=size, seed=seed, **kept)
 
     text = causal_edges.table(
-        [record("sac", 20000, 0, 4, ["u", "v"]), record("sac", 20000, 1, 6, ["v"]), record("random", 1500, 0, 3, [])]
+        [
+            record("sac", 20000, 0, 4, ["u", "v"]),
+            record("sac", 20000, 1, 6, ["v"]),
+            record("random", 1500, 0, 3, []),
+            record("random", 1500, 0, 8, [], rule="gated"),
+        ]
     )
     rows = [line for line in text.splitlines() if line.startswith("| A-v0")]
-    assert rows == ["| A-v0 | random | 1500 | 1 | 3.0 | 10 | 1.0 | none |", "| A-v0 | sac | 20000 | 2 | 5.0 | 10 | 1.0 | v |"]
+    assert rows == [  # rules in RULES' order, random data first, then by N
+        "| A-v0 | drop | random | 1500 | 1 | 3.0 | 10 | 1.0 | none |",
+        "| A-v0 | drop | sac | 20000 | 2 | 5.0 | 10 | 1.0 | v |",
+        "| A-v0 | gated | random | 1500 | 1 | 8.0 | 10 | 1.0 | none |",
+    ]
