@@ -10,7 +10,7 @@ alone. The data:
 
 - ``random``: 1500 transitions of uniformly random actions (episodes truncated by the env's time limit);
 - ``sac``: the first N transitions of the 100k SAC buffer of ``python -m benchmarks.paper_experiments collect``
-  (N = 1500, 20000, 80000).
+  (N = 1500, 20000, 80000; its first 10k transitions are random actions too, SAC's ``learning_starts``).
 
     OMP_NUM_THREADS=1 python -m benchmarks.causal_edges            # the runs (one JSON record each), then the table
     python -m benchmarks.causal_edges --report                     # only the table
@@ -154,8 +154,8 @@ def table(records: list[dict[str, Any]]) -> str:
         "",
         "Printed by `python -m benchmarks.causal_edges --report` from the records in `benchmarks/results/causal/edges/`:",
         "each rule at its defaults, fit as in learning (windows of 3, batches of 256, the mask fixed after the",
-        "500-update warm-up), on random-action data or the first N transitions of the 100k SAC buffer. Self-edges are",
-        "always kept.",
+        "500-update warm-up), on random-action data or the first N transitions of the 100k SAC buffer (whose first 10k",
+        "are random actions too). Self-edges are always kept.",
         "",
         "| env | rule | data | N | seeds | edges (mean) | of | action edges (mean) | from themselves alone, in every seed |",
         "|---|---|---|---|---|---|---|---|---|",
