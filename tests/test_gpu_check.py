@@ -42,7 +42,7 @@ def test_dry_run_runs_the_tests_and_every_row_and_writes_the_record(tmp_path, mo
         assert row["env"] == "Pendulum-v1" and row["ms_per_env_step"] > 0
         assert (row["ms_per_model_update"] is None) == (row["agent"] == "SAC")
     compiled = [row for row in record["timings"] if row["agent"] in gpu_check.COMPILED_AGENTS]
-    assert all("critic loss" in row["fell_back"] and "value expansion loss" in row["fell_back"] for row in compiled)
+    assert all("critic loss" in row["fell_back"] and "value expansion" in row["fell_back"] for row in compiled)
     table = output.with_suffix(".md").read_text()
     assert "dry run" in table and "fell back to eager" in table and "Incomplete" not in table
     assert len(re.findall(r"^\| InvariantSACSVG-H3 fused \| \d", table, flags=re.M)) == 1
