@@ -40,6 +40,7 @@ from sb3_invariant_mbrl.buffers import chronological_rows
 from sb3_invariant_mbrl.files import write_atomically
 from sb3_invariant_mbrl.learned_world_model import WorldModel
 from sb3_invariant_mbrl.offline.evaluate import window_sampler
+from sb3_invariant_mbrl.offline.shift import rollout_buffer
 from sb3_invariant_mbrl.trainers import make_trainer
 
 RESULTS = Path(__file__).resolve().parent / "results" / "causal"
@@ -60,21 +61,7 @@ def random_action_buffer(env_id: str, steps: int, seed: int) -> ReplayBuffer:
     """``steps`` transitions of uniformly random actions, stored as SB3 stores them (one env)."""
     env = gym.make(env_id)
     env.action_space.seed(seed)
-    buffer = ReplayBuffer(steps, env.observation_space, env.action_space, device="cpu", handle_timeout_termination=True)
-    observation, _ = env.reset(seed=seed)
-    for _ in range(steps):
-        action = env.action_space.sample()
-        next_observation, reward, terminated, truncated, _ = env.step(action)
-        done = terminated or truncated
-        buffer.add(
-            observation[None],
-            next_observation[None],
-            action[None],
-            np.array([reward]),
-            np.array([done]),
-            [{"TimeLimit.truncated": truncated and not terminated}],
-        )
-        observation = env.reset()[0] if done else next_observation
+    buffer = rollout_buffer(env, lambda observation: env.action_space.sample(), steps, seed)
     env.close()
     return buffer
 

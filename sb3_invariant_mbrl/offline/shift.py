@@ -47,12 +47,22 @@ def collect_testbed_buffer(env_id: str, policy_name: str, n_transitions: int, se
     env = gym.make(env_id)
     testbed: SpuriousCorrelationEnv = env.unwrapped  # type: ignore[assignment]
     policy, rng = testbed.policy(policy_name), np.random.default_rng(seed)
+    buffer = rollout_buffer(env, lambda observation: policy(observation[None], rng)[0], n_transitions, seed)
+    env.close()
+    return buffer
+
+
+def rollout_buffer(env: gym.Env, act: Callable[[np.ndarray], np.ndarray], n_transitions: int, seed: int) -> ReplayBuffer:
+    """
+    Roll ``act(observation) -> action`` in ``env`` (reset with ``seed``) for ``n_transitions`` steps into an SB3
+    ``ReplayBuffer``, as SB3 itself would store them (time-limit truncations marked as timeouts).
+    """
     buffer = ReplayBuffer(
         n_transitions, env.observation_space, env.action_space, device="cpu", handle_timeout_termination=True
     )
     observation, _ = env.reset(seed=seed)
     for _ in range(n_transitions):
-        action = policy(observation[None], rng)[0]
+        action = act(observation)
         next_observation, reward, terminated, truncated, _ = env.step(action)
         done = terminated or truncated
         buffer.add(
@@ -64,7 +74,6 @@ def collect_testbed_buffer(env_id: str, policy_name: str, n_transitions: int, se
             [{"TimeLimit.truncated": truncated and not terminated}],
         )
         observation = env.reset()[0] if done else next_observation
-    env.close()
     return buffer
 
 
