@@ -3,12 +3,15 @@ The offline commands' records: atomic writes, what ``--resume`` keeps (only whol
 the one-line answers to damaged records, bad trainer options and sources that are not data.
 """
 
+import json
+
 import numpy as np
 import pytest
 from stable_baselines3.common.save_util import save_to_pkl
 
 from sb3_invariant_mbrl.offline import cli, parents, shift
 from sb3_invariant_mbrl.offline.records import complete_runs
+from sb3_invariant_mbrl.offline.replay import data_fingerprint
 from sb3_invariant_mbrl.offline.report import read_csv, write_csv
 from tests.test_offline_cli import assert_one_line_error, run
 from tests.test_parents import known_dynamics_buffer
@@ -175,6 +178,55 @@ def test_a_record_without_a_settings_file_is_resumed_with_a_warning(tmp_path, ca
     assert code == 0 and "has no settings record" in err, err
     assert count_shift_runs == [] and settings.exists()
     assert_one_line_error(*run([*shift_args(output, "--resume"), "--horizons", "1"], capsys), "--horizons")
+
+
+def test_a_record_predating_the_data_digest_is_resumed_with_a_warning_naming_it(tmp_path, capsys):
+    source, output = tmp_path / "known.pkl", tmp_path / "p.npz"
+    save_to_pkl(source, known_dynamics_buffer(200))
+    argv = ["parents", str(source), "--output", str(output), "--test-size", "50", "--trainers", "mle", *TINY_FIT]
+    assert run(argv, capsys)[0] == 0
+    settings = tmp_path / "p_settings.json"
+    recorded = json.loads(settings.read_text())
+    del recorded["settings"]["data digest"]  # as the version before the digest wrote it
+    settings.write_text(json.dumps(recorded))
+    code, err = run([*argv, "--resume"], capsys)
+    assert code == 0 and "did not record data digest" in err, err
+    assert "data digest" in json.loads(settings.read_text())["settings"]  # checked from now on
+
+
+# ---------------------------------------------------------------- the data a record was made from
+
+
+def test_data_fingerprint_follows_the_transitions_not_the_file():
+    buffer = known_dynamics_buffer(200)
+    same, other = known_dynamics_buffer(200), known_dynamics_buffer(200)
+    other.rewards[57, 0] = 1e-3
+    assert data_fingerprint(buffer) == data_fingerprint(same) != data_fingerprint(other)
+    wrapped = known_dynamics_buffer(150)  # the last 150 transitions of buffer, in a ring that has wrapped
+    for name in ("observations", "next_observations", "actions", "rewards", "dones", "timeouts"):
+        getattr(wrapped, name)[:] = np.roll(getattr(buffer, name)[50:], 30, axis=0)
+    wrapped.pos, wrapped.full = 30, True
+    tail = known_dynamics_buffer(150)
+    for name in ("observations", "next_observations", "actions", "rewards", "dones", "timeouts"):
+        getattr(tail, name)[:] = getattr(buffer, name)[50:]
+    tail.pos, tail.full = 0, True
+    assert data_fingerprint(wrapped) == data_fingerprint(tail)
+
+
+@pytest.mark.parametrize("command", ["parents", "shift"])
+def test_resume_on_a_buffer_rebuilt_under_the_same_path_is_refused(tmp_path, capsys, command):
+    source, output = tmp_path / "buffer.pkl", tmp_path / ("p.npz" if command == "parents" else "s.csv")
+    save_to_pkl(source, known_dynamics_buffer(400, seed=0))
+    options = ["--sizes", "200", "--horizons", "1"] if command == "shift" else []
+    argv = [command, str(source), "--output", str(output), "--test-size", "100", "--trainers", "mle", *options, *TINY_FIT]
+    assert run(argv, capsys)[0] == 0
+    save_to_pkl(source, known_dynamics_buffer(400, seed=0))  # written again, the same transitions
+    assert run([*argv, "--resume"], capsys)[0] == 0
+    before = output.read_bytes()
+    save_to_pkl(source, known_dynamics_buffer(400, seed=1))  # collected again: other transitions
+    code, err = run([*argv, "--resume"], capsys)
+    assert_one_line_error(code, err, "data digest")
+    assert output.read_bytes() == before
 
 
 def test_a_run_with_a_row_twice_is_not_finished():

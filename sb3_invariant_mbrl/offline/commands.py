@@ -200,14 +200,20 @@ def check_trainers(trainers: dict, buffer: "ReplayBuffer", config: "FitConfig") 
 FIT_SETTINGS = ("updates", "batch_size", "lr", "hidden", "gru_layers", "test_size", "max_test_windows")
 
 
-def recorded_settings(args: argparse.Namespace, source: str, *options: str) -> dict[str, Any]:
+def recorded_settings(
+    args: argparse.Namespace, source: str, *options: str, data: "ReplayBuffer | None" = None
+) -> dict[str, Any]:
     """
-    What a record's results depend on, by option name: the source (an existing path resolved, else the id as given)
-    and ``options`` (``--device``, ``--threads`` and the progress bar are left out: they do not change what is
-    measured, beyond floating-point noise).
+    What a record's results depend on, by option name: the source (an existing path resolved, else the id as given),
+    the digest of the ``data`` read from it (:func:`~sb3_invariant_mbrl.offline.replay.data_fingerprint`: a buffer
+    rebuilt under the same path is other data) and ``options`` (``--device``, ``--threads`` and the progress bar are
+    left out: they do not change what is measured, beyond floating-point noise).
     """
+    from sb3_invariant_mbrl.offline.replay import data_fingerprint
+
     return {
         "source": str(Path(source).resolve()) if Path(source).exists() else source,
+        **({"data digest": data_fingerprint(data)} if data is not None else {}),
         **{"--" + option.replace("_", "-"): value for option, value in _options(args, *options).items()},
     }
 
@@ -258,7 +264,8 @@ def run_shift(args: argparse.Namespace) -> None:
     errors = RecordFile(output, SHIFT_FIELDS, ("test", "horizon"), [(test, k) for test in TESTS for k in args.horizons])
     reliance = RecordFile(reliance_path, RELIANCE_FIELDS)
     record = RunRecord("shift", [errors, reliance] if testbed else [errors])
-    record.begin(recorded_settings(args, args.source, "horizons", *FIT_SETTINGS), recorded_trainers(args), args.resume)
+    settings = recorded_settings(args, args.source, "horizons", *FIT_SETTINGS, data=None if testbed else buffer)
+    record.begin(settings, recorded_trainers(args), args.resume)
     policy_shift_experiment(
         data_for_size,
         trainers,
@@ -327,7 +334,7 @@ def run_parents(args: argparse.Namespace) -> None:
     learned_parents({}, progress=False)  # no trainer: checks the split and the windows before the record is opened
     done = parents.load_runs(args.output) if args.resume else {}
     parents.check_stored_runs(done, obs_dim, action_dim)
-    settings = recorded_settings(args, args.buffer, "size", "of", "updates_per_model", *FIT_SETTINGS)
+    settings = recorded_settings(args, args.buffer, "size", "of", "updates_per_model", *FIT_SETTINGS, data=buffer)
     begin_record(args.output, settings, recorded_trainers(args), args.resume, lambda: parents.save_runs(args.output, {}))
     runs = dict(done)
     masks = learned_masks.load_masks(args.output) if args.resume else {}

@@ -4,8 +4,9 @@ The offline commands' records on disk, kept so that ``--resume`` can trust them.
 - Every file is written whole or not at all (:func:`atomic_output`: a temporary file in the same folder, then
   ``os.replace``), so a crash keeps the previous version.
 - The settings a record was made with live beside it, in ``<output>_settings.json`` (:func:`begin_record`): a
-  resume with other settings is refused in one line naming them. Only the run grid may grow on resume: more
-  seeds, sizes or trainer labels (a label already recorded must keep its trainer and options).
+  resume with other settings (the data's digest included) is refused in one line naming them. Only the run grid
+  may grow on resume: more seeds, sizes or trainer labels (a label already recorded must keep its trainer and
+  options).
 - A CSV record is read row by row (:func:`read_record`): a row without its line end (a write cut short) or with a
   cell that does not parse is dropped, and :func:`complete_runs` keeps a run only when every row it should have
   is there once, so a damaged run runs again instead of being kept in part. A file whose header is not the
@@ -146,12 +147,15 @@ def _read_settings(path: Path) -> dict[str, Any]:
 
 
 def _differences(recorded: Mapping[str, Any], current: Mapping[str, Any]) -> list[str]:
-    """``'NAME recorded (now current)'`` for each setting, and each trainer label both hold, that differs."""
+    """
+    ``'NAME recorded (now current)'`` for each setting, and each trainer label, that both hold and that differs (a
+    setting the record predates is :func:`begin_record`'s warning, not a difference).
+    """
     show = json.dumps
     differences = [
-        f"{name} {show(recorded['settings'].get(name, '(not recorded)'))} (now {show(value)})"
+        f"{name} {show(recorded['settings'][name])} (now {show(value)})"
         for name, value in current["settings"].items()
-        if recorded["settings"].get(name, "(not recorded)") != value
+        if name in recorded["settings"] and recorded["settings"][name] != value
     ]
     differences += [
         f"trainer {label} {show(recorded['trainers'][label])} (now {show(choice)})"
@@ -172,9 +176,10 @@ def begin_record(
     Open the record ``output`` before the first run.
 
     With ``resume`` and a settings file, refuse ``settings`` or a recorded trainer label's choice that differ from
-    the recorded ones; new trainer labels are added. With ``resume`` and results but no settings file (a record
-    of an older version), warn and record these settings. Otherwise ``start_fresh()`` empties the results first,
-    then the settings are written (so the settings file never speaks for older results).
+    the recorded ones; new trainer labels are added, and a setting the file predates is warned about and recorded.
+    With ``resume`` and results but no settings file (a record of an older version), warn and record these settings.
+    Otherwise ``start_fresh()`` empties the results first, then the settings are written (so the settings file never
+    speaks for older results).
 
     :param settings: What the results depend on, by option name (e.g. ``{"--horizons": [1, 3]}``).
     :param trainers: Each trainer label's trainer and options.
@@ -190,6 +195,13 @@ def begin_record(
             raise OfflineInputError(
                 f"--resume: {output} was recorded with other settings: {'; '.join(differences)}. Rerun with the recorded "
                 "settings, without --resume (starts over), or with another --output."
+            )
+        unchecked = [name for name in current["settings"] if name not in recorded["settings"]]
+        if unchecked:
+            print(
+                f"warning: {path.name} was written by an older version that did not record {', '.join(unchecked)}; "
+                "resuming without checking the stored results against it.",
+                file=sys.stderr,
             )
         current["trainers"] = {**recorded["trainers"], **current["trainers"]}
     elif resume and Path(output).exists():

@@ -6,6 +6,7 @@ time step of every env column, whether or not the ring buffer has wrapped. Split
 a row holds one transition per env, so ``n`` transitions are ``n // n_envs`` rows.
 """
 
+import hashlib
 import pickle
 from dataclasses import dataclass
 from pathlib import Path
@@ -119,6 +120,21 @@ def summarize(buffer: ReplayBuffer) -> BufferSummary:
         truncations=int((dones & timeouts).sum()),
         wrapped=bool(buffer.full),
     )
+
+
+def data_fingerprint(buffer: ReplayBuffer) -> str:
+    """
+    A digest of the transitions ``buffer`` holds, in chronological order (observations, actions, rewards, next
+    observations, dones, timeouts): two buffers with the same digest hold the same data. ``--resume`` records it, so
+    that a buffer rebuilt under the same path (``collect`` is not bit-reproducible across machines) is not mixed
+    with the results of the old one.
+    """
+    rows = chronological_rows(buffer, 0, chronological_size(buffer))
+    digest = hashlib.sha256()
+    arrays = [buffer.observations, buffer.actions, buffer.rewards, buffer.next_observations, buffer.dones]
+    for array in arrays + ([buffer.timeouts] if buffer.handle_timeout_termination else []):
+        digest.update(np.ascontiguousarray(array[rows], dtype=np.float64).tobytes())
+    return digest.hexdigest()[:16]
 
 
 @dataclass(frozen=True)
