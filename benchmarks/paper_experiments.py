@@ -148,35 +148,22 @@ def commands(stage: str, envs: list[str], device: str, jobs: int = 1, curve_envs
             for env_id in [*envs, HUMANOID]
             if not buffer_path(env_id).exists()
         ]
-    if stage == "fig5":
+    if stage in ("fig5", "causal"):
+        trainers, kwargs, prefix = (
+            (TRAINERS, INVARIANT_KWARGS, "") if stage == "fig5" else (CAUSAL_TRAINERS, CAUSAL_KWARGS, "causal_")
+        )
         return [
             offline(
                 "shift",
                 str(buffer_path(env_id)),
                 "--trainers",
-                *TRAINERS,
+                *trainers,
                 "--trainer-kwargs",
-                INVARIANT_KWARGS,
+                kwargs,
                 "--sizes",
                 *SIZES,
                 *SHIFT_SCORING,
-                *resumed_into(RESULTS / f"fig5_{env_id}.csv", threads),
-            )
-            for env_id in envs
-        ]
-    if stage == "causal":
-        return [
-            offline(
-                "shift",
-                str(buffer_path(env_id)),
-                "--trainers",
-                *CAUSAL_TRAINERS,
-                "--trainer-kwargs",
-                CAUSAL_KWARGS,
-                "--sizes",
-                *SIZES,
-                *SHIFT_SCORING,
-                *resumed_into(RESULTS / f"causal_fig5_{env_id}.csv", threads),
+                *resumed_into(RESULTS / f"{prefix}fig5_{env_id}.csv", threads),
             )
             for env_id in envs
         ]
