@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from benchmarks import causal, causal_edges, expansion, invariance, paper_report, presets_vs_sac
+from benchmarks import causal, causal_edges, expansion, invariance, paper_report, presets_vs_sac, step_timing
 from benchmarks.records import load_records
 from sb3_invariant_mbrl.offline.report import markdown_table, read_csv
 
@@ -22,8 +22,6 @@ NOT_REBUILDABLE = {
     "compare_algorithms.md": "its records (benchmarks/results/runs/) were never committed; rerun about 2.8 h",
     "tqc_svg.md": "its records (benchmarks/results/tqc_svg/runs/) and the cited presets HalfCheetah records were "
     "never committed; rerun about 2.4 h",
-    "timing.md": "one measurement written with its CSV by the same run; it has no per-run records",
-    "timing_compiled.md": "one measurement written with its CSV by the same run; it has no per-run records",
 }
 #: Stages of invariance.md whose records are not all committed: their sections are the earlier report's, marked.
 INVARIANCE_NOT_REBUILT = {
@@ -43,6 +41,8 @@ REBUILT = {
     "causal/causal.md",
     "causal/mujoco_edges.md",
     "expansion.md",
+    "timing.md",
+    "timing_compiled.md",
 }
 
 
@@ -51,7 +51,7 @@ def test_every_table_is_rebuilt_below_or_listed_with_its_reason():
     assert tables == REBUILT | set(NOT_REBUILDABLE) | set(HAND_WRITTEN)
     for name in NOT_REBUILDABLE:
         first_line = (RESULTS / name).read_text().splitlines()[0]
-        assert first_line.startswith(("Records not committed; rerun with `", "No per-run records")), name
+        assert first_line.startswith("Records not committed; rerun with `"), name
 
 
 def test_presets_tables_are_rebuilt_from_their_records(tmp_path):
@@ -131,3 +131,9 @@ def test_model_error_tables_are_their_csvs(csv, keys, column, value):
     table = markdown_table(rows, keys, column, value)
     assert table in (RESULTS / "model_error.md").read_text()
     assert re.search(r"\d", table)
+
+
+@pytest.mark.parametrize("name", ["timing.md", "timing_compiled.md"])
+def test_timing_tables_are_rebuilt_from_their_csv_and_settings(name):
+    output = RESULTS / name  # `python -m benchmarks.step_timing --report --output benchmarks/results/<name>`
+    assert step_timing.render(*step_timing.read_record(output), output) == output.read_text()
