@@ -10,14 +10,15 @@ recorded run is skipped, a record that does not parse is rerun):
   :data:`SELECTION_RULE` before the runs and applied by :func:`select_default`.
 - ``testbed``: the evidence table: both variants, N = 500, 1000, 4000, 16000, seeds 0-4 (the data varies with the
   seed), trainers MLE, dense, oracle and the rules: graph F1, in-distribution and shifted error at k = 1, 3, 5.
-- ``cost``: one causal update against one MLE update at the CPU preset's model size (HalfCheetah's sizes).
+- ``cost``: one causal update against one MLE update at the CPU preset's model size (HalfCheetah's sizes;
+  ``--cost-sizes Humanoid-v4``: Humanoid's 376 state variables, where the per-variable networks cost the most).
 - ``report``: the markdown tables from the records only (``benchmarks/results/causal/causal.md``).
 
 Every fit: 1000 updates of 128 windows of 5 transitions, width 64 (the issue's settings).
 
     nice -n 10 env OMP_NUM_THREADS=1 python -m benchmarks.causal --stage select
     nice -n 10 env OMP_NUM_THREADS=1 python -m benchmarks.causal --stage testbed
-    OMP_NUM_THREADS=1 python -m benchmarks.causal --stage cost
+    OMP_NUM_THREADS=1 python -m benchmarks.causal --stage cost [--cost-sizes Humanoid-v4]
     python -m benchmarks.causal --stage report
 
 Two processes given the same ``select`` or ``testbed`` command split its runs (:func:`benchmarks.claims.claim`).
@@ -178,6 +179,14 @@ def random_windows(obs_dim: int, action_dim: int, horizon: int, batch: int, rng:
     )
 
 
+#: The cost stage's sizes: its record and :func:`measure_cost`'s options (Humanoid's updates cost about a second each
+#: on this CPU, so its blocks are shorter).
+COST_SIZES: dict[str, tuple[str, dict[str, int]]] = {
+    "HalfCheetah-v4": ("cost.json", dict(obs_dim=17, action_dim=6)),
+    "Humanoid-v4": ("cost_humanoid.json", dict(obs_dim=376, action_dim=17, repeats=3, updates=5)),
+}
+
+
 def measure_cost(obs_dim: int = 17, action_dim: int = 6, horizon: int = 3, repeats: int = 7, updates: int = 100) -> dict:
     """
     Wall seconds per ``update()`` at the CPU preset's model size (batch 256, windows of ``horizon``): MLE, the causal
@@ -211,6 +220,7 @@ def measure_cost(obs_dim: int = 17, action_dim: int = 6, horizon: int = 3, repea
         "action_dim": action_dim,
         "horizon": horizon,
         "batch_size": batch,
+        "updates": updates,
         "torch_threads": th.get_num_threads(),
         "seconds_per_update": medians,
         "ratio_warmup_vs_mle": medians["causal_warmup"] / medians["mle"],
@@ -274,16 +284,19 @@ def report() -> None:
             ]
             lines += [header + " |", "|" + "---|" * (5 + 2 * len(HORIZONS))]
             lines += table_rows(found, labels) + [""]
-    cost = read_record(RESULTS / "cost.json")
-    if cost:
+    for sizes, (file_name, _) in COST_SIZES.items():
+        cost = read_record(RESULTS / file_name)
+        if not cost:
+            continue
         per = cost["seconds_per_update"]
         lines += [
-            "## Cost per update (CPU preset's model size, HalfCheetah's sizes, batch 256, windows of 3)",
+            f"## Cost per update (CPU preset's model size, {sizes}'s sizes: {cost['obs_dim']} state, "
+            f"{cost['action_dim']} action; batch 256, windows of 3)",
             "",
             f"MLE {per['mle'] * 1e3:.2f} ms, causal warm-up {per['causal_warmup'] * 1e3:.2f} ms "
             f"({cost['ratio_warmup_vs_mle']:.2f}x), causal after the mask is fixed {per['causal_fixed'] * 1e3:.2f} ms "
-            f"({cost['ratio_fixed_vs_mle']:.2f}x); median of {len(cost['all_seconds']['mle'])} blocks, "
-            f"{cost['torch_threads']} torch thread(s).",
+            f"({cost['ratio_fixed_vs_mle']:.2f}x); median of {len(cost['all_seconds']['mle'])} blocks of "
+            f"{cost.get('updates', 100)} updates, {cost['torch_threads']} torch thread(s).",
             "",
         ]
     (RESULTS / "causal.md").write_text("\n".join(lines))
@@ -293,9 +306,13 @@ def report() -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--stage", choices=(*STAGES, "cost", "report"), required=True)
+    parser.add_argument(
+        "--cost-sizes", choices=list(COST_SIZES), default="HalfCheetah-v4", help="whose sizes the cost stage measures at"
+    )
     args = parser.parse_args()
     if args.stage == "cost":
-        write_record(RESULTS / "cost.json", measure_cost())
+        file_name, options = COST_SIZES[args.cost_sizes]
+        write_record(RESULTS / file_name, measure_cost(**options))
         report()
     elif args.stage == "report":
         report()

@@ -101,7 +101,8 @@ def test_causal_report_is_rebuilt_from_its_records(tmp_path, monkeypatch):
     folder = RESULTS / "causal"
     for stage in ("select", "testbed"):
         shutil.copytree(folder / stage, tmp_path / stage)
-    shutil.copy(folder / "cost.json", tmp_path)
+    for file_name, _ in causal.COST_SIZES.values():
+        shutil.copy(folder / file_name, tmp_path)
     monkeypatch.setattr(causal, "RESULTS", tmp_path)
     causal.report()  # `python -m benchmarks.causal --stage report`
     assert (tmp_path / "causal.md").read_text() == (folder / "causal.md").read_text()
