@@ -11,7 +11,16 @@ from pathlib import Path
 
 import pytest
 
-from benchmarks import causal, causal_edges, expansion, invariance, paper_report, presets_vs_sac, step_timing
+from benchmarks import (
+    causal,
+    causal_edges,
+    expansion,
+    invariance,
+    observation_scale,
+    paper_report,
+    presets_vs_sac,
+    step_timing,
+)
 from benchmarks.records import load_records
 from sb3_invariant_mbrl.offline.report import markdown_table, read_csv
 
@@ -43,6 +52,7 @@ REBUILT = {
     "expansion.md",
     "timing.md",
     "timing_compiled.md",
+    "expansion_observation.md",
 }
 
 
@@ -138,3 +148,9 @@ def test_model_error_tables_are_their_csvs(csv, keys, column, value):
 def test_timing_tables_are_rebuilt_from_their_csv_and_settings(name):
     output = RESULTS / name  # `python -m benchmarks.step_timing --report --output benchmarks/results/<name>`
     assert step_timing.render(*step_timing.read_record(output), output) == output.read_text()
+
+
+def test_the_humanoid_observation_table_is_rebuilt_from_its_record():
+    # `python -m benchmarks.observation_scale --report`
+    record = load_records(observation_scale.RECORD.parent)[0]
+    assert observation_scale.table(record) == observation_scale.OUTPUT.read_text()
