@@ -8,10 +8,11 @@ presets' ``(0.1, 10)``).
 
 For each block of Humanoid-v4's 376-d observation (joint positions and velocities: the 45 dimensions
 ``HumanoidTruncatedObs-v4`` keeps; the bodies' inertias, velocities, actuator forces and external contact forces) it
-records the raw std range, how many dimensions the std clip touches, and the block's share of the summed variance of
-the normalised one-step change: the error of predicting "no change", the scale against which the model's normalised
-error (``model_error/model/h1``) is read. One JSON record, ``benchmarks/results/expansion/observation/Humanoid-v4.json``
-(with the buffer's data digest), and the table ``benchmarks/results/expansion_observation.md`` rebuilt from it.
+records the raw std range, how many dimensions the std clip touches, the block's share of the summed variance of the
+normalised one-step change (the error of predicting "no change", the scale against which the model's normalised
+error ``model_error/model/h1`` is read), and how many real states already lie "out of range". One JSON record,
+``benchmarks/results/expansion/observation/Humanoid-v4.json`` (with the buffer's data digest), and the table
+``benchmarks/results/expansion_observation.md`` rebuilt from it.
 """
 
 import argparse
@@ -25,6 +26,7 @@ if not __package__:  # run by its path: the package from the repository root
 import numpy as np
 
 from benchmarks.records import read_record, save_record
+from sb3_invariant_mbrl.algorithms.expansion_trust import DEFAULT_OUT_OF_RANGE_BOUND
 from sb3_invariant_mbrl.files import write_atomically
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -59,16 +61,23 @@ def humanoid_blocks() -> dict[str, tuple[int, int]]:
 
 
 def block_scales(
-    observations: np.ndarray, next_observations: np.ndarray, blocks: dict[str, tuple[int, int]], std_bounds=STD_BOUNDS
+    observations: np.ndarray,
+    next_observations: np.ndarray,
+    blocks: dict[str, tuple[int, int]],
+    std_bounds: tuple[float, float] = STD_BOUNDS,
+    out_of_range_bound: float = DEFAULT_OUT_OF_RANGE_BOUND,
 ) -> list[dict[str, Any]]:
     """
     Per block, and last for all dimensions (``"all"``): the dimensions, raw std range, dimensions whose std the clip
     raises or lowers, the mean variance of the normalised one-step change per dimension (over all dimensions: the
-    normalised MSE of predicting no change) and the block's share of the summed variance.
+    normalised MSE of predicting no change), the block's share of the summed variance, and the share of the real
+    states with a coordinate of the block beyond ``out_of_range_bound`` std of the mean (what
+    ``train/expansion_out_of_range`` and ``expansion_trust="in_range"`` count for imagined states).
     """
     std = observations.std(axis=0)
     clipped = np.clip(std, *std_bounds)
     change = ((next_observations - observations).std(axis=0) / clipped) ** 2
+    beyond = np.abs(observations - observations.mean(axis=0)) / clipped > out_of_range_bound
     total = float(change.sum())
     rows = []
     for name, (start, stop) in [*blocks.items(), ("all", (0, observations.shape[1]))]:
@@ -83,6 +92,7 @@ def block_scales(
                 "above_max_std": int((std[part] > std_bounds[1]).sum()),
                 "change_variance_per_dim": float(change[part].mean()),
                 "change_variance_share": float(change[part].sum()) / total,
+                "real_states_out_of_range": float(beyond[:, part].any(axis=1).mean()),
             }
         )
     return rows
@@ -103,6 +113,7 @@ def measure(buffer_path: Path) -> dict[str, Any]:
         "data_digest": data_fingerprint(buffer),
         "transitions": int(observations.shape[0]),
         "std_bounds": list(STD_BOUNDS),
+        "out_of_range_bound": DEFAULT_OUT_OF_RANGE_BOUND,
         "blocks": block_scales(observations, next_observations, humanoid_blocks()),
     }
 
@@ -117,13 +128,19 @@ def table(record: dict[str, Any]) -> str:
         f"divided by their std clipped to [{low:g}, {high:g}] as the presets' normaliser does. Share: of the summed "
         "variance of the normalised one-step change, which is the normalised MSE of predicting no change.",
         "",
-        f"| block | dims | raw std | std below {low:g} | std above {high:g} | change variance per dim | share |",
-        "|---|---|---|---|---|---|---|",
+        f"Out of range: the share of the buffer's real states with a coordinate of the block more than "
+        f"{record['out_of_range_bound']:g} clipped std from its mean, the test `train/expansion_out_of_range` and "
+        '`expansion_trust="in_range"` apply to imagined states.',
+        "",
+        f"| block | dims | raw std | std below {low:g} | std above {high:g} | change variance per dim | share "
+        "| real states out of range |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for row in record["blocks"]:
         lines.append(
             f"| {row['block']} | {row['dims']} | {row['std_min']:.3g} to {row['std_max']:.3g} | {row['below_min_std']} "
-            f"| {row['above_max_std']} | {row['change_variance_per_dim']:.3g} | {row['change_variance_share']:.1%} |"
+            f"| {row['above_max_std']} | {row['change_variance_per_dim']:.3g} | {row['change_variance_share']:.1%} "
+            f"| {row['real_states_out_of_range']:.1%} |"
         )
     return "\n".join(lines) + "\n"
 

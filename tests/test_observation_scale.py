@@ -20,6 +20,9 @@ def test_shares_are_taken_in_the_clipped_units_the_world_model_is_fit_in():
     assert by_name["large"]["change_variance_share"] == pytest.approx(25 / 26, abs=0.01)
     assert by_name["all"]["change_variance_per_dim"] == pytest.approx(13, rel=0.05)
     assert by_name["all"]["change_variance_share"] == pytest.approx(1.0)
+    # beyond 5 clipped std: |x| > 5 for the small block (a normal's two tails, 5.7e-7), |x| > 50 for the clipped one
+    assert by_name["small"]["real_states_out_of_range"] < 1e-3
+    assert by_name["large"]["real_states_out_of_range"] == pytest.approx(0.617, abs=0.02)  # P(|N(0, 1)| > 0.5)
 
 
 def test_humanoid_blocks_cover_its_observation_in_order():
