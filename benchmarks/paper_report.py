@@ -268,8 +268,8 @@ def parents_lines(rows: list[dict[str, Any]]) -> list[str]:
     ]
     lines += ["| trainer | seeds | ratio (mean ± s.e.) |", "|---|---|---|"]
     for trainer in dict.fromkeys(r["trainer"] for r in rows):
-        mean, sem, _, _ = t_interval([r["ratio"] for r in rows if r["trainer"] == trainer])
-        lines.append(f"| {trainer} | {sum(r['trainer'] == trainer for r in rows)} | {mean:.3f} ± {sem:.3f} |")
+        ratios = [r["ratio"] for r in rows if r["trainer"] == trainer]
+        lines.append(f"| {trainer} | {len(ratios)} | {format_mean_sem(ratios, digits=3, lone_value=True)} |")
     return lines + [""]
 
 
