@@ -44,6 +44,7 @@ from benchmarks.records import load_records, read_record, save_record
 from sb3_invariant_mbrl.algorithms.presets import CPU
 from sb3_invariant_mbrl.buffers import TransitionWindows
 from sb3_invariant_mbrl.envs.spurious import TESTBED_ENVS
+from sb3_invariant_mbrl.files import write_atomically
 from sb3_invariant_mbrl.offline.evaluate import FitConfig
 from sb3_invariant_mbrl.offline.shift import ShiftData, shift_run, testbed_data
 from sb3_invariant_mbrl.summary import mean_std_sem
@@ -299,7 +300,7 @@ def report() -> None:
             f"{cost.get('updates', 100)} updates, {cost['torch_threads']} torch thread(s).",
             "",
         ]
-    (RESULTS / "causal.md").write_text("\n".join(lines))
+    write_atomically(RESULTS / "causal.md", "\n".join(lines))
     print("\n".join(lines))
 
 

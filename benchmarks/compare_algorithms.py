@@ -27,6 +27,7 @@ import numpy as np
 from benchmarks.agents import make_agent, run_one
 from benchmarks.claims import claim, release
 from benchmarks.records import is_recorded, load_records, save_record
+from sb3_invariant_mbrl.files import write_atomically
 from sb3_invariant_mbrl.summary import format_mean_sem, welch_difference
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -185,7 +186,7 @@ def main() -> None:
     text = tables(records, args.algorithms, args.envs)
     print(text)
     args.output.parent.mkdir(parents=True, exist_ok=True)
-    args.output.write_text(text + "\n")
+    write_atomically(args.output, text + "\n")
 
 
 if __name__ == "__main__":

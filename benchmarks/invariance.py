@@ -40,6 +40,7 @@ import torch as th
 from tqdm import tqdm
 
 from benchmarks.records import is_recorded, load_records, save_record
+from sb3_invariant_mbrl.files import write_atomically
 from sb3_invariant_mbrl.offline.evaluate import FitConfig
 from sb3_invariant_mbrl.offline.minari_io import load_offline_data
 from sb3_invariant_mbrl.offline.report import markdown_table, plot_error_curves, write_csv
@@ -402,7 +403,7 @@ def report() -> None:
             tables = stage_tables(stage, records)
             lines += tables[:2] + [f"{len(records)} of {expected} runs recorded.", ""] + tables[2:]
     text = "\n".join(lines)
-    (RESULTS / "invariance.md").write_text(text.rstrip("\n") + "\n")
+    write_atomically(RESULTS / "invariance.md", text.rstrip("\n") + "\n")
     print(text)
 
 

@@ -29,6 +29,7 @@ if not __package__:  # run by its path (python benchmarks/model_error.py): the p
     sys.path[0] = str(Path(__file__).resolve().parents[1])
 
 from benchmarks.records import read_record, save_record
+from sb3_invariant_mbrl.files import write_atomically
 from sb3_invariant_mbrl.offline.report import markdown_table, read_csv
 
 ROOT = Path(__file__).resolve().parent
@@ -169,7 +170,7 @@ def report() -> Path:
         "",
     ]
     path = RESULTS / "model_error.md"
-    path.write_text("\n".join(lines))
+    write_atomically(path, "\n".join(lines))
     return path
 
 

@@ -26,6 +26,7 @@ import numpy as np
 from benchmarks.compare_algorithms import tables
 from benchmarks.paper_causal import KNEE_MASK_FIELDS, causal_fig5_lines, knee_mask_lines, knee_mask_rows
 from benchmarks.records import load_records, read_record
+from sb3_invariant_mbrl.files import write_atomically
 from sb3_invariant_mbrl.offline.report import plot_error_curves, read_csv, write_csv
 from sb3_invariant_mbrl.summary import format_mean_sem, t_interval, welch_difference
 
@@ -377,7 +378,7 @@ def write_curve_tables(records: list[dict[str, Any]], path: Path) -> str:
     """Rebuild ``curves.md`` (``compare_algorithms.py``'s tables) from the records, so the report never shows stale tables."""
     algorithms = [a for a in ("SAC", *CURVE_AGENTS, CAUSAL_AGENT) if any(r["algorithm"] == a for r in records)]
     text = tables(records, algorithms, list(dict.fromkeys(r["env"] for r in records)))
-    path.write_text(text + "\n")
+    write_atomically(path, text + "\n")
     return text
 
 
@@ -442,5 +443,5 @@ def write_report(results: Path, output: Path) -> Path:
             + causal_curves_lines(records)
         )
         lines += [f"Figure: `{figure.resolve().relative_to(REPOSITORY)}`", ""] if figure else []
-    output.write_text("\n".join(lines))
+    write_atomically(output, "\n".join(lines))
     return output

@@ -39,6 +39,7 @@ if not __package__:  # run by its path (python benchmarks/paper_tables.py): the 
 import numpy as np
 
 from sb3_invariant_mbrl.cli_args import check_writable
+from sb3_invariant_mbrl.files import write_atomically
 from sb3_invariant_mbrl.summary import mean_sem
 
 COLUMNS = ("Cheetah", "Walker", "Hopper", "Ant")
@@ -431,7 +432,7 @@ def main(argv: Sequence[str] | None = None) -> str:
         format_table(args.table, returns, args.algos, args.envs, args.horizons, step, len(args.seeds))
         for step in args.report_at
     )
-    output.write_text(markdown)
+    write_atomically(output, markdown)
     print(markdown)
     if failures:
         print(

@@ -44,6 +44,7 @@ import numpy as np
 from benchmarks.agents import make_agent, run_one
 from benchmarks.jobs import Job, run_jobs
 from benchmarks.records import load_records
+from sb3_invariant_mbrl.files import write_atomically
 from sb3_invariant_mbrl.summary import format_mean_sem
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -255,7 +256,7 @@ def write_tables(envs: list[str], seeds: list[int], output: Path) -> str:
         ]
     )
     output.parent.mkdir(parents=True, exist_ok=True)
-    output.write_text(text + "\n")
+    write_atomically(output, text + "\n")
     return text
 
 

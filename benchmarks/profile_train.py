@@ -21,6 +21,7 @@ from torch.profiler import ProfilerActivity, profile
 
 from benchmarks.compare_algorithms import make_model
 from benchmarks.step_timing import UPDATE_SIZES, fixed_windows_trainer
+from sb3_invariant_mbrl.files import write_atomically
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
@@ -91,7 +92,7 @@ def main() -> None:
         )
         print(sections[-1][0], sections[-1][1], sep="\n", flush=True)
     text = "\n\n".join(f"##### {title}\n\n{table}" for title, table in sections)
-    args.output.write_text(text + "\n")
+    write_atomically(args.output, text + "\n")
 
 
 if __name__ == "__main__":

@@ -42,6 +42,7 @@ from benchmarks.jobs import Job, run_jobs
 from benchmarks.presets_vs_sac import RUNS as PRESET_RUNS
 from benchmarks.presets_vs_sac import add_learning_arguments, load_note, one_thread, return_table, seed_count
 from benchmarks.records import load_records, read_record
+from sb3_invariant_mbrl.files import write_atomically
 
 RESULTS = Path(__file__).resolve().parent / "results"
 RUNS = RESULTS / "tqc_svg" / "runs"
@@ -156,7 +157,7 @@ def write_tables(envs: list[str], seeds: list[int], output: Path) -> str:
     timing = load_records(RUNS / "timing")
     text = "\n".join([line for env_id in envs for line in learning_lines(env_id, seeds)] + timing_lines(timing))
     output.parent.mkdir(parents=True, exist_ok=True)
-    output.write_text(text + "\n")
+    write_atomically(output, text + "\n")
     return text
 
 
