@@ -78,6 +78,20 @@ def returns_at_end(records: list[dict[str, Any]], label: str, env_id: str) -> li
     ]
 
 
+#: The checkpoints of the late-curve column: the last five (30k to 50k). Shown beside the return at 50k, which the
+#: rules use, because one evaluation of 5 episodes swings by hundreds between checkpoints (Walker2d-v4's curves).
+LATE_CHECKPOINTS = CHECKPOINTS[-5:]
+
+
+def late_means(records: list[dict[str, Any]], label: str, env_id: str) -> list[float]:
+    """Per seed run to 50k, the mean return over :data:`LATE_CHECKPOINTS` (information only: no rule reads it)."""
+    return [
+        float(np.mean([value for c, value in zip(r["checkpoints"], r["returns"]) if c in LATE_CHECKPOINTS]))
+        for r in records
+        if r["algorithm"] == label and r["env"] == env_id and r["checkpoints"][-1] == CHECKPOINTS[-1]
+    ]
+
+
 def minutes_to_reach(record: dict[str, Any], target: float) -> float | None:
     """
     Training minutes until the first checkpoint whose return reaches ``target`` (None: never), from the record's
@@ -137,13 +151,18 @@ def evidence_lines(records: list[dict[str, Any]], cost_ratios: dict[str, float |
     for env_id in ENVS:
         sac = returns_at_end(records, "SAC", env_id)
         target = float(np.mean(sac)) if sac else None
-        lines += [f"### {env_id}", "", "| agent | seeds | return at 50k | minutes to reach SAC's 50k return (per seed) |"]
+        lines += [
+            f"### {env_id}",
+            "",
+            "| agent | seeds | return at 50k | mean over 30k-50k (not used by the rules) "
+            "| minutes to reach SAC's 50k return (per seed) |",
+        ]
         if any("checkpoint_seconds" not in r for r in records if r["env"] == env_id):
             lines[-1:-1] = [
                 "Records without per-checkpoint times (the learning curves') give minutes from their mean rate.",
                 "",
             ]
-        lines.append("|---|---|---|---|")
+        lines.append("|---|---|---|---|---|")
         for label in LABELS:
             found = [r for r in records if r["algorithm"] == label and r["env"] == env_id]
             values = returns_at_end(records, label, env_id)
@@ -154,7 +173,8 @@ def evidence_lines(records: list[dict[str, Any]], cost_ratios: dict[str, float |
                 if target is not None
                 else "-"
             )
-            lines.append(f"| {label} | {len(values)} | {format_mean_sem(values, lone_value=True)} | {reach} |")
+            late = format_mean_sem(late_means(records, label, env_id), lone_value=True)
+            lines.append(f"| {label} | {len(values)} | {format_mean_sem(values, lone_value=True)} | {late} | {reach} |")
         lines.append("")
     default, rule_lines = choose_default(records, cost_ratios)
     lines += ["### The default trust rule", "", *rule_lines, "", f"Default: **{default}**.", ""]

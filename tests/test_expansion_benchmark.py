@@ -116,3 +116,12 @@ def test_target_needs_every_env_and_humanoid_at_one_and_a_half_times_sac():
     text = "\n".join(evidence.target_lines(records, None))
     assert "Target: **missed**" in text and "| 1.40 | no (needs 1.5x) |" in text and "| 1.20 | yes (needs 1.0x) |" in text
     assert "not decided" in "\n".join(evidence.target_lines(records[1:], None))
+
+
+def test_the_late_column_is_the_mean_of_the_last_five_checkpoints_and_the_rules_ignore_it():
+    records = [end_record("SAC", "Walker2d-v4", seed, 1000.0) for seed in (0, 1)]  # returns 100, 200, ..., 1000
+    assert evidence.late_means(records, "SAC", "Walker2d-v4") == [800.0, 800.0]  # mean of 600 .. 1000
+    text = "\n".join(evidence.evidence_lines(records, ALL_CHEAP))
+    assert "| SAC | 2 | 1000.0 ± 0.0 | 800.0 ± 0.0 |" in text
+    short = dict(records[0], checkpoints=evidence.CHECKPOINTS[:5], returns=records[0]["returns"][:5])
+    assert evidence.late_means([short], "SAC", "Walker2d-v4") == []  # a run cut before 50k is not counted
