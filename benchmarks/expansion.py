@@ -5,6 +5,7 @@ Issue 24: why value expansion hurts on Humanoid and Walker2d, measured before an
     OMP_NUM_THREADS=1 python -m benchmarks.expansion causal     # issue 23's causal agent on HalfCheetah, the same way
     OMP_NUM_THREADS=1 python -m benchmarks.expansion evidence   # 50k x 3 seeds, with and without each trust rule
     OMP_NUM_THREADS=1 python -m benchmarks.expansion cost       # seconds per env step with and without each rule
+    OMP_NUM_THREADS=1 python -m benchmarks.expansion rerun      # HalfCheetah and Hopper with the default, once chosen
     python -m benchmarks.expansion report                       # only rebuild the tables
 
 ``diagnose`` trains each run of :data:`DIAGNOSIS` (seed 0, 30k steps, the CPU-sized configuration of the learning
@@ -25,6 +26,9 @@ decides nothing: these runs say where to look, the evidence stage decides.
 the MLE agent and the causal model with every edge (the architecture without the mask).
 
 ``evidence`` and ``cost``, and the rules that decide the default, are described in ``benchmarks/expansion_evidence.py``.
+``rerun`` trains the model-based agents with the default rule on HalfCheetah-v4 and Hopper-v4 (3 seeds, as
+``evidence``) once the evidence and cost records have chosen one; while none is chosen (or the choice is None) it
+says so and trains nothing.
 
 Records go to ``benchmarks/results/expansion/<stage>/`` (committed; a rerun skips what is recorded, and the same
 command in a second process runs the other runs alongside); the tables to ``benchmarks/results/expansion.md``.
@@ -153,9 +157,15 @@ def write_tables(output: Path = OUTPUT) -> str:
     return text
 
 
+def decided_default() -> str | None:
+    """The default trust rule the committed evidence and cost records decide (``"not decided"`` until complete)."""
+    records = load_records(RUNS / "evidence") + load_records(evidence.CURVES_RUNS)
+    return evidence.choose_default(records, evidence.cost_ratios(load_records(RUNS / "cost")))[0]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("stage", choices=[*STAGES, "evidence", "cost", "report"])
+    parser.add_argument("stage", choices=[*STAGES, "evidence", "cost", "rerun", "report"])
     args = parser.parse_args()
     if args.stage == "report":
         print(write_tables())
@@ -165,6 +175,12 @@ def main() -> None:
         jobs: list[Job] = [(evidence.run_path(*run), (evidence.evidence_record, *run)) for run in evidence.planned_runs()]
     elif args.stage == "cost":
         jobs = [(evidence.cost_path(*run), (evidence.cost_record, *run)) for run in evidence.planned_costs()]
+    elif args.stage == "rerun":
+        default = decided_default()
+        if default is None or default == "not decided":
+            print(f"The default trust rule is {'not decided yet' if default else 'None'}: nothing to rerun.")
+            return
+        jobs = [(evidence.run_path(*run), (evidence.evidence_record, *run)) for run in evidence.planned_reruns(default)]
     else:
         jobs = [
             (run_path(args.stage, label, env_id, DIAGNOSIS_SEED), (diagnosis_record, label, env_id, DIAGNOSIS_SEED))

@@ -7,6 +7,8 @@ which rule becomes the presets' default and which Humanoid observation the docs 
   of :data:`RULES`. The runs go seed by seed, so that a partial run covers every cell. The Walker2d-v4 runs without a
   rule are the learning curves' own (``benchmarks/results/paper/curves_runs/``, the same configuration and
   evaluation): those recorded are used, the missing ones are run into that folder the same way.
+- ``rerun``: once the default is chosen and is a rule, each model-based agent with it on :data:`RERUN_ENVS`
+  (HalfCheetah-v4, Hopper-v4), 3 seeds, the same way; their runs without a rule are the learning curves'.
 - ``cost``: seconds per env step of each model-based agent with each rule against the same agent without one
   (:func:`sb3_invariant_mbrl.timing.time_training_steps`: expansion on in every timed step), interleaved repeats.
 """
@@ -148,7 +150,8 @@ def evidence_lines(records: list[dict[str, Any]], cost_ratios: dict[str, float |
     """Per env, each agent's return at 50k and its minutes to reach SAC's 50k return; the rule's verdicts."""
     lines = ["## Evidence (50k steps, seeds 0-2)", "", f"Rule for the default, fixed before the runs: {DEFAULT_RULE}", ""]
     lines += [f"Rule for Humanoid's observation: {HUMANOID_RULE}", ""]
-    for env_id in ENVS:
+    reran = [e for e in RERUN_ENVS if any(r["env"] == e and r["algorithm"].endswith(tuple(RULES)) for r in records)]
+    for env_id in [*ENVS, *reran]:
         sac = returns_at_end(records, "SAC", env_id)
         target = float(np.mean(sac)) if sac else None
         lines += [
@@ -179,6 +182,21 @@ def evidence_lines(records: list[dict[str, Any]], cost_ratios: dict[str, float |
     default, rule_lines = choose_default(records, cost_ratios)
     lines += ["### The default trust rule", "", *rule_lines, "", f"Default: **{default}**.", ""]
     return lines + target_lines(records, None if default == "not decided" else default)
+
+
+#: Envs whose model-based agents are rerun with the default rule once one is chosen (their runs without a rule, and
+#: SAC's, are the learning curves' records; the issue asks for these reruns only if the default changes).
+RERUN_ENVS = ["HalfCheetah-v4", "Hopper-v4"]
+
+
+def planned_reruns(default: str | None) -> list[tuple[str, str, int]]:
+    """
+    Every (label, env, seed) of the ``rerun`` stage, seed by seed: each model-based agent with ``default`` on
+    :data:`RERUN_ENVS`; none while the default is ``None`` (nothing changed) or ``"not decided"``.
+    """
+    if default is None or default == "not decided":
+        return []
+    return [(f"{agent}-{default}", env_id, seed) for seed in SEEDS for env_id in RERUN_ENVS for agent in BASE_AGENTS]
 
 
 def cost_path(label: str, env_id: str, repeat: int) -> Path:

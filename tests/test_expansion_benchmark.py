@@ -125,3 +125,35 @@ def test_the_late_column_is_the_mean_of_the_last_five_checkpoints_and_the_rules_
     assert "| SAC | 2 | 1000.0 ± 0.0 | 800.0 ± 0.0 |" in text
     short = dict(records[0], checkpoints=evidence.CHECKPOINTS[:5], returns=records[0]["returns"][:5])
     assert evidence.late_means([short], "SAC", "Walker2d-v4") == []  # a run cut before 50k is not counted
+
+
+def test_reruns_wait_for_a_chosen_rule_and_then_cover_both_agents_on_cheetah_and_hopper():
+    assert evidence.planned_reruns(None) == [] and evidence.planned_reruns("not decided") == []
+    runs = evidence.planned_reruns("in_range")
+    assert len(runs) == len(set(runs)) == 2 * 2 * 3 and [seed for _, _, seed in runs[:4]] == [0] * 4
+    assert {label for label, _, _ in runs} == {"SACSVG-H3-in_range", "InvariantSACSVG-H3-in_range"}
+    assert {env_id for _, env_id, _ in runs} == {"HalfCheetah-v4", "Hopper-v4"}
+    assert all(
+        evidence.run_path(*run).parent.name == "evidence" and evidence.AGENT_OF[run[0]] in agents.AGENTS for run in runs
+    )
+
+
+def test_the_rerun_stage_trains_nothing_until_a_rule_is_chosen(monkeypatch, capsys):
+    planned = []
+    monkeypatch.setattr(expansion, "run_jobs", lambda jobs, *args: planned.extend(jobs))
+    for default, expected in (("not decided", 0), (None, 0), ("disagreement", 12)):
+        planned.clear()
+        monkeypatch.setattr(expansion, "decided_default", lambda default=default: default)
+        monkeypatch.setattr("sys.argv", ["expansion", "rerun"])
+        expansion.main()
+        assert len(planned) == expected, default
+    assert "not decided yet: nothing to rerun" in capsys.readouterr().out
+    assert all(path.name.startswith(("SACSVG-H3-disagreement__", "InvariantSACSVG-H3-disagreement__")) for path, _ in planned)
+
+
+def test_a_rerun_env_gets_its_own_section_once_a_rule_ran_there():
+    records = [end_record("SAC", "Hopper-v4", 0, 300.0)]
+    assert "### Hopper-v4" not in "\n".join(evidence.evidence_lines(records, ALL_CHEAP))
+    records.append(end_record("SACSVG-H3-in_range", "Hopper-v4", 0, 900.0))
+    text = "\n".join(evidence.evidence_lines(records, ALL_CHEAP))
+    assert "### Hopper-v4" in text and "| SACSVG-H3-in_range | 1 | 900.0 |" in text
