@@ -83,9 +83,9 @@ def tables(records: list[dict[str, Any]], algorithms: list[str], envs: list[str]
         for algorithm, rs in runs.items():
             if not rs:
                 continue
-            cells = [format_mean_sem([r["returns"][i] for r in rs]) for i in range(len(checkpoints))]
-            step_ms = format_mean_sem([1000 * r["seconds_per_step"] for r in rs])
-            minutes = format_mean_sem([r["train_seconds"] / 60 for r in rs])
+            cells = [format_mean_sem([r["returns"][i] for r in rs], lone_value=True) for i in range(len(checkpoints))]
+            step_ms = format_mean_sem([1000 * r["seconds_per_step"] for r in rs], lone_value=True)
+            minutes = format_mean_sem([r["train_seconds"] / 60 for r in rs], lone_value=True)
             lines.append(f"| {algorithm} | {len(rs)} | " + " | ".join(cells) + f" | {step_ms} | {minutes} |")
         lines.append("")
         lines += difference_lines(runs, "InvariantSACSVG-H3", "SACSVG-H3")

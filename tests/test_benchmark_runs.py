@@ -270,3 +270,17 @@ def test_presets_learning_verdict_waits_for_every_seed_and_then_says_met_or_miss
         f"- {compared[1]}: mean return 210 at 30k (3 seeds), at least SAC's 110 (3 seeds); target met." == line
         for line in done
     )
+
+
+def test_a_compare_algorithms_table_with_one_seed_shows_the_value_alone_not_plus_minus_nan():
+    record = dict(
+        algorithm="SAC",
+        env="Pendulum-v1",
+        seed=0,
+        checkpoints=[1000],
+        returns=[-812.5],
+        seconds_per_step=0.01,
+        train_seconds=60.0,
+    )
+    text = compare_algorithms.tables([record], ["SAC"], ["Pendulum-v1"])
+    assert "| SAC | 1 | -812.5 | 10.0 | 1.0 |" in text and "nan" not in text
