@@ -181,7 +181,23 @@ def evidence_lines(records: list[dict[str, Any]], cost_ratios: dict[str, float |
         lines.append("")
     default, rule_lines = choose_default(records, cost_ratios)
     lines += ["### The default trust rule", "", *rule_lines, "", f"Default: **{default}**.", ""]
+    lines += ["### Humanoid's observation", "", humanoid_verdict(records, default), ""]
     return lines + target_lines(records, None if default == "not decided" else default)
+
+
+def humanoid_verdict(records: list[dict[str, Any]], default: str | None) -> str:
+    """:data:`HUMANOID_RULE` applied, in one line: switch, keep, or not decided (the default or a seed missing)."""
+    env_id = "HumanoidTruncatedObs-v4"
+    if default == "not decided":
+        return f"Not decided: the default trust rule is not decided yet, and the rule reads SACSVG-H3 with it on {env_id}."
+    label = "SACSVG-H3" if default is None else f"SACSVG-H3-{default}"
+    ours, sac = returns_at_end(records, label, env_id), returns_at_end(records, "SAC", env_id)
+    if min(len(ours), len(sac)) < len(SEEDS):
+        return f"Not decided: {len(ours)} seeds of {label} and {len(sac)} of SAC at 50k on {env_id}, {len(SEEDS)} needed."
+    ahead = float(np.mean(ours)) >= float(np.mean(sac))
+    return f"{label} {format_mean_sem(ours)} against SAC {format_mean_sem(sac)} on {env_id}: " + (
+        "**switch** the zoo yml entries and the docs' Humanoid examples to it." if ahead else "**keep** Humanoid-v4."
+    )
 
 
 #: Envs whose model-based agents are rerun with the default rule once one is chosen (their runs without a rule, and

@@ -157,3 +157,17 @@ def test_a_rerun_env_gets_its_own_section_once_a_rule_ran_there():
     records.append(end_record("SACSVG-H3-in_range", "Hopper-v4", 0, 900.0))
     text = "\n".join(evidence.evidence_lines(records, ALL_CHEAP))
     assert "### Hopper-v4" in text and "| SACSVG-H3-in_range | 1 | 900.0 |" in text
+
+
+def test_the_humanoid_verdict_reads_sacsvg_with_the_default_against_sac_on_the_45_d_observation():
+    env_id = "HumanoidTruncatedObs-v4"
+
+    def runs(label, final):
+        return [end_record(label, env_id, seed, final + seed) for seed in evidence.SEEDS]
+
+    assert evidence.humanoid_verdict(runs("SAC", 300.0), "not decided").startswith("Not decided")
+    assert "**switch**" in evidence.humanoid_verdict(runs("SAC", 300.0) + runs("SACSVG-H3", 310.0), None)
+    assert "**keep**" in evidence.humanoid_verdict(runs("SAC", 300.0) + runs("SACSVG-H3", 290.0), None)
+    with_rule = runs("SAC", 300.0) + runs("SACSVG-H3", 290.0) + runs("SACSVG-H3-in_range", 320.0)
+    assert "**switch**" in evidence.humanoid_verdict(with_rule, "in_range")  # the default's agent, not the bare one
+    assert evidence.humanoid_verdict(with_rule[:-1], "in_range").startswith("Not decided: 2 seeds")
