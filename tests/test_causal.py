@@ -76,6 +76,58 @@ def test_batched_pass_equals_one_network_per_variable():
     )
 
 
+def sparse_model(seed: int) -> FactoredDynamics:
+    """30 state variables and 4 actions, each variable reading itself and 2 other random inputs (3 of 34 at most)."""
+    th.manual_seed(seed)
+    model = FactoredDynamics(30, 4, hidden=(8, 8))
+    with th.no_grad():
+        model.indicator_weight.normal_()
+    mask = th.zeros(30, 34, dtype=th.bool)
+    mask[th.arange(30), th.arange(30)] = True
+    mask[th.arange(30).unsqueeze(1), th.randint(0, 34, (30, 2))] = True
+    model.set_parent_mask(mask)
+    return model
+
+
+def test_a_sparse_mask_multiplies_only_the_kept_inputs_with_the_dense_products_values_and_gradients(monkeypatch):
+    from sb3_invariant_mbrl.world_model import factored
+
+    model = sparse_model(seed=2)
+    kept = model.kept_inputs()
+    assert kept is not None and kept.shape[1] <= 3
+    inputs = th.randn(2, 6, 34)  # leading dims, as in a batch of windows
+    expected = th.stack(
+        [per_variable_deltas(model, inputs[t], model.parent_mask.unsqueeze(1).expand(30, 6, 34)) for t in range(2)]
+    )
+    output = model.delta(inputs)
+    th.testing.assert_close(output, expected)
+    output.square().sum().backward()
+    sparse_grads = [p.grad.clone() for p in model.parameters()]
+    model.zero_grad()
+    monkeypatch.setattr(factored, "SPARSE_FIRST_LAYER_SHARE", -1.0)  # every mask counts as dense from now on
+    model.set_parent_mask(model.parent_mask.clone())  # a new mask version: the choice is made again
+    assert model.kept_inputs() is None
+    model.delta(inputs).square().sum().backward()
+    for sparse, dense in zip(sparse_grads, (p.grad for p in model.parameters())):
+        th.testing.assert_close(sparse, dense)
+
+
+def test_the_kept_inputs_follow_a_new_mask_and_a_loaded_one():
+    model, other = sparse_model(seed=3), sparse_model(seed=4)
+    inputs = th.randn(5, 34)
+    model.delta(inputs)  # caches the first mask's columns
+    for change in (
+        lambda: model.set_parent_mask(other.parent_mask),
+        lambda: model.load_state_dict(sparse_model(5).state_dict()),
+    ):
+        change()
+        th.testing.assert_close(
+            model.delta(inputs), per_variable_deltas(model, inputs, model.parent_mask.unsqueeze(1).expand(30, 5, 34))
+        )
+    model.set_parent_mask(th.ones(30, 34))
+    assert model.kept_inputs() is None  # every input kept: the dense product
+
+
 def test_rollout_is_memoryless_and_the_mask_is_saved():
     model = masked_model()
     assert model.initial_hidden(4).numel() == 0

@@ -16,6 +16,12 @@ from torch import nn
 from sb3_invariant_mbrl.world_model.dynamics import DynamicsModel
 from sb3_invariant_mbrl.world_model.mlp import concat_state_action
 
+#: With the parent mask alone (no extra mask), the first layer multiplies only each variable's kept inputs when the
+#: widest row keeps at most this share of them (the same sums as the dense product with masked rows zeroed). Measured
+#: on one thread, forward and backward: 2.5x to 3x faster at Humanoid's sizes with 8 of 393 inputs kept; no faster,
+#: or slower, with a fifth or more kept (17, 60 and 120 state variables), where the gather costs what it saves.
+SPARSE_FIRST_LAYER_SHARE = 0.1
+
 
 class FactoredDynamics(DynamicsModel):
     """
@@ -62,6 +68,8 @@ class FactoredDynamics(DynamicsModel):
         self.indicator_weight = (
             nn.Parameter(th.zeros(obs_dim, self.n_inputs, widths[1])) if mask_indicators and len(widths) > 2 else None
         )
+        self._kept_key: tuple[int, int] | None = None
+        self._kept: th.Tensor | None = None
 
     def set_parent_mask(self, mask: np.ndarray | th.Tensor) -> None:
         """Replace the parent mask by ``mask`` (``(obs_dim, obs_dim + action_dim)``, boolean or 0/1)."""
@@ -72,6 +80,25 @@ class FactoredDynamics(DynamicsModel):
                 f"got {tuple(mask.shape)}."
             )
         self.parent_mask.copy_((mask != 0).to(self.parent_mask))
+
+    def kept_inputs(self) -> th.Tensor | None:
+        """
+        Per variable, the columns of ``[x, u]`` its parent mask keeps, ``(obs_dim, K)`` with ``K`` the widest row's
+        count, padded with ``obs_dim + action_dim`` (an appended zero input); None when that row keeps more than
+        :data:`SPARSE_FIRST_LAYER_SHARE` of the inputs (the dense product is then as cheap). Cached until the mask
+        changes (``set_parent_mask``, ``load_state_dict``, a move to another device).
+        """
+        key = (self.parent_mask._version, self.parent_mask.data_ptr())
+        if key != self._kept_key:
+            keep = self.parent_mask != 0
+            width = int(keep.sum(dim=1).max())
+            if width > SPARSE_FIRST_LAYER_SHARE * self.n_inputs:
+                self._kept = None
+            else:
+                order = th.argsort((~keep).to(th.int8), dim=1, stable=True)[:, : max(width, 1)]  # kept columns first
+                self._kept = th.where(th.gather(keep, 1, order), order, th.full_like(order, self.n_inputs))
+            self._kept_key = key
+        return self._kept
 
     def delta(self, inputs: th.Tensor, input_mask: th.Tensor | None = None) -> th.Tensor:
         """
@@ -85,9 +112,16 @@ class FactoredDynamics(DynamicsModel):
         lead = inputs.shape[:-1]
         weights, biases = list(self.weights), list(self.biases)
         indicator_term = None
-        if input_mask is None:  # the parent mask zeroes the first layer's rows of the masked inputs: the same product
-            weights[0] = weights[0] * self.parent_mask.unsqueeze(-1)
-            x = inputs.reshape(1, -1, self.n_inputs).expand(self.obs_dim, -1, -1)
+        if input_mask is None:
+            kept = self.kept_inputs()
+            if kept is None:  # the parent mask zeroes the first layer's rows of the masked inputs: the same product
+                weights[0] = weights[0] * self.parent_mask.unsqueeze(-1)
+                x = inputs.reshape(1, -1, self.n_inputs).expand(self.obs_dim, -1, -1)
+            else:  # each variable's kept inputs only; a pad reads an appended zero, so its weight row never counts
+                flat = inputs.reshape(-1, self.n_inputs)
+                x = th.cat([flat, flat.new_zeros(flat.shape[0], 1)], dim=1)[:, kept].permute(1, 0, 2)  # (obs_dim, N, K)
+                rows = kept.clamp_max(self.n_inputs - 1).unsqueeze(-1).expand(-1, -1, weights[0].shape[-1])
+                weights[0] = th.gather(weights[0], 1, rows)
             if self.indicator_weight is not None:
                 biases[0] = th.baddbmm(biases[0], self.parent_mask.unsqueeze(1), self.indicator_weight)
         else:
