@@ -1,6 +1,7 @@
 """compile_model: the compiled model loss matches the eager one, and compilation falls back cleanly where unavailable."""
 
 import copy
+import logging
 import warnings
 from typing import Any
 
@@ -140,3 +141,24 @@ def test_unavailable_compilation_warns_once_and_runs_eagerly(monkeypatch, tiny_k
     assert loaded.compile_model and all(
         name not in vars(loaded) or isinstance(vars(loaded)[name], CompiledFunction) for name in COMPILED_METHODS
     )
+
+
+@pytest.mark.filterwarnings("ignore::DeprecationWarning")  # torch's own, raised while compiling
+def test_a_compiled_factored_model_with_a_sparse_mask_matches_eager_without_graph_break_warnings(caplog):
+    """The kept-inputs choice reads the mask on the host; compiled code must call it, not trace it (a warning each time)."""
+    skip_without_compilation()
+    from tests.test_causal import sparse_model
+
+    model = sparse_model(seed=6)
+    assert model.kept_inputs() is not None
+    model.set_parent_mask(model.parent_mask.clone())  # a new mask version: the compiled call makes the choice again
+    inputs = th.randn(4, 34)
+    torch_logger = logging.getLogger("torch")  # torch's loggers do not propagate to the root logger
+    torch_logger.addHandler(caplog.handler)
+    try:
+        with caplog.at_level("WARNING", logger="torch"):
+            compiled = th.compile(model.delta)(inputs)
+    finally:
+        torch_logger.removeHandler(caplog.handler)
+    th.testing.assert_close(compiled, model.delta(inputs))
+    assert not [record for record in caplog.records if "Graph break" in record.getMessage()]

@@ -81,6 +81,7 @@ class FactoredDynamics(DynamicsModel):
             )
         self.parent_mask.copy_((mask != 0).to(self.parent_mask))
 
+    @th.compiler.disable  # a host-side choice, cached: compiled code calls it as it is, without tracing the sync
     def kept_inputs(self) -> th.Tensor | None:
         """
         Per variable, the columns of ``[x, u]`` its parent mask keeps, ``(obs_dim, K)`` with ``K`` the widest row's
