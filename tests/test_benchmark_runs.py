@@ -212,7 +212,7 @@ def test_compare_algorithms_reruns_a_truncated_record_and_its_tables_do_not_cras
     with pytest.warns(records.BrokenRecordWarning):
         compare_algorithms.main()
     assert records.read_record(path)["returns"] == [5.0]
-    assert "| SAC | 1 | 5.0 ± nan |" in (tmp_path / "t.md").read_text()
+    assert "| SAC | 1 | 5.0 | 500.0 |" in (tmp_path / "t.md").read_text()
 
 
 def test_invariance_reruns_a_truncated_record_and_its_report_does_not_crash(tmp_path, monkeypatch):
