@@ -177,10 +177,11 @@ def main() -> None:
         jobs = [(evidence.cost_path(*run), (evidence.cost_record, *run)) for run in evidence.planned_costs()]
     elif args.stage == "rerun":
         default = decided_default()
-        if default is None or default == "not decided":
+        runs = evidence.planned_reruns(default)  # none while the default is undecided or None
+        if not runs:
             print(f"The default trust rule is {'not decided yet' if default else 'None'}: nothing to rerun.")
             return
-        jobs = [(evidence.run_path(*run), (evidence.evidence_record, *run)) for run in evidence.planned_reruns(default)]
+        jobs = [(evidence.run_path(*run), (evidence.evidence_record, *run)) for run in runs]
     else:
         jobs = [
             (run_path(args.stage, label, env_id, DIAGNOSIS_SEED), (diagnosis_record, label, env_id, DIAGNOSIS_SEED))
