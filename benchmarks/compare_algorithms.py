@@ -114,6 +114,15 @@ def tables(records: list[dict[str, Any]], algorithms: list[str], envs: list[str]
     return "\n".join(lines)
 
 
+def write_tables(algorithms: list[str], envs: list[str], seeds: list[int], runs_dir: Path, output: Path) -> str:
+    """Write (atomically) and return the tables of the recorded runs of these algorithms, envs and seeds."""
+    records = [r for r in load_records(runs_dir) if r["algorithm"] in algorithms and r["env"] in envs and r["seed"] in seeds]
+    text = tables(records, algorithms, envs)
+    output.parent.mkdir(parents=True, exist_ok=True)
+    write_atomically(output, text + "\n")
+    return text
+
+
 def difference_lines(runs: dict[str, list[dict[str, Any]]], algorithm: str, baseline: str) -> list[str]:
     """``algorithm`` minus ``baseline`` in final return, with a 95% Welch confidence interval (seeds are independent runs)."""
     a = [r["returns"][-1] for r in runs.get(algorithm, [])]
@@ -181,12 +190,7 @@ def main() -> None:
         with ProcessPoolExecutor(max_workers=args.jobs) as pool:
             for line in pool.map(run_and_save, jobs):
                 print(line, flush=True)
-    records = load_records(args.runs_dir)
-    records = [r for r in records if r["algorithm"] in args.algorithms and r["env"] in args.envs and r["seed"] in args.seeds]
-    text = tables(records, args.algorithms, args.envs)
-    print(text)
-    args.output.parent.mkdir(parents=True, exist_ok=True)
-    write_atomically(args.output, text + "\n")
+    print(write_tables(args.algorithms, args.envs, args.seeds, args.runs_dir, args.output))
 
 
 if __name__ == "__main__":

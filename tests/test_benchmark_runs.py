@@ -215,6 +215,25 @@ def test_compare_algorithms_reruns_a_truncated_record_and_its_tables_do_not_cras
     assert "| SAC | 1 | 5.0 | 500.0 |" in (tmp_path / "t.md").read_text()
 
 
+def test_compare_algorithms_tables_show_only_the_asked_algorithms_envs_and_seeds(tmp_path):
+    def record(algorithm, env_id, seed, value):
+        returns = dict(checkpoints=[1000], returns=[value], train_seconds=6.0, seconds_per_step=0.5)
+        records.save_record(
+            compare_algorithms.run_path(algorithm, env_id, seed, tmp_path),
+            dict(returns, algorithm=algorithm, env=env_id, seed=seed),
+        )
+
+    record("SAC", "Pendulum-v1", 0, 5.0)
+    record("SAC", "Pendulum-v1", 1, 7.0)
+    record("SAC", "Pendulum-v1", 9, 1000.0)  # a seed not asked for
+    record("SACSVG-H3", "Pendulum-v1", 0, 2000.0)  # an algorithm not asked for
+    record("SAC", "InvertedPendulum-v4", 0, 3000.0)  # an env not asked for
+    text = compare_algorithms.write_tables(["SAC"], ["Pendulum-v1"], [0, 1], tmp_path, tmp_path / "t.md")
+    assert (tmp_path / "t.md").read_text() == text + "\n"
+    assert "| SAC | 2 | 6.0 ± 1.0 |" in text
+    assert "SACSVG-H3" not in text and "InvertedPendulum" not in text
+
+
 def test_invariance_reruns_a_truncated_record_and_its_report_does_not_crash(tmp_path, monkeypatch):
     monkeypatch.setattr(invariance, "RECORDS", tmp_path / "runs")
     monkeypatch.setattr(invariance, "RESULTS", tmp_path)
