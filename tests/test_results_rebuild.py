@@ -33,9 +33,7 @@ NOT_REBUILDABLE = {
     "never committed; rerun about 2.4 h",
 }
 #: Stages of invariance.md whose records are not all committed: their sections are the earlier report's, marked.
-INVARIANCE_NOT_REBUILT = {
-    "cheetah": "records lost, and it needs a 30k-step HalfCheetah SAC buffer first; rerun about 35 min",
-}
+INVARIANCE_NOT_REBUILT: dict[str, str] = {}
 #: Hand-written notes, not tables: no command writes them, so there is nothing to rebuild; why each is here.
 HAND_WRITTEN = {
     "causal/selection_rule.md": "the selection rule written before the runs, quoting the outcome table of causal.md",
