@@ -125,6 +125,10 @@ def test_the_late_column_is_the_mean_of_the_last_five_checkpoints_and_the_rules_
     assert "| SAC | 2 | 1000.0 ± 0.0 | 800.0 ± 0.0 |" in text
     short = dict(records[0], checkpoints=evidence.CHECKPOINTS[:5], returns=records[0]["returns"][:5])
     assert evidence.late_means([short], "SAC", "Walker2d-v4") == []  # a run cut before 50k is not counted
+    # the late column is chosen by checkpoint, not by position: with a checkpoint every 2.5k the last five
+    # positions are 40k to 50k (mean 900), the late checkpoints 30k, 35k, ..., 50k (mean 800)
+    dense = dict(records[0], checkpoints=[2500 * k for k in range(1, 21)], returns=[125.0 * k / 2.5 for k in range(1, 21)])
+    assert evidence.late_means([dense], "SAC", "Walker2d-v4") == [800.0]
 
 
 def test_reruns_wait_for_a_chosen_rule_and_then_cover_both_agents_on_cheetah_and_hopper():
