@@ -102,7 +102,7 @@ def learning_lines(env_id: str, seeds: list[int]) -> list[str]:
     if checkpoints is None:
         return [f"- {env_id}: no learning run done yet (all {len(LEARNING) * len(seeds)} to do).", ""]
     cited = {
-        a: f"{a} (records of `benchmarks/presets.py learning`, SACSVG-cpu: the same call)"
+        a: f"{a} (records of `python -m benchmarks.presets_vs_sac learning`, SACSVG-cpu: the same call)"
         for a, rs in runs.items()
         if any(r["cited"] for r in rs)
     }

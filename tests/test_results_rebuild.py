@@ -20,6 +20,7 @@ from benchmarks import (
     paper_report,
     presets_vs_sac,
     step_timing,
+    tqcsvg_vs_tqc,
 )
 from benchmarks.records import load_records
 from sb3_invariant_mbrl.offline.report import markdown_table, read_csv
@@ -29,8 +30,6 @@ RESULTS = Path(__file__).resolve().parents[1] / "benchmarks" / "results"
 #: Tables without committed records, and why; the first line of each file says the same and gives the rerun command.
 NOT_REBUILDABLE = {
     "compare_algorithms.md": "its records (benchmarks/results/runs/) were never committed; rerun about 2.8 h",
-    "tqc_svg.md": "its records (benchmarks/results/tqc_svg/runs/) and the cited presets HalfCheetah records were "
-    "never committed; rerun about 2.4 h",
 }
 #: Stages of invariance.md whose records are not all committed: their sections are the earlier report's, marked.
 INVARIANCE_NOT_REBUILT: dict[str, str] = {}
@@ -41,6 +40,7 @@ HAND_WRITTEN = {
 #: Tables rebuilt from their records by the tests below.
 REBUILT = {
     "presets.md",
+    "tqc_svg.md",
     "paper_experiments.md",
     "paper/curves.md",
     "invariance.md",
@@ -65,6 +65,11 @@ def test_every_table_is_rebuilt_below_or_listed_with_its_reason():
 def test_presets_tables_are_rebuilt_from_their_records(tmp_path):
     presets_vs_sac.write_tables(presets_vs_sac.ENVS, [0, 1, 2], tmp_path / "presets.md")  # `... presets_vs_sac tables`
     assert (tmp_path / "presets.md").read_text() == (RESULTS / "presets.md").read_text()
+
+
+def test_tqc_svg_tables_are_rebuilt_from_their_records(tmp_path):
+    tqcsvg_vs_tqc.write_tables(["HalfCheetah-v4"], [0, 1, 2], tmp_path / "tqc_svg.md")  # `... tqcsvg_vs_tqc tables`
+    assert (tmp_path / "tqc_svg.md").read_text() == (RESULTS / "tqc_svg.md").read_text()
 
 
 def test_paper_report_and_its_curve_tables_are_rebuilt_from_their_records(tmp_path, monkeypatch):
