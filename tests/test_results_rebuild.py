@@ -14,6 +14,7 @@ import pytest
 from benchmarks import (
     causal,
     causal_edges,
+    compare_algorithms,
     expansion,
     invariance,
     observation_scale,
@@ -28,9 +29,7 @@ from sb3_invariant_mbrl.offline.report import markdown_table, read_csv
 RESULTS = Path(__file__).resolve().parents[1] / "benchmarks" / "results"
 
 #: Tables without committed records, and why; the first line of each file says the same and gives the rerun command.
-NOT_REBUILDABLE = {
-    "compare_algorithms.md": "its records (benchmarks/results/runs/) were never committed; rerun about 2.8 h",
-}
+NOT_REBUILDABLE: dict[str, str] = {}
 #: Stages of invariance.md whose records are not all committed: their sections are the earlier report's, marked.
 INVARIANCE_NOT_REBUILT: dict[str, str] = {}
 #: Hand-written notes, not tables: no command writes them, so there is nothing to rebuild; why each is here.
@@ -40,6 +39,7 @@ HAND_WRITTEN = {
 #: Tables rebuilt from their records by the tests below.
 REBUILT = {
     "presets.md",
+    "compare_algorithms.md",
     "tqc_svg.md",
     "paper_experiments.md",
     "paper/curves.md",
@@ -70,6 +70,13 @@ def test_presets_tables_are_rebuilt_from_their_records(tmp_path):
 def test_tqc_svg_tables_are_rebuilt_from_their_records(tmp_path):
     tqcsvg_vs_tqc.write_tables(["HalfCheetah-v4"], [0, 1, 2], tmp_path / "tqc_svg.md")  # `... tqcsvg_vs_tqc tables`
     assert (tmp_path / "tqc_svg.md").read_text() == (RESULTS / "tqc_svg.md").read_text()
+
+
+def test_compare_algorithms_tables_are_rebuilt_from_their_records(tmp_path):
+    # `python -m benchmarks.compare_algorithms --algorithms SAC SACSVG-H3 InvariantSACSVG-H3 --tables-only`
+    algorithms, envs = ["SAC", "SACSVG-H3", "InvariantSACSVG-H3"], ["HalfCheetah-v4", "InvertedPendulum-v4"]
+    compare_algorithms.write_tables(algorithms, envs, [0, 1, 2], RESULTS / "runs", tmp_path / "compare_algorithms.md")
+    assert (tmp_path / "compare_algorithms.md").read_text() == (RESULTS / "compare_algorithms.md").read_text()
 
 
 def test_paper_report_and_its_curve_tables_are_rebuilt_from_their_records(tmp_path, monkeypatch):
