@@ -187,7 +187,7 @@ def main() -> None:
             (run_path(args.stage, label, env_id, DIAGNOSIS_SEED), (diagnosis_record, label, env_id, DIAGNOSIS_SEED))
             for env_id, label in STAGES[args.stage]
         ]
-    run_jobs(jobs, "diagnosis", write_tables)
+    run_jobs(jobs, args.stage, write_tables)
 
 
 if __name__ == "__main__":

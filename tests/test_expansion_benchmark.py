@@ -143,8 +143,8 @@ def test_reruns_wait_for_a_chosen_rule_and_then_cover_both_agents_on_cheetah_and
 
 
 def test_the_rerun_stage_trains_nothing_until_a_rule_is_chosen(monkeypatch, capsys):
-    planned = []
-    monkeypatch.setattr(expansion, "run_jobs", lambda jobs, *args: planned.extend(jobs))
+    planned, parts = [], []
+    monkeypatch.setattr(expansion, "run_jobs", lambda jobs, part, write: (planned.extend(jobs), parts.append(part)))
     for default, expected in (("not decided", 0), (None, 0), ("disagreement", 12)):
         planned.clear()
         monkeypatch.setattr(expansion, "decided_default", lambda default=default: default)
@@ -152,6 +152,7 @@ def test_the_rerun_stage_trains_nothing_until_a_rule_is_chosen(monkeypatch, caps
         expansion.main()
         assert len(planned) == expected, default
     assert "not decided yet: nothing to rerun" in capsys.readouterr().out
+    assert parts == ["rerun"]  # the progress lines name the stage
     assert all(path.name.startswith(("SACSVG-H3-disagreement__", "InvariantSACSVG-H3-disagreement__")) for path, _ in planned)
 
 
