@@ -116,7 +116,7 @@ def tables(records: list[dict[str, Any]], algorithms: list[str], envs: list[str]
 
 def write_tables(algorithms: list[str], envs: list[str], seeds: list[int], runs_dir: Path, output: Path) -> str:
     """Write (atomically) and return the tables of the recorded runs of these algorithms, envs and seeds."""
-    records = [r for r in load_records(runs_dir) if r["algorithm"] in algorithms and r["env"] in envs and r["seed"] in seeds]
+    records = [r for r in load_records(runs_dir) if r["seed"] in seeds]  # tables() picks the algorithms and envs
     text = tables(records, algorithms, envs)
     output.parent.mkdir(parents=True, exist_ok=True)
     write_atomically(output, text + "\n")
