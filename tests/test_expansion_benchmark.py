@@ -176,3 +176,16 @@ def test_the_humanoid_verdict_reads_sacsvg_with_the_default_against_sac_on_the_4
     with_rule = runs("SAC", 300.0) + runs("SACSVG-H3", 290.0) + runs("SACSVG-H3-in_range", 320.0)
     assert "**switch**" in evidence.humanoid_verdict(with_rule, "in_range")  # the default's agent, not the bare one
     assert evidence.humanoid_verdict(with_rule[:-1], "in_range").startswith("Not decided: 2 seeds")
+
+
+def test_every_training_stage_names_itself_in_its_progress_line_and_plans_its_own_records(monkeypatch):
+    calls = []
+    monkeypatch.setattr(expansion, "run_jobs", lambda jobs, part, write: calls.append((part, jobs)))
+    for stage in ("diagnose", "causal", "evidence", "cost"):
+        monkeypatch.setattr("sys.argv", ["expansion", stage])
+        expansion.main()
+    assert [part for part, _ in calls] == ["diagnose", "causal", "evidence", "cost"]
+    planned = {part: [path for path, _ in jobs] for part, jobs in calls}
+    assert len(planned["diagnose"]) == len(expansion.DIAGNOSIS) and len(planned["causal"]) == 3
+    assert all(path.parent.name == part for part in ("diagnose", "causal", "cost") for path in planned[part])
+    assert len(planned["evidence"]) == len(evidence.planned_runs()) == len(evidence.SEEDS) * len(evidence.ENVS) * 7
