@@ -189,3 +189,7 @@ def test_every_training_stage_names_itself_in_its_progress_line_and_plans_its_ow
     assert len(planned["diagnose"]) == len(expansion.DIAGNOSIS) and len(planned["causal"]) == 3
     assert all(path.parent.name == part for part in ("diagnose", "causal", "cost") for path in planned[part])
     assert len(planned["evidence"]) == len(evidence.planned_runs()) == len(evidence.SEEDS) * len(evidence.ENVS) * 7
+    assert {path.parent.name for path in planned["evidence"]} == {"evidence", "curves_runs"}
+    record_of = {"diagnose": expansion.diagnosis_record, "causal": expansion.diagnosis_record}
+    record_of.update(evidence=evidence.evidence_record, cost=evidence.cost_record)
+    assert all(call[0] is record_of[part] for part, jobs in calls for _, call in jobs)  # each stage trains its own record
