@@ -94,16 +94,26 @@ def late_means(records: list[dict[str, Any]], label: str, env_id: str) -> list[f
     ]
 
 
+def first_reaching(record: dict[str, Any], target: float) -> int | None:
+    """Index of the record's first checkpoint whose return reaches ``target`` (None: never)."""
+    return next((i for i, value in enumerate(record["returns"]) if value >= target), None)
+
+
 def minutes_to_reach(record: dict[str, Any], target: float) -> float | None:
     """
     Training minutes until the first checkpoint whose return reaches ``target`` (None: never), from the record's
     cumulative ``checkpoint_seconds`` (older records: its mean seconds per step times the steps).
     """
     seconds = record.get("checkpoint_seconds") or [record["seconds_per_step"] * c for c in record["checkpoints"]]
-    for value, elapsed in zip(record["returns"], seconds):
-        if value >= target:
-            return elapsed / 60
-    return None
+    index = first_reaching(record, target)
+    return None if index is None else seconds[index] / 60
+
+
+def steps_to_reach(record: dict[str, Any], target: float) -> int | None:
+    """Env steps until the first checkpoint whose return reaches ``target`` (None: never): the minutes' twin that
+    does not depend on the machine a run drew."""
+    index = first_reaching(record, target)
+    return None if index is None else int(record["checkpoints"][index])
 
 
 def rule_differences(records: list[dict[str, Any]], rule: str) -> dict[tuple[str, str], tuple[float, float, float] | None]:
@@ -147,7 +157,7 @@ def choose_default(records: list[dict[str, Any]], cost_ratios: dict[str, float |
 
 
 def evidence_lines(records: list[dict[str, Any]], cost_ratios: dict[str, float | None]) -> list[str]:
-    """Per env, each agent's return at 50k and its minutes to reach SAC's 50k return; the rule's verdicts."""
+    """Per env, each agent's return at 50k and its minutes and steps to reach SAC's 50k return; the rule's verdicts."""
     lines = ["## Evidence (50k steps, seeds 0-2)", "", f"Rule for the default, fixed before the runs: {DEFAULT_RULE}", ""]
     lines += [f"Rule for Humanoid's observation: {HUMANOID_RULE}", ""]
     reran = [e for e in RERUN_ENVS if any(r["env"] == e and r["algorithm"].endswith(tuple(RULES)) for r in records)]
@@ -158,26 +168,31 @@ def evidence_lines(records: list[dict[str, Any]], cost_ratios: dict[str, float |
             f"### {env_id}",
             "",
             "| agent | seeds | return at 50k | mean over 30k-50k (not used by the rules) "
-            "| minutes to reach SAC's 50k return (per seed) |",
+            "| minutes to reach SAC's 50k return (per seed) | thousand steps to reach it (per seed) |",
         ]
         if any("checkpoint_seconds" not in r for r in records if r["env"] == env_id):
             lines[-1:-1] = [
                 "Records without per-checkpoint times (the learning curves') give minutes from their mean rate.",
                 "",
             ]
-        lines.append("|---|---|---|---|---|")
+        lines.append("|---|---|---|---|---|---|")
         for label in LABELS:
             found = [r for r in records if r["algorithm"] == label and r["env"] == env_id]
             values = returns_at_end(records, label, env_id)
             if not found:
                 continue
-            reach = (
-                ", ".join("never" if (m := minutes_to_reach(r, target)) is None else f"{m:.0f}" for r in found)
+            reach, steps = (
+                (
+                    ", ".join("never" if (m := minutes_to_reach(r, target)) is None else f"{m:.0f}" for r in found),
+                    ", ".join("never" if (n := steps_to_reach(r, target)) is None else f"{n / 1000:g}" for r in found),
+                )
                 if target is not None
-                else "-"
+                else ("-", "-")
             )
             late = format_mean_sem(late_means(records, label, env_id), lone_value=True)
-            lines.append(f"| {label} | {len(values)} | {format_mean_sem(values, lone_value=True)} | {late} | {reach} |")
+            lines.append(
+                f"| {label} | {len(values)} | {format_mean_sem(values, lone_value=True)} | {late} | {reach} | {steps} |"
+            )
         lines.append("")
     default, rule_lines = choose_default(records, cost_ratios)
     lines += ["### The default trust rule", "", *rule_lines, "", f"Default: **{default}**.", ""]

@@ -84,6 +84,15 @@ def test_minutes_to_reach_use_the_first_checkpoint_at_the_target():
     assert evidence.minutes_to_reach(record, 300.0) == 15000 * 0.01 / 60
 
 
+def test_steps_to_reach_name_the_first_checkpoint_at_the_target_whatever_the_machine():
+    slow = end_record("SACSVG-H3", "Walker2d-v4", 0, 1000.0, checkpoint_seconds=[90.0 * (i + 1) for i in range(10)])
+    fast = {**slow, "checkpoint_seconds": [60.0 * (i + 1) for i in range(10)]}
+    assert evidence.steps_to_reach(slow, 300.0) == evidence.steps_to_reach(fast, 300.0) == 15000
+    assert evidence.minutes_to_reach(slow, 300.0) != evidence.minutes_to_reach(fast, 300.0)
+    assert evidence.steps_to_reach(slow, 250.0) == 15000  # between checkpoints: the first one at or above it
+    assert evidence.steps_to_reach(slow, 2000.0) is None
+
+
 def test_every_evidence_label_is_the_curves_agent_with_only_its_trust_rule_added():
     for label in evidence.LABELS:
         agent = agents.AGENTS[evidence.AGENT_OF[label]]
