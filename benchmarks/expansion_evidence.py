@@ -13,6 +13,7 @@ which rule becomes the presets' default and which Humanoid observation the docs 
   (:func:`sb3_invariant_mbrl.timing.time_training_steps`: expansion on in every timed step), interleaved repeats.
 """
 
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -116,6 +117,19 @@ def steps_to_reach(record: dict[str, Any], target: float) -> int | None:
     return None if index is None else int(record["checkpoints"][index])
 
 
+def per_seed(
+    found: list[dict[str, Any]],
+    measure: Callable[[dict[str, Any], float], float | None],
+    target: float | None,
+    fmt: str,
+    scale: float = 1.0,
+) -> str:
+    """One table cell: ``measure(record, target) * scale`` per record in ``fmt`` ("never": None; "-": no target)."""
+    if target is None:
+        return "-"
+    return ", ".join("never" if (value := measure(r, target)) is None else fmt.format(value * scale) for r in found)
+
+
 def rule_differences(records: list[dict[str, Any]], rule: str) -> dict[tuple[str, str], tuple[float, float, float] | None]:
     """Per (env, agent): with ``rule`` minus without, at 50k (difference, Welch 95% low, high); None below 2 seeds each."""
     cells: dict[tuple[str, str], tuple[float, float, float] | None] = {}
@@ -181,14 +195,8 @@ def evidence_lines(records: list[dict[str, Any]], cost_ratios: dict[str, float |
             values = returns_at_end(records, label, env_id)
             if not found:
                 continue
-            reach, steps = (
-                (
-                    ", ".join("never" if (m := minutes_to_reach(r, target)) is None else f"{m:.0f}" for r in found),
-                    ", ".join("never" if (n := steps_to_reach(r, target)) is None else f"{n / 1000:g}" for r in found),
-                )
-                if target is not None
-                else ("-", "-")
-            )
+            reach = per_seed(found, minutes_to_reach, target, "{:.0f}")
+            steps = per_seed(found, steps_to_reach, target, "{:g}", scale=1e-3)
             late = format_mean_sem(late_means(records, label, env_id), lone_value=True)
             lines.append(
                 f"| {label} | {len(values)} | {format_mean_sem(values, lone_value=True)} | {late} | {reach} | {steps} |"
