@@ -16,7 +16,7 @@ import yaml
 from sb3_invariant_mbrl import SACSVG
 from sb3_invariant_mbrl.zoo import ALGORITHMS, algorithm_class, default_conf_file, register
 from sb3_invariant_mbrl.zoo.__main__ import main, with_default_conf_file
-from sb3_invariant_mbrl.zoo.hyperparams_opt import CONVERTERS, SAMPLERS
+from sb3_invariant_mbrl.zoo.hyperparams_opt import CONVERTERS, SAMPLERS, TRUST_RULES
 
 REPO = Path(__file__).resolve().parents[1]
 ENV = {**os.environ, "OMP_NUM_THREADS": "1"}
@@ -73,6 +73,7 @@ def test_sampler_and_converter_agree(algo):
         "model_gradient_steps": 2,
         "tau": 0.005,
         "one_minus_gamma": 0.01,
+        "expansion_trust": "in_range",
         "invariance_weight": 2.0,
     }
     params = {key: value for key, value in params.items() if algo.startswith("invariant_") or key != "invariance_weight"}
@@ -80,7 +81,32 @@ def test_sampler_and_converter_agree(algo):
     assert sampled == CONVERTERS[algo](params)
     assert (sampled["batch_size"], sampled["model_batch_size"], sampled["horizon"]) == (256, 64, 4)
     assert sampled["gamma"] == pytest.approx(0.99)
+    assert (sampled["expansion_trust"], sampled["expansion_trust_kwargs"]) == ("in_range", {})
     assert set(sampled) <= set(inspect.signature(SACSVG.__init__).parameters) | {"model_trainer_kwargs"}
+
+
+def _tiny_svg(**kwargs) -> SACSVG:
+    return SACSVG("Pendulum-v1", learning_starts=10, buffer_size=200, policy_kwargs=dict(net_arch=[8]), **kwargs)
+
+
+@pytest.mark.parametrize("rule", TRUST_RULES)
+def test_each_sampled_trust_rule_reaches_the_agent_and_replaces_the_yml_options(rule):
+    params = dict(horizon=3, learning_rate=3e-4, model_learning_rate=1e-3, batch_size_pow=6, model_batch_size_pow=5)
+    params.update(model_gradient_steps=1, tau=0.005, one_minus_gamma=0.01, expansion_trust=rule)
+    sampled = SAMPLERS["sac_svg"](optuna.trial.FixedTrial(params), 1, 1, {})
+    # the yml's options of another rule must not reach the sampled one (each rule refuses options it does not take)
+    yml = dict(expansion_trust="error", expansion_trust_kwargs=dict(tolerance=0.5))
+    model = _tiny_svg(**{**yml, **sampled})
+    assert (model.expansion_trust_rule is None) == (rule == "none")
+    assert rule == "none" or model.expansion_trust_rule.name == rule
+
+
+def test_a_trial_stored_before_the_trust_rule_was_searched_keeps_the_yml_rule():
+    stored = dict(horizon=3, learning_rate=3e-4, model_learning_rate=1e-3, batch_size_pow=6, model_batch_size_pow=5)
+    stored.update(model_gradient_steps=1, tau=0.005, one_minus_gamma=0.01)
+    converted = CONVERTERS["sac_svg"](stored)
+    assert "expansion_trust" not in converted and "expansion_trust_kwargs" not in converted
+    assert _tiny_svg(expansion_trust="in_range", **converted).expansion_trust_rule.name == "in_range"
 
 
 def test_default_conf_file_only_when_missing():
@@ -205,6 +231,7 @@ def test_optimize_two_trials_in_memory(tmp_path):
     rows = list(csv.DictReader(report.open()))
     assert [row["state"] for row in rows] == ["COMPLETE", "COMPLETE"]
     assert all(int(row["params_horizon"]) in (2, 3, 4, 5) and float(row["params_invariance_weight"]) > 0 for row in rows)
+    assert all(row["params_expansion_trust"] in TRUST_RULES for row in rows)
 
 
 def _fake_evaluations(root: Path, run, returns_at_200k: float) -> None:

@@ -29,6 +29,7 @@ TRIAL_PARAMS = {
     "model_gradient_steps": 2,
     "tau": 0.005,
     "one_minus_gamma": 0.01,
+    "expansion_trust": "disagreement",
     "invariance_weight": 2.0,
 }
 
@@ -120,7 +121,7 @@ def test_an_optimize_sample_is_merged_into_the_yml_dict(tmp_path, monkeypatch):
         with pytest.raises(Stop):
             experiment.objective(optuna.trial.FixedTrial(TRIAL_PARAMS))
     assert built["model_trainer_kwargs"] == {**YML_TRAINER_KWARGS, "critic_output_dim": 8, "invariance_weight": 2.0}
-    assert built["horizon"] == 4
+    assert (built["horizon"], built["expansion_trust"]) == (4, "disagreement")
 
 
 def test_the_merging_is_undone_after_the_block(tmp_path):

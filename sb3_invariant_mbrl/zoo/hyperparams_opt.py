@@ -8,21 +8,30 @@ hyperparameters with the returned constructor arguments; a converter maps a stor
 sampler only suggests the raw parameters and hands them to its converter, so both paths agree.
 
 What is searched: the SAC-SVG-specific knobs (horizon, model learning rate, model batch size, model
-updates per step) and the SAC ones that interact with them (learning rate, batch size, tau, gamma).
-Network sizes, the entropy schedule and the warm-up lengths stay as the yml sets them.
+updates per step, the value expansion's trust rule) and the SAC ones that interact with them (learning rate,
+batch size, tau, gamma). Network sizes, the entropy schedule and the warm-up lengths stay as the yml sets them.
+A trust rule is tried with its default options: the sample sets ``expansion_trust_kwargs={}``, replacing the yml's.
 """
 
 from typing import Any
 
 import optuna
 
+from sb3_invariant_mbrl.algorithms.expansion_trust import EXPANSION_TRUST
+
 #: Horizons tried: the paper's H-3 / H-4 / H-5 and the shortest expansion, H-2.
 HORIZONS = (2, 3, 4, 5)
+#: ``expansion_trust`` values tried, by their stored name: no rule (``"none"``, stored as a string so every
+#: optuna storage keeps it) and every rule of :data:`~sb3_invariant_mbrl.algorithms.expansion_trust.EXPANSION_TRUST`.
+TRUST_RULES = ("none", *EXPANSION_TRUST)
 
 
 def convert_sac_svg_params(params: dict[str, Any]) -> dict[str, Any]:
-    """Raw optuna parameters of :func:`sample_sac_svg_params` -> ``SACSVG`` constructor arguments."""
-    return {
+    """
+    Raw optuna parameters of :func:`sample_sac_svg_params` -> ``SACSVG`` constructor arguments. A trial stored before
+    ``expansion_trust`` was searched has no such parameter, and keeps the yml's rule.
+    """
+    converted = {
         "horizon": int(params["horizon"]),
         "learning_rate": float(params["learning_rate"]),
         "model_learning_rate": float(params["model_learning_rate"]),
@@ -32,6 +41,10 @@ def convert_sac_svg_params(params: dict[str, Any]) -> dict[str, Any]:
         "tau": float(params["tau"]),
         "gamma": 1.0 - float(params["one_minus_gamma"]),
     }
+    if "expansion_trust" in params:
+        rule = params["expansion_trust"]
+        converted.update(expansion_trust=None if rule == "none" else rule, expansion_trust_kwargs={})
+    return converted
 
 
 def convert_invariant_sac_svg_params(params: dict[str, Any]) -> dict[str, Any]:
@@ -58,6 +71,7 @@ def _suggest_sac_svg(trial: optuna.Trial) -> dict[str, Any]:
         "model_gradient_steps": trial.suggest_int("model_gradient_steps", 1, 4),
         "tau": trial.suggest_float("tau", 1e-3, 2e-2, log=True),
         "one_minus_gamma": trial.suggest_float("one_minus_gamma", 1e-3, 3e-2, log=True),
+        "expansion_trust": trial.suggest_categorical("expansion_trust", list(TRUST_RULES)),
     }
 
 
