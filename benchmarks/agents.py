@@ -170,6 +170,7 @@ def run_one(
     import gymnasium as gym
     import torch as th
     from stable_baselines3.common.evaluation import evaluate_policy
+    from stable_baselines3.common.monitor import Monitor
 
     from benchmarks.logged_metrics import StepValues, interval_means, recording_logger
     from sb3_invariant_mbrl.callbacks import ModelTestErrorCallback
@@ -180,7 +181,7 @@ def run_one(
     if diagnostics is not None:
         logger, recorder = recording_logger(("model_error/",))
         model.set_logger(logger)
-    eval_env = gym.make(env_id)
+    eval_env = Monitor(gym.make(env_id))  # evaluate_policy's episode returns, as SB3 asks (it draws no random numbers)
     eval_env.reset(seed=10_000 + seed)
     returns, train_seconds, done, checkpoint_seconds = [], 0.0, 0, []
     for checkpoint in checkpoints:

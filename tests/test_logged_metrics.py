@@ -1,6 +1,7 @@
 """benchmarks/logged_metrics.py and run_one's diagnostics: every train() call's values are kept once, per interval."""
 
 import math
+import warnings
 
 from benchmarks import agents
 from benchmarks.logged_metrics import StepValues, interval_means
@@ -35,4 +36,7 @@ def test_run_one_keeps_the_train_values_and_the_held_out_model_error_per_checkpo
     for k in (1, 2, 3):
         assert all(v is not None and v > 0 for v in metrics[f"model_error/model/h{k}"])
     assert metrics["train/value_expansion"] == [1.0, 1.0]
-    assert "metrics" not in agents.run_one("tiny", "Pendulum-v1", 0, [60], eval_episodes=1)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        assert "metrics" not in agents.run_one("tiny", "Pendulum-v1", 0, [60], eval_episodes=1)
+    assert not [w for w in caught if "Monitor" in str(w.message)]  # the eval env is wrapped as evaluate_policy asks
