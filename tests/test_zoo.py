@@ -85,15 +85,18 @@ def test_sampler_and_converter_agree(algo):
     assert set(sampled) <= set(inspect.signature(SACSVG.__init__).parameters) | {"model_trainer_kwargs"}
 
 
+#: A raw sac_svg trial without ``expansion_trust`` (as stored before the rule was searched).
+SVG_TRIAL = dict(horizon=3, learning_rate=3e-4, model_learning_rate=1e-3, batch_size_pow=6, model_batch_size_pow=5)
+SVG_TRIAL.update(model_gradient_steps=1, tau=0.005, one_minus_gamma=0.01)
+
+
 def _tiny_svg(**kwargs) -> SACSVG:
     return SACSVG("Pendulum-v1", learning_starts=10, buffer_size=200, policy_kwargs=dict(net_arch=[8]), **kwargs)
 
 
 @pytest.mark.parametrize("rule", TRUST_RULES)
 def test_each_sampled_trust_rule_reaches_the_agent_and_replaces_the_yml_options(rule):
-    params = dict(horizon=3, learning_rate=3e-4, model_learning_rate=1e-3, batch_size_pow=6, model_batch_size_pow=5)
-    params.update(model_gradient_steps=1, tau=0.005, one_minus_gamma=0.01, expansion_trust=rule)
-    sampled = SAMPLERS["sac_svg"](optuna.trial.FixedTrial(params), 1, 1, {})
+    sampled = SAMPLERS["sac_svg"](optuna.trial.FixedTrial({**SVG_TRIAL, "expansion_trust": rule}), 1, 1, {})
     # the yml's options of another rule must not reach the sampled one (each rule refuses options it does not take)
     yml = dict(expansion_trust="error", expansion_trust_kwargs=dict(tolerance=0.5))
     model = _tiny_svg(**{**yml, **sampled})
@@ -102,9 +105,7 @@ def test_each_sampled_trust_rule_reaches_the_agent_and_replaces_the_yml_options(
 
 
 def test_a_trial_stored_before_the_trust_rule_was_searched_keeps_the_yml_rule():
-    stored = dict(horizon=3, learning_rate=3e-4, model_learning_rate=1e-3, batch_size_pow=6, model_batch_size_pow=5)
-    stored.update(model_gradient_steps=1, tau=0.005, one_minus_gamma=0.01)
-    converted = CONVERTERS["sac_svg"](stored)
+    converted = CONVERTERS["sac_svg"](SVG_TRIAL)
     assert "expansion_trust" not in converted and "expansion_trust_kwargs" not in converted
     assert _tiny_svg(expansion_trust="in_range", **converted).expansion_trust_rule.name == "in_range"
 
