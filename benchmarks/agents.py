@@ -18,6 +18,10 @@ from typing import Any
 SMALL = dict(
     learning_rate=3e-4, batch_size=256, learning_starts=1000, buffer_size=100_000, policy_kwargs=dict(net_arch=[128, 128])
 )
+#: The CPU-sized model-based agents: SMALL with the package's ``preset="cpu"`` and SAC-SVG's literal value expansion
+#: (``expansion_trust=None``, what their records before the presets' trust rule measured; the ``-<rule>`` agents
+#: name their rule). An agent as users get it by default is a preset one (``SACSVG-cpu``) or a ``-<rule>`` one.
+SMALL_SVG = dict(SMALL, preset="cpu", ent_coef="auto", expansion_trust=None)
 #: sb3-contrib TQC's own defaults, spelled out for ``TQCSVG-H0`` so that it is the same algorithm as ``TQC``.
 TQC_DEFAULTS: dict[str, Any] = dict(
     learning_rate=3e-4, batch_size=256, ent_coef="auto", learning_starts=100, policy_kwargs=dict(net_arch=[256, 256])
@@ -74,33 +78,23 @@ AGENTS: dict[str, Agent] = {
     # the CPU-sized configuration (SMALL)
     "SAC-small": Agent("SAC", SMALL),
     "SACSVG-H0-small": Agent("SACSVG", dict(SMALL, horizon=0, ent_coef="auto")),
-    "SACSVG-H3-small": Agent("SACSVG", dict(SMALL, horizon=3, preset="cpu", ent_coef="auto")),
-    "InvariantSACSVG-H3-small": Agent("InvariantSACSVG", dict(SMALL, horizon=3, preset="cpu", ent_coef="auto")),
+    "SACSVG-H3-small": Agent("SACSVG", dict(SMALL_SVG, horizon=3)),
+    "InvariantSACSVG-H3-small": Agent("InvariantSACSVG", dict(SMALL_SVG, horizon=3)),
     # issue 24's diagnosis: the horizon (1: the model is fit, the actor is SAC's), and a late start of the expansion
-    "SACSVG-H1-small": Agent("SACSVG", dict(SMALL, horizon=1, preset="cpu", ent_coef="auto")),
-    "SACSVG-H2-small": Agent("SACSVG", dict(SMALL, horizon=2, preset="cpu", ent_coef="auto")),
-    "SACSVG-H3-late-small": Agent(
-        "SACSVG", dict(SMALL, horizon=3, preset="cpu", ent_coef="auto", value_expansion_starts=10_000)
-    ),
+    "SACSVG-H1-small": Agent("SACSVG", dict(SMALL_SVG, horizon=1)),
+    "SACSVG-H2-small": Agent("SACSVG", dict(SMALL_SVG, horizon=2)),
+    "SACSVG-H3-late-small": Agent("SACSVG", dict(SMALL_SVG, horizon=3, value_expansion_starts=10_000)),
     # issue 24's evidence: the curves' model-based agents with each trust rule of their value expansion
     **{
-        f"{name}-{rule}-small": Agent(algorithm, dict(SMALL, horizon=3, preset="cpu", ent_coef="auto", expansion_trust=rule))
+        f"{name}-{rule}-small": Agent(algorithm, dict(SMALL_SVG, horizon=3, expansion_trust=rule))
         for name, algorithm in (("SACSVG-H3", "SACSVG"), ("InvariantSACSVG-H3", "InvariantSACSVG"))
         for rule in ("disagreement", "in_range")
     },
     # SACSVG-H3-small with the causal world model (issue 23's learning curves)
-    "SACSVG-H3-causal-small": Agent("SACSVG", dict(SMALL, horizon=3, preset="cpu", ent_coef="auto", model_trainer="causal")),
+    "SACSVG-H3-causal-small": Agent("SACSVG", dict(SMALL_SVG, horizon=3, model_trainer="causal")),
     # ... and with every edge: the per-variable architecture without the mask (issue 23's learning diagnosis)
     "SACSVG-H3-causal-dense-small": Agent(
-        "SACSVG",
-        dict(
-            SMALL,
-            horizon=3,
-            preset="cpu",
-            ent_coef="auto",
-            model_trainer="causal",
-            model_trainer_kwargs=dict(discovery="dense"),
-        ),
+        "SACSVG", dict(SMALL_SVG, horizon=3, model_trainer="causal", model_trainer_kwargs=dict(discovery="dense"))
     ),
 }
 

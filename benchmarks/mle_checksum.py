@@ -45,8 +45,13 @@ def sampler_digest(episode: int = 50) -> str:
 
 
 def training_digest() -> str:
-    """Digest of the policy, world model, heads and normalizer after 300 seeded steps on Pendulum-v1."""
-    model = SACSVG("Pendulum-v1", **tiny_sac_svg_kwargs(model_gradient_steps=2, value_expansion_starts=150))
+    """
+    Digest of the policy, world model, heads and normalizer after 300 seeded steps on Pendulum-v1 (SAC-SVG's literal
+    expansion, ``expansion_trust=None``, so that digests before and after the presets' trust rule compare).
+    """
+    model = SACSVG(
+        "Pendulum-v1", **tiny_sac_svg_kwargs(model_gradient_steps=2, value_expansion_starts=150, expansion_trust=None)
+    )
     model.learn(300)
     digest = hashlib.sha256()
     world_model = model.world_model

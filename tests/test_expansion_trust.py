@@ -1,5 +1,7 @@
 """The candidate objectives J_1 .. J_H, the trust rules that weigh them, their diagnostics and the constructor option."""
 
+import warnings
+
 import numpy as np
 import pytest
 import torch as th
@@ -13,6 +15,7 @@ from sb3_invariant_mbrl.algorithms.expansion_trust import (
     ModelErrorTrust,
     make_expansion_trust,
 )
+from sb3_invariant_mbrl.algorithms.presets import DEFAULT_EXPANSION_TRUST
 from sb3_invariant_mbrl.algorithms.value_expansion import (
     DIAGNOSTICS,
     candidate_objectives,
@@ -399,8 +402,22 @@ def test_save_and_load_keep_the_rule_and_a_load_may_override_it(tmp_path):
     assert isinstance(loaded.expansion_trust_rule, InRangeTrust) and loaded.expansion_trust_rule.out_of_range_bound == 2.0
     other = SACSVG.load(tmp_path / "model", device="cpu", expansion_trust="disagreement", expansion_trust_kwargs={})
     assert isinstance(other.expansion_trust_rule, DisagreementTrust)
-    plain = SACSVG("Pendulum-v1", **tiny_sac_svg_kwargs())
-    assert plain.expansion_trust is None and plain.expansion_trust_rule is None
+    plain = SACSVG("Pendulum-v1", **tiny_sac_svg_kwargs(expansion_trust=None))
+    plain.save(tmp_path / "plain")
+    loaded = SACSVG.load(tmp_path / "plain", device="cpu")  # a saved None stays None, not the presets' rule
+    assert loaded.expansion_trust is None and loaded.expansion_trust_rule is None
+
+
+@pytest.mark.parametrize("cls, tiny", [(SACSVG, tiny_sac_svg_kwargs), (TQCSVG, tiny_tqc)], ids=["SACSVG", "TQCSVG"])
+@pytest.mark.parametrize("preset", ["paper", "cpu"])
+def test_both_presets_default_to_the_chosen_rule_and_none_is_sac_svgs_expansion(cls, tiny, preset):
+    assert DEFAULT_EXPANSION_TRUST == "in_range"  # issue 24's evidence chose it (docs/expansion_trust.md)
+    model = cls("Pendulum-v1", preset=preset, **tiny())
+    assert model.expansion_trust == "in_range" and isinstance(model.expansion_trust_rule, InRangeTrust)
+    literal = cls("Pendulum-v1", preset=preset, **tiny(expansion_trust=None))
+    assert literal.expansion_trust is None and literal.expansion_trust_rule is None
+    tuned = cls("Pendulum-v1", preset=preset, **tiny(expansion_trust_kwargs=dict(bound=2.0)))  # options of the default
+    assert tuned.expansion_trust_rule.out_of_range_bound == 2.0
 
 
 @pytest.mark.parametrize(
@@ -436,9 +453,14 @@ def test_disagreement_refuses_a_single_critic_at_construction():
     assert InvariantSACSVG("Pendulum-v1", **kwargs).critic.n_critics == 1  # f and h make 2 members
 
 
-def test_a_rule_without_value_expansion_warns():
+def test_a_rule_without_value_expansion_warns_only_when_passed():
     with pytest.warns(UserWarning, match="no effect with horizon=1"):
         SACSVG("Pendulum-v1", **tiny_sac_svg_kwargs(horizon=1, expansion_trust="in_range"))
+    with warnings.catch_warnings(record=True) as caught:  # the presets' rule is not the user's doing
+        warnings.simplefilter("always")
+        model = SACSVG("Pendulum-v1", **tiny_sac_svg_kwargs(horizon=1))
+    assert model.expansion_trust == "in_range"
+    assert not [w for w in caught if "no effect with horizon" in str(w.message)]
 
 
 def test_rl_zoo3_passes_the_option_from_the_hyperparameters(tmp_path):

@@ -21,6 +21,8 @@ def test_a_file_of_the_old_layout_loads_predicts_as_then_and_learns_on(cls):
     with (DATA / record["file"]).open("rb") as file:  # the file itself stays as committed
         model = cls.load(file, env=gym.make("Pendulum-v1"), device="cpu")
     assert model.num_timesteps == record["num_timesteps"]
+    # the file predates expansion_trust: it trained with SAC-SVG's expansion, not the presets' rule of today
+    assert model.expansion_trust is None and model.expansion_trust_rule is None
     observations = np.asarray(OBSERVATIONS, dtype=np.float32)
     np.testing.assert_allclose(model.predict(observations, deterministic=True)[0], record["actions"], rtol=1e-5, atol=1e-6)
     # every part of the world model came back: normalizer, dynamics, reward and termination heads

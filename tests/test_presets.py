@@ -261,6 +261,16 @@ def test_zoo_params_preset_replaces_the_yml_sizes_and_keeps_the_rest(algo, tmp_p
         model.env.close()
 
 
+def test_zoo_params_preset_keeps_the_yml_trust_rule_a_choice_not_a_size():
+    from sb3_invariant_mbrl.zoo.preset_params import preset_hyperparams, resolved_hyperparams
+
+    from_yml = {"preset": "cpu", "expansion_trust": "disagreement", "batch_size": 1024}
+    kept = preset_hyperparams(SACSVG, from_yml, {"preset": "cpu"})
+    assert kept == {"preset": "cpu", "expansion_trust": "disagreement"}  # the yml's size goes, its rule stays
+    assert resolved_hyperparams(SACSVG, kept)["expansion_trust"] == "disagreement"
+    assert resolved_hyperparams(SACSVG, {"preset": "cpu"})["expansion_trust"] == SAC_SVG_PRESETS["cpu"]["expansion_trust"]
+
+
 # ---------------------------------------------------------------- benchmarks/presets_vs_sac.py tables
 
 

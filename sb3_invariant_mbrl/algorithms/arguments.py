@@ -99,12 +99,14 @@ def check_world_model_arguments(
     )
 
 
-def check_expansion_trust(expansion_trust: Any, expansion_trust_kwargs: dict[str, Any] | None, horizon: int) -> None:
+def check_expansion_trust(
+    expansion_trust: Any, expansion_trust_kwargs: dict[str, Any] | None, horizon: int, passed: bool = True
+) -> None:
     """
     Refuse an unknown ``expansion_trust`` rule or options it does not take (one line naming the valid ones), and warn
-    where no value expansion would use it (``horizon <= 1``).
+    where no value expansion would use it (``horizon <= 1``), unless the rule is the preset's (``passed=False``).
     """
-    if make_expansion_trust(expansion_trust, expansion_trust_kwargs) is not None and horizon <= 1:
+    if make_expansion_trust(expansion_trust, expansion_trust_kwargs) is not None and horizon <= 1 and passed:
         warnings.warn(
             f"expansion_trust={expansion_trust!r} has no effect with horizon={horizon}: value expansion needs horizon >= 2.",
             UserWarning,

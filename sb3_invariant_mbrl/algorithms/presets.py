@@ -43,6 +43,10 @@ REFERENCE_DYNAMICS: dict[str, Any] = {
     if name in ("encoder_hidden", "latent_dim", "gru_hidden", "gru_layers", "decoder_hidden")
 }
 
+#: The trust rule of both presets, chosen by issue 24's evidence (``python -m benchmarks.expansion report``, the rule
+#: fixed before the runs; ``docs/expansion_trust.md``). SAC-SVG's literal expansion is ``expansion_trust=None``.
+DEFAULT_EXPANSION_TRUST = "in_range"
+
 #: The paper's configuration, the default: the SAC-SVG reference's and the invariance paper's Table 3 sizes
 #: (actor and critic 4 x 512, GRU model of width 512 with 2 layers, 4 model updates per step). Sized for a GPU.
 #: This table is the home of these values: the constructors' signature defaults read it, and the model's
@@ -58,6 +62,7 @@ PAPER: dict[str, Any] = dict(
     dynamics_kwargs=REFERENCE_DYNAMICS,
     reward_net_arch=(512, 512),
     termination_net_arch=(512, 512),
+    expansion_trust=DEFAULT_EXPANSION_TRUST,
 )
 
 #: Sized for a CPU: the configuration of ``python -m benchmarks.compare_algorithms`` (SB3 SAC's learning rate, batch
@@ -74,6 +79,7 @@ CPU: dict[str, Any] = dict(
     dynamics_kwargs=dict(encoder_hidden=(64,), latent_dim=64, gru_hidden=64, gru_layers=1, decoder_hidden=()),
     reward_net_arch=(64, 64),
     termination_net_arch=(64,),
+    expansion_trust=DEFAULT_EXPANSION_TRUST,
 )
 
 #: The presets of SACSVG and InvariantSACSVG, by name.

@@ -70,14 +70,15 @@ class SACSVG(WorldModelMixin, SAC):
     :param model_max_grad_norm: Gradient-norm clip of each dynamics-model update (1.0).
     :param value_expansion_starts: Environment steps during which the actor uses the plain SAC loss before
         switching to value expansion (reference: 10,000).
-    :param expansion_trust: How far the value expansion trusts the model, per sample: None (the default: all
-        weight on the H-action objective ``J_H``, as SAC-SVG), ``"disagreement"`` (STEVE-like: the objectives
+    :param expansion_trust: How far the value expansion trusts the model, per sample: ``"in_range"`` (both presets'
+        default, chosen by issue 24's evidence), None (SAC-SVG's literal expansion: all weight on the H-action
+        objective ``J_H``), ``"disagreement"`` (STEVE-like: the objectives
         ``J_1 .. J_H`` weighed by the inverse of their variance across the critic ensemble), ``"in_range"``
         (M2AC-like: the expansion truncated at the last predicted state within ``bound`` running std of the data)
         or ``"error"`` (MVE-like: one horizon for all, from the model's measured k-step error on the newest
         transitions, every ``refresh_every`` steps). The rules are in
-        ``sb3_invariant_mbrl.algorithms.expansion_trust``; which one should be the default is not measured yet
-        (``docs/expansion_trust.md``).
+        ``sb3_invariant_mbrl.algorithms.expansion_trust``; the evidence for the default is in
+        ``docs/expansion_trust.md``.
     :param expansion_trust_kwargs: Options of the rule: ``eps`` (1e-6) and ``include_models`` (False: the critic
         ensemble alone) of ``"disagreement"``; ``bound`` (5.0, also the bound of ``train/expansion_out_of_range``) of
         ``"in_range"``; ``tolerance`` (0.1), ``refresh_every`` (1000), ``newest`` (1000), ``max_windows`` (256) of
@@ -140,7 +141,7 @@ class SACSVG(WorldModelMixin, SAC):
         model_horizon: int | None = None,
         model_max_grad_norm: float | None = None,
         value_expansion_starts: int = PAPER["value_expansion_starts"],
-        expansion_trust: str | None = None,
+        expansion_trust: str | None = PAPER["expansion_trust"],
         expansion_trust_kwargs: dict[str, Any] | None = None,
         obs_std_bounds: tuple[float, float] = (0.1, 10.0),
         preset: str = "paper",

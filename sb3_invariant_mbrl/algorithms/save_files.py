@@ -100,9 +100,10 @@ def read_save_data(path: str | pathlib.Path | io.BufferedIOBase) -> dict[str, An
         ) from None
 
 
-def check_loadable(path: str | pathlib.Path | io.BufferedIOBase, algorithm: type) -> None:
+def check_loadable(path: str | pathlib.Path | io.BufferedIOBase, algorithm: type) -> dict[str, Any] | None:
     """
-    Refuse, with one line, a save file that ``algorithm.load`` (a SACSVG or TQCSVG class) cannot read.
+    Refuse, with one line, a save file that ``algorithm.load`` (a SACSVG or TQCSVG class) cannot read; return its
+    ``data`` (:func:`read_save_data`).
 
     :param path: The file (path or stream), as given to ``load()``.
     :param algorithm: The class whose ``load()`` was called; its ``base_name`` is the critic it needs.
@@ -110,10 +111,10 @@ def check_loadable(path: str | pathlib.Path | io.BufferedIOBase, algorithm: type
     """
     data = read_save_data(path)
     if data is None:
-        return
+        return None
     kind = save_file_kind(data)
     if kind.world_model and kind.critic == algorithm.base_name:
-        return
+        return data
     raise SaveFileError(
         f"{getattr(path, 'name', path)} is {kind.describe()}, which {algorithm.__name__}.load cannot read: "
         f"load it with {kind.loader()}."

@@ -20,6 +20,10 @@ from sb3_invariant_mbrl.trainers import ModelTrainer
 
 SelfSaveLoad = TypeVar("SelfSaveLoad", bound="SaveLoadMixin")
 
+#: Settings that files saved before the setting existed lack, with the value those models were trained with (the
+#: constructor would fill the preset's, which may differ: the trust rule became the presets' default later).
+SETTINGS_BEFORE_THEY_EXISTED: dict[str, Any] = {"expansion_trust": None, "expansion_trust_kwargs": {}}
+
 
 class SaveLoadMixin:
     """
@@ -46,7 +50,10 @@ class SaveLoadMixin:
         See SB3's ``load``. Overrides in ``kwargs`` take effect as constructor arguments would, ``target_entropy``
         and ``model_trainer`` included (the saved state of the world model must fit the trainer given).
         """
-        check_loadable(path, cls)  # a file of another algorithm, or a damaged one: one line saying what it is
+        data = check_loadable(path, cls)  # a file of another algorithm, or a damaged one: one line saying what it is
+        for key, value in SETTINGS_BEFORE_THEY_EXISTED.items():
+            if data is not None and key not in data:
+                kwargs.setdefault(key, copy.deepcopy(value))
         if "target_entropy" in kwargs:
             kwargs["_target_entropy_spec"] = kwargs.pop("target_entropy")
         if "model_trainer" in kwargs:

@@ -97,9 +97,10 @@ class TQCSVG(WorldModelMixin, TQC):
     :param model_max_grad_norm: Gradient-norm clip of each dynamics-model update (1.0).
     :param value_expansion_starts: Environment steps during which the actor uses TQC's plain actor loss before
         switching to value expansion.
-    :param expansion_trust: How far the value expansion trusts the model: None (all weight on ``J_H``),
-        ``"disagreement"`` (inverse-variance weights across the critics, each critic's mean quantile a member),
-        ``"in_range"`` or ``"error"``; as SACSVG's (see there and ``docs/expansion_trust.md``).
+    :param expansion_trust: How far the value expansion trusts the model: ``"in_range"`` (both presets' default),
+        None (SAC-SVG's literal expansion: all weight on ``J_H``), ``"disagreement"`` (inverse-variance weights across
+        the critics, each critic's mean quantile a member) or ``"error"``; as SACSVG's (see there and
+        ``docs/expansion_trust.md``).
     :param expansion_trust_kwargs: Options of the rule, as SACSVG's.
     :param obs_std_bounds: ``(min, max)`` clip of the running observation std.
     :param preset: The set of defaults for every argument the call does not give: ``"paper"`` or ``"cpu"`` (see
@@ -163,7 +164,7 @@ class TQCSVG(WorldModelMixin, TQC):
         model_horizon: int | None = None,
         model_max_grad_norm: float | None = None,
         value_expansion_starts: int = PAPER["value_expansion_starts"],
-        expansion_trust: str | None = None,
+        expansion_trust: str | None = PAPER["expansion_trust"],
         expansion_trust_kwargs: dict[str, Any] | None = None,
         obs_std_bounds: tuple[float, float] = (0.1, 10.0),
         preset: str = "paper",

@@ -109,6 +109,7 @@ class WorldModelMixin(SaveLoadMixin, LearnMixin):
                 f"{type(self).__name__} needs an environment: pass env=... (an id such as 'Pendulum-v1' or an env)."
             )
         check_horizon_and_replay_options(horizon, optimize_memory_usage, kwargs.get("n_steps", 1), self.base_name)
+        given = explicit_arguments(self)  # what the caller passed, before the preset filled the rest
         trainer_settings = check_world_model_arguments(
             horizon,
             model_trainer,
@@ -116,13 +117,14 @@ class WorldModelMixin(SaveLoadMixin, LearnMixin):
             model_gradient_steps,
             model_horizon,
             base_name=self.base_name,
-            passed_trainer_kwargs=(explicit_arguments(self) or {}).get("model_trainer_kwargs") or {},
+            passed_trainer_kwargs=(given or {}).get("model_trainer_kwargs") or {},
             dynamics_kwargs=dynamics_kwargs,
             model_learning_rate=model_learning_rate,
             model_batch_size=model_batch_size,
             model_max_grad_norm=model_max_grad_norm,
         )
-        check_expansion_trust(expansion_trust, expansion_trust_kwargs, horizon)
+        passed = given is None or "expansion_trust" in given or "expansion_trust_kwargs" in given
+        check_expansion_trust(expansion_trust, expansion_trust_kwargs, horizon, passed=passed)
         self._target_entropy_spec = target_entropy
         policy_kwargs = {"features_extractor_class": NormalizedFlattenExtractor, **(policy_kwargs or {})}
         super().__init__(

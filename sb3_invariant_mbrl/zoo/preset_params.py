@@ -6,7 +6,7 @@ yml entries of the MuJoCo envs spell out the paper's sizes, so a bare pass-throu
 without effect. :func:`install` wraps ``ExperimentManager.read_hyperparameters``: for our algorithms, when
 the command line's ``--hyperparams`` name a preset, the yml's values of the keys that preset sets are
 dropped (for dict settings such as ``dynamics_kwargs``, only the preset's inner keys). Everything else in
-the entry (run length, entropy schedule, env kwargs, callbacks, the invariance weight) stays, and every
+the entry (run length, entropy schedule, env kwargs, callbacks, the invariance weight, the trust rule) stays, and every
 other ``--hyperparams`` key still wins. What rl-zoo3 prints as the run's hyperparameters and saves as
 ``config.yml`` are the resolved values (the preset's, then the yml's and the command line's over them), as
 the constructor will resolve them; the constructor itself gets the preset's name and the remaining keys.
@@ -21,6 +21,9 @@ from pprint import pprint
 from typing import Any
 
 from sb3_invariant_mbrl.algorithms.presets import merge_explicit, preset_settings, strip_preset_settings
+
+#: Preset settings that are choices rather than sizes: a yml entry's value of them stays under ``-params preset:...``.
+PRESET_CHOICES = ("expansion_trust",)
 
 #: The line with which rl-zoo3's ``read_hyperparameters`` prints the hyperparameters it read.
 ZOO_HYPERPARAMETERS_HEADING = "Default hyperparameters for environment"
@@ -37,7 +40,7 @@ def preset_hyperparams(algorithm_class: type, hyperparams: dict[str, Any], comma
     """
     if "preset" not in command_line:
         return hyperparams
-    owned = _preset_owned(algorithm_class, hyperparams)
+    owned = {key: value for key, value in _preset_owned(algorithm_class, hyperparams).items() if key not in PRESET_CHOICES}
     from_yml = {key: _evaluated(key, value) for key, value in hyperparams.items() if key not in command_line}
     kept = strip_preset_settings(from_yml, owned)
     return {key: kept.get(key, value) for key, value in hyperparams.items() if key in command_line or key in kept}
