@@ -83,10 +83,18 @@ def prepared_model(
     """
     A tiny SACSVG on the countdown env with a fixed batch. Q1 and Q2 (of the online and of the target critic)
     are offset by the biases ``CRITIC`` and ``TARGET`` so that min and max differ on every input; the
-    constants make them (and the heads) input-independent.
+    constants make them (and the heads) input-independent. SAC-SVG's literal expansion (``expansion_trust=None``):
+    the hand computations are of ``J_H`` (``"in_range"`` would cut most rollouts: after 20 steps of data, 75% of the
+    toy model's predicted states lie beyond 5 running std).
     """
     kwargs = dict(
-        learning_rate=0.0, gamma=GAMMA, tau=TAU, model_gradient_steps=0, learning_starts=10, value_expansion_starts=10**6
+        learning_rate=0.0,
+        gamma=GAMMA,
+        tau=TAU,
+        model_gradient_steps=0,
+        learning_starts=10,
+        value_expansion_starts=10**6,
+        expansion_trust=None,
     )
     model = SACSVG(CountdownEnv(), **tiny_sac_svg_kwargs(**{**kwargs, **overrides}))
     model.learn(20)  # fills the buffer and the running normalizer a little; no gradient step
