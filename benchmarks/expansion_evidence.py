@@ -130,13 +130,18 @@ def per_seed(
     return ", ".join("never" if (value := measure(r, target)) is None else fmt.format(value * scale) for r in found)
 
 
-def rule_differences(records: list[dict[str, Any]], rule: str) -> dict[tuple[str, str], tuple[float, float, float] | None]:
-    """Per (env, agent): with ``rule`` minus without, at 50k (difference, Welch 95% low, high); None below 2 seeds each."""
+def rule_differences(
+    records: list[dict[str, Any]], rule: str, envs: list[str] = ENVS, min_seeds: int = 2
+) -> dict[tuple[str, str], tuple[float, float, float] | None]:
+    """
+    Per (env of ``envs``, agent): with ``rule`` minus without, at 50k (difference, Welch 95% low, high); None below
+    ``min_seeds`` seeds each.
+    """
     cells: dict[tuple[str, str], tuple[float, float, float] | None] = {}
-    for env_id in ENVS:
+    for env_id in envs:
         for agent in BASE_AGENTS:
             ours, base = returns_at_end(records, f"{agent}-{rule}", env_id), returns_at_end(records, agent, env_id)
-            cells[(env_id, agent)] = welch_difference(ours, base) if min(len(ours), len(base)) >= 2 else None
+            cells[(env_id, agent)] = welch_difference(ours, base) if min(len(ours), len(base)) >= min_seeds else None
     return cells
 
 
@@ -205,7 +210,7 @@ def evidence_lines(records: list[dict[str, Any]], cost_ratios: dict[str, float |
     default, rule_lines = choose_default(records, cost_ratios)
     lines += ["### The default trust rule", "", *rule_lines, "", f"Default: **{default}**.", ""]
     lines += ["### Humanoid's observation", "", humanoid_verdict(records, default), ""]
-    return lines + target_lines(records, None if default == "not decided" else default)
+    return lines + target_lines(records, None if default == "not decided" else default) + no_harm_lines(records, default)
 
 
 def humanoid_verdict(records: list[dict[str, Any]], default: str | None) -> str:
@@ -335,5 +340,32 @@ def target_lines(records: list[dict[str, Any]], default: str | None) -> list[str
                 f"| {env_id} | {label} | {format_mean_sem(ours)} | {format_mean_sem(sac)} | {ratio:.2f} "
                 f"| {'yes' if verdicts[-1] else 'no'} (needs {multiple}x) |"
             )
-    verdict = "missed" if False in verdicts else ("met" if all(verdicts) else "not decided")
-    return lines + ["", f"Target: **{verdict}**.", ""]
+    return lines + ["", f"Target: **{overall_verdict(verdicts)}**.", ""]
+
+
+def overall_verdict(verdicts: list[bool | None]) -> str:
+    """A target's verdict from its cells' (None: not decided): missed once one cell misses, met once all meet."""
+    return "missed" if False in verdicts else ("met" if all(verdicts) else "not decided")
+
+
+def no_harm_lines(records: list[dict[str, Any]], default: str | None) -> list[str]:
+    """
+    Issue 24's second target for the default rule (none while there is none): on every env of :data:`TARGET_ENVS`,
+    each model-based agent's mean at 50k with it minus without it, not wholly below 0 by the Welch 95% interval
+    (3 seeds each, else not decided).
+    """
+    if default is None or default == "not decided":
+        return []
+    lines = [
+        f"### Target: on no env is `{default}` below the same agent without it by more than the Welch 95% interval",
+        "",
+        "| env | agent | with it minus without, at 50k (95% Welch) | met |",
+        "|---|---|---|---|",
+    ]
+    verdicts: list[bool | None] = []
+    for (env_id, agent), diff in rule_differences(records, default, list(TARGET_ENVS), min_seeds=len(SEEDS)).items():
+        verdicts.append(None if diff is None else diff[2] >= 0)
+        shown = "-" if diff is None else f"{diff[0]:+.1f} ({diff[1]:+.1f} to {diff[2]:+.1f})"
+        met = {None: "not decided", True: "yes", False: "no"}[verdicts[-1]]
+        lines.append(f"| {env_id} | {agent} | {shown} | {met} |")
+    return lines + ["", f"Target: **{overall_verdict(verdicts)}**.", ""]

@@ -202,3 +202,31 @@ def test_every_training_stage_names_itself_in_its_progress_line_and_plans_its_ow
     record_of = {"diagnose": expansion.diagnosis_record, "causal": expansion.diagnosis_record}
     record_of.update(evidence=evidence.evidence_record, cost=evidence.cost_record)
     assert all(call[0] is record_of[part] for part, jobs in calls for _, call in jobs)  # each stage trains its own record
+
+
+def no_harm_records(harm: float) -> list[dict]:
+    """Every agent with and without in_range on every target env, seeds 0-2; in_range ``harm`` lower on HalfCheetah."""
+
+    def final(label, env_id, seed):
+        with_rule = label.endswith("-in_range")
+        return 100.0 - (harm if with_rule and env_id == "HalfCheetah-v4" else 0.0) + seed * (2.0 if with_rule else 1.0)
+
+    return [
+        end_record(label, env_id, seed, final(label, env_id, seed))
+        for agent in evidence.BASE_AGENTS
+        for label in (agent, f"{agent}-in_range")
+        for env_id in evidence.TARGET_ENVS
+        for seed in evidence.SEEDS
+    ]
+
+
+def test_the_no_harm_target_reads_every_env_and_misses_where_the_rule_is_wholly_below():
+    text = "\n".join(evidence.no_harm_lines(no_harm_records(50.0), "in_range"))
+    assert "| HalfCheetah-v4 | SACSVG-H3 | -49.0 (" in text and text.count("| no |") == 2 and text.count("| yes |") == 6
+    assert "Target: **missed**" in text
+    assert "Target: **met**" in "\n".join(evidence.no_harm_lines(no_harm_records(0.0), "in_range"))
+    below_within = "\n".join(evidence.no_harm_lines(no_harm_records(2.0), "in_range"))  # mean -1, interval across 0
+    assert "| HalfCheetah-v4 | SACSVG-H3 | -1.0 (" in below_within and "Target: **met**" in below_within
+    partial = [r for r in no_harm_records(0.0) if not (r["env"] == "Hopper-v4" and r["seed"] == 2)]
+    assert "Target: **not decided**" in "\n".join(evidence.no_harm_lines(partial, "in_range"))
+    assert evidence.no_harm_lines(no_harm_records(50.0), None) == []
