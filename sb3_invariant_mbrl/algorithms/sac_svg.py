@@ -70,8 +70,8 @@ class SACSVG(WorldModelMixin, SAC):
     :param model_max_grad_norm: Gradient-norm clip of each dynamics-model update (1.0).
     :param value_expansion_starts: Environment steps during which the actor uses the plain SAC loss before
         switching to value expansion (reference: 10,000).
-    :param expansion_trust: How far the value expansion trusts the model, per sample: ``"in_range"`` (both presets'
-        default, chosen by issue 24's evidence), None (SAC-SVG's literal expansion: all weight on the H-action
+    :param expansion_trust: How far the value expansion trusts the model, per sample (both presets' default:
+        ``"in_range"``, chosen by issue 24's evidence): None (SAC-SVG's literal expansion: all weight on the H-action
         objective ``J_H``), ``"disagreement"`` (STEVE-like: the objectives
         ``J_1 .. J_H`` weighed by the inverse of their variance across the critic ensemble), ``"in_range"``
         (M2AC-like: the expansion truncated at the last predicted state within ``bound`` running std of the data)
