@@ -6,6 +6,7 @@ Issue 24: why value expansion hurts on Humanoid and Walker2d, measured before an
     OMP_NUM_THREADS=1 python -m benchmarks.expansion evidence   # 50k x 3 seeds, with and without each trust rule
     OMP_NUM_THREADS=1 python -m benchmarks.expansion cost       # seconds per env step with and without each rule
     OMP_NUM_THREADS=1 python -m benchmarks.expansion rerun      # HalfCheetah and Hopper with the default, once chosen
+    OMP_NUM_THREADS=1 python -m benchmarks.expansion control    # ... and SACSVG-H3 without it, on the reruns' code
     python -m benchmarks.expansion report                       # only rebuild the tables
 
 ``diagnose`` trains each run of :data:`DIAGNOSIS` (seed 0, 30k steps, the CPU-sized configuration of the learning
@@ -28,7 +29,8 @@ the MLE agent and the causal model with every edge (the architecture without the
 ``evidence`` and ``cost``, and the rules that decide the default, are described in ``benchmarks/expansion_evidence.py``.
 ``rerun`` trains the model-based agents with the default rule on HalfCheetah-v4 and Hopper-v4 (3 seeds, as
 ``evidence``) once the evidence and cost records have chosen one; while none is chosen (or the choice is None) it
-says so and trains nothing.
+says so and trains nothing. ``control`` trains SACSVG-H3 without a rule there again, the same way, so that the
+reruns can be told from a change of code or machine since the learning curves' runs.
 
 Records go to ``benchmarks/results/expansion/<stage>/`` (committed; a rerun skips what is recorded, and the same
 command in a second process runs the other runs alongside); the tables to ``benchmarks/results/expansion.md``.
@@ -149,7 +151,9 @@ def write_tables(output: Path = OUTPUT) -> str:
         )
     costs = load_records(RUNS / "cost")
     lines += evidence.evidence_lines(
-        load_records(RUNS / "evidence") + load_records(evidence.CURVES_RUNS), evidence.cost_ratios(costs)
+        load_records(RUNS / "evidence") + load_records(evidence.CURVES_RUNS),
+        evidence.cost_ratios(costs),
+        load_records(RUNS / "control"),
     )
     lines += evidence.cost_lines(costs)
     text = "\n".join(lines)
@@ -165,7 +169,7 @@ def decided_default() -> str | None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("stage", choices=[*STAGES, "evidence", "cost", "rerun", "report"])
+    parser.add_argument("stage", choices=[*STAGES, "evidence", "cost", "rerun", "control", "report"])
     args = parser.parse_args()
     if args.stage == "report":
         print(write_tables())
@@ -182,6 +186,8 @@ def main() -> None:
             print(f"The default trust rule is {'not decided yet' if default else 'None'}: nothing to rerun.")
             return
         jobs = [(evidence.run_path(*run), (evidence.evidence_record, *run)) for run in runs]
+    elif args.stage == "control":
+        jobs = [(evidence.control_path(*run), (evidence.evidence_record, *run)) for run in evidence.planned_controls()]
     else:
         jobs = [
             (run_path(args.stage, label, env_id, DIAGNOSIS_SEED), (diagnosis_record, label, env_id, DIAGNOSIS_SEED))

@@ -9,6 +9,8 @@ which rule becomes the presets' default and which Humanoid observation the docs 
   evaluation): those recorded are used, the missing ones are run into that folder the same way.
 - ``rerun``: once the default is chosen and is a rule, each model-based agent with it on :data:`RERUN_ENVS`
   (HalfCheetah-v4, Hopper-v4), 3 seeds, the same way; their runs without a rule are the learning curves'.
+- ``control``: the agents of :data:`CONTROL_AGENTS` without a rule on :data:`RERUN_ENVS`, 3 seeds, the same way,
+  on the reruns' code and machine (information beside the reruns; no rule reads it).
 - ``cost``: seconds per env step of each model-based agent with each rule against the same agent without one
   (:func:`sb3_invariant_mbrl.timing.time_training_steps`: expansion on in every timed step), interleaved repeats.
 """
@@ -175,8 +177,13 @@ def choose_default(records: list[dict[str, Any]], cost_ratios: dict[str, float |
     return (best if best is not None and scores[best] > 0 else None), lines
 
 
-def evidence_lines(records: list[dict[str, Any]], cost_ratios: dict[str, float | None]) -> list[str]:
-    """Per env, each agent's return at 50k and its minutes and steps to reach SAC's 50k return; the rule's verdicts."""
+def evidence_lines(
+    records: list[dict[str, Any]], cost_ratios: dict[str, float | None], controls: list[dict[str, Any]] | None = None
+) -> list[str]:
+    """
+    Per env, each agent's return at 50k and its minutes and steps to reach SAC's 50k return; the rule's verdicts; the
+    ``control`` stage's records (``controls``, kept apart from ``records``) beside the reruns.
+    """
     lines = ["## Evidence (50k steps, seeds 0-2)", "", f"Rule for the default, fixed before the runs: {DEFAULT_RULE}", ""]
     lines += [f"Rule for Humanoid's observation: {HUMANOID_RULE}", ""]
     reran = [e for e in RERUN_ENVS if any(r["env"] == e and r["algorithm"].endswith(tuple(RULES)) for r in records)]
@@ -210,7 +217,8 @@ def evidence_lines(records: list[dict[str, Any]], cost_ratios: dict[str, float |
     default, rule_lines = choose_default(records, cost_ratios)
     lines += ["### The default trust rule", "", *rule_lines, "", f"Default: **{default}**.", ""]
     lines += ["### Humanoid's observation", "", humanoid_verdict(records, default), ""]
-    return lines + target_lines(records, None if default == "not decided" else default) + no_harm_lines(records, default)
+    lines += target_lines(records, None if default == "not decided" else default) + no_harm_lines(records, default)
+    return lines + control_lines(controls or [], records, default)
 
 
 def humanoid_verdict(records: list[dict[str, Any]], default: str | None) -> str:
@@ -241,6 +249,61 @@ def planned_reruns(default: str | None) -> list[tuple[str, str, int]]:
     if default is None or default == "not decided":
         return []
     return [(f"{agent}-{default}", env_id, seed) for seed in SEEDS for env_id in RERUN_ENVS for agent in BASE_AGENTS]
+
+
+#: The ``control`` stage's agents: run again without a rule on :data:`RERUN_ENVS`, beside the reruns. Added after the
+#: first reruns fell far below the curves' runs without a rule, which older code made on another machine (runs are not
+#: bit-reproducible across machines); it tells a change of code or machine from the rule's effect. No rule reads it.
+CONTROL_AGENTS = ["SACSVG-H3"]
+
+
+def control_path(label: str, env_id: str, seed: int) -> Path:
+    return RUNS / "control" / f"{label}__{env_id}__{seed}.json"
+
+
+def planned_controls() -> list[tuple[str, str, int]]:
+    """Every (label, env, seed) of the ``control`` stage, seed by seed."""
+    return [(agent, env_id, seed) for seed in SEEDS for env_id in RERUN_ENVS for agent in CONTROL_AGENTS]
+
+
+def control_lines(controls: list[dict[str, Any]], records: list[dict[str, Any]], default: str | None) -> list[str]:
+    """
+    Per env of :data:`RERUN_ENVS` and agent of :data:`CONTROL_AGENTS` with a control record: the curves' runs without
+    the rule, the ``control`` runs without it (``controls``), the runs with ``default``, and with it minus the control
+    (Welch 95%, from 2 seeds each). Information only: the targets above compare with the curves' runs, as fixed.
+    """
+    if not controls or default is None or default == "not decided":
+        return []
+    lines = [
+        "### Control: the agents without the rule, run again beside the reruns",
+        "",
+        "The curves' runs without the rule on these envs were made by older code on another machine, and runs are not "
+        "bit-reproducible across machines. The control runs the same agent without the rule again, with the reruns' "
+        "code and machine. No rule or target reads it.",
+        "",
+        f"| env | agent | curves' runs, no rule (per seed) | control, no rule (per seed) | with `{default}` (per seed) "
+        "| with it minus the control (95% Welch) |",
+        "|---|---|---|---|---|---|",
+    ]
+    for env_id in RERUN_ENVS:
+        for agent in CONTROL_AGENTS:
+            control = returns_at_end(controls, agent, env_id)
+            if not control:
+                continue
+            ours = returns_at_end(records, f"{agent}-{default}", env_id)
+            diff = welch_difference(ours, control) if min(len(ours), len(control)) >= 2 else None
+            curves = returns_at_end(records, agent, env_id)
+            shown = "-" if diff is None else f"{diff[0]:+.1f} ({diff[1]:+.1f} to {diff[2]:+.1f})"
+            cells = " | ".join(with_seeds(values) for values in (curves, control, ours))
+            lines.append(f"| {env_id} | {agent} | {cells} | {shown} |")
+    return lines + [""]
+
+
+def with_seeds(values: list[float]) -> str:
+    """``"mean ± sem (each value)"``, one decimal for the mean; "-" for none."""
+    if not values:
+        return "-"
+    return f"{format_mean_sem(values, lone_value=True)} ({', '.join(f'{value:.0f}' for value in values)})"
 
 
 def cost_path(label: str, env_id: str, repeat: int) -> Path:

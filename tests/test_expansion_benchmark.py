@@ -230,3 +230,34 @@ def test_the_no_harm_target_reads_every_env_and_misses_where_the_rule_is_wholly_
     partial = [r for r in no_harm_records(0.0) if not (r["env"] == "Hopper-v4" and r["seed"] == 2)]
     assert "Target: **not decided**" in "\n".join(evidence.no_harm_lines(partial, "in_range"))
     assert evidence.no_harm_lines(no_harm_records(50.0), None) == []
+
+
+def test_the_control_runs_without_the_rule_apart_from_the_curves_records_and_no_target_reads_them(monkeypatch):
+    runs = evidence.planned_controls()
+    assert len(runs) == len(set(runs)) == 2 * 3 and [seed for _, _, seed in runs[:2]] == [0, 0]
+    assert all(evidence.control_path(*run).parent.name == "control" for run in runs)
+    assert agents.AGENTS[evidence.AGENT_OF["SACSVG-H3"]].kwargs["expansion_trust"] is None  # trained without a rule
+    calls = []
+    monkeypatch.setattr(expansion, "run_jobs", lambda jobs, part, write: calls.append((part, jobs)))
+    monkeypatch.setattr("sys.argv", ["expansion", "control"])
+    expansion.main()
+    assert calls[0][0] == "control" and [path for path, _ in calls[0][1]] == [evidence.control_path(*run) for run in runs]
+    assert all(job[0] is evidence.evidence_record for _, job in calls[0][1])
+
+    records = no_harm_records(0.0)  # the curves' SACSVG-H3 at 100-102, in_range at 100-104
+    controls = [end_record("SACSVG-H3", "HalfCheetah-v4", seed, 50.0 + seed) for seed in (0, 1)]
+    text = "\n".join(evidence.control_lines(controls, records, "in_range"))
+    row = next(line for line in text.splitlines() if line.startswith("| HalfCheetah-v4 | SACSVG-H3 | 101.0"))
+    assert "| 50.5 ± 0.5 (50, 51) | 102.0 ± 1.2 (100, 102, 104) | +51.5 (" in row  # against the control, not the curves
+    assert "| Hopper-v4 |" not in text  # no control record there
+    lone = "\n".join(evidence.control_lines(controls[:1], records, "in_range"))
+    assert "| 50.0 (50) |" in lone and lone.rstrip().endswith("| - |")  # one control seed: no interval yet
+    assert evidence.control_lines(controls, records, None) == [] and evidence.control_lines([], records, "in_range") == []
+
+    # in the report, after the targets, which read the records alone
+    def final(label, env_id, seed):
+        return 100.0 + seed + (50.0 if label.endswith("-in_range") else 0.0)
+
+    decided = evidence_records(final) + records
+    without, beside = (evidence.evidence_lines(decided, ALL_CHEAP, extra) for extra in (None, controls))
+    assert beside[: len(without)] == without and "### Control" in beside[len(without)]
