@@ -252,7 +252,7 @@ def planned_reruns(default: str | None) -> list[tuple[str, str, int]]:
 
 
 #: The ``control`` stage's agents: run again without a rule on :data:`RERUN_ENVS`, beside the reruns. Added after the
-#: first reruns fell far below the curves' runs without a rule, which older code made on another machine (runs are not
+#: first reruns fell far below the curves' runs without a rule, which older code made in an earlier session (runs are not
 #: bit-reproducible across machines); it tells a change of code or machine from the rule's effect. No rule reads it.
 CONTROL_AGENTS = ["SACSVG-H3"]
 
@@ -277,8 +277,8 @@ def control_lines(controls: list[dict[str, Any]], records: list[dict[str, Any]],
     lines = [
         "### Control: the agents without the rule, run again beside the reruns",
         "",
-        "The curves' runs without the rule on these envs were made by older code on another machine, and runs are not "
-        "bit-reproducible across machines. The control runs the same agent without the rule again, with the reruns' "
+        "The curves' runs without the rule on these envs were made by older code in an earlier session, and runs are "
+        "not bit-reproducible across machines. The control runs the same agent without the rule again, with the reruns' "
         "code and machine. No rule or target reads it.",
         "",
         f"| env | agent | curves' runs, no rule (per seed) | control, no rule (per seed) | with `{default}` (per seed) "
