@@ -9,7 +9,7 @@ which rule becomes the presets' default and which Humanoid observation the docs 
   evaluation): those recorded are used, the missing ones are run into that folder the same way.
 - ``rerun``: once the default is chosen and is a rule, each model-based agent with it on :data:`RERUN_ENVS`
   (HalfCheetah-v4, Hopper-v4), 3 seeds, the same way; their runs without a rule are the learning curves'.
-- ``control``: the agents of :data:`CONTROL_AGENTS` without a rule on :data:`RERUN_ENVS`, 3 seeds, the same way,
+- ``control``: the agents of :data:`CONTROL_AGENTS` without a rule on :data:`CONTROL_ENVS`, 3 seeds, the same way,
   on the reruns' code and machine (information beside the reruns; no rule reads it).
 - ``cost``: seconds per env step of each model-based agent with each rule against the same agent without one
   (:func:`sb3_invariant_mbrl.timing.time_training_steps`: expansion on in every timed step), interleaved repeats.
@@ -251,10 +251,13 @@ def planned_reruns(default: str | None) -> list[tuple[str, str, int]]:
     return [(f"{agent}-{default}", env_id, seed) for seed in SEEDS for env_id in RERUN_ENVS for agent in BASE_AGENTS]
 
 
-#: The ``control`` stage's agents: run again without a rule on :data:`RERUN_ENVS`, beside the reruns. Added after the
+#: The ``control`` stage's agents: run again without a rule on :data:`CONTROL_ENVS`, beside the reruns. Added after the
 #: first reruns fell far below the curves' runs without a rule, which older code made in an earlier session (runs are not
 #: bit-reproducible across machines); it tells a change of code or machine from the rule's effect. No rule reads it.
 CONTROL_AGENTS = ["SACSVG-H3"]
+#: The reruns' envs, and Walker2d-v4, whose runs without a rule (read by the rule that chose the default) are also the
+#: learning curves' older ones.
+CONTROL_ENVS = [*RERUN_ENVS, "Walker2d-v4"]
 
 
 def control_path(label: str, env_id: str, seed: int) -> Path:
@@ -263,12 +266,12 @@ def control_path(label: str, env_id: str, seed: int) -> Path:
 
 def planned_controls() -> list[tuple[str, str, int]]:
     """Every (label, env, seed) of the ``control`` stage, seed by seed."""
-    return [(agent, env_id, seed) for seed in SEEDS for env_id in RERUN_ENVS for agent in CONTROL_AGENTS]
+    return [(agent, env_id, seed) for seed in SEEDS for env_id in CONTROL_ENVS for agent in CONTROL_AGENTS]
 
 
 def control_lines(controls: list[dict[str, Any]], records: list[dict[str, Any]], default: str | None) -> list[str]:
     """
-    Per env of :data:`RERUN_ENVS` and agent of :data:`CONTROL_AGENTS` with a control record: the curves' runs without
+    Per env of :data:`CONTROL_ENVS` and agent of :data:`CONTROL_AGENTS` with a control record: the curves' runs without
     the rule, the ``control`` runs without it (``controls``), the runs with ``default``, and with it minus the control
     (Welch 95%, from 2 seeds each). Information only: the targets above compare with the curves' runs, as fixed.
     """
@@ -285,7 +288,7 @@ def control_lines(controls: list[dict[str, Any]], records: list[dict[str, Any]],
         "| with it minus the control (95% Welch) |",
         "|---|---|---|---|---|---|",
     ]
-    for env_id in RERUN_ENVS:
+    for env_id in CONTROL_ENVS:
         for agent in CONTROL_AGENTS:
             control = returns_at_end(controls, agent, env_id)
             if not control:

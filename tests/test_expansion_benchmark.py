@@ -234,7 +234,8 @@ def test_the_no_harm_target_reads_every_env_and_misses_where_the_rule_is_wholly_
 
 def test_the_control_runs_without_the_rule_apart_from_the_curves_records_and_no_target_reads_them(monkeypatch):
     runs = evidence.planned_controls()
-    assert len(runs) == len(set(runs)) == 2 * 3 and [seed for _, _, seed in runs[:2]] == [0, 0]
+    assert len(runs) == len(set(runs)) == 3 * 3 and [seed for _, _, seed in runs[:3]] == [0, 0, 0]
+    assert {env_id for _, env_id, _ in runs} == {"HalfCheetah-v4", "Hopper-v4", "Walker2d-v4"}
     assert all(evidence.control_path(*run).parent.name == "control" for run in runs)
     assert agents.AGENTS[evidence.AGENT_OF["SACSVG-H3"]].kwargs["expansion_trust"] is None  # trained without a rule
     calls = []
