@@ -296,10 +296,15 @@ def control_lines(controls: list[dict[str, Any]], records: list[dict[str, Any]],
             ours = returns_at_end(records, f"{agent}-{default}", env_id)
             diff = welch_difference(ours, control) if min(len(ours), len(control)) >= 2 else None
             curves = returns_at_end(records, agent, env_id)
-            shown = "-" if diff is None else f"{diff[0]:+.1f} ({diff[1]:+.1f} to {diff[2]:+.1f})"
+            shown = format_difference(diff)
             cells = " | ".join(with_seeds(values) for values in (curves, control, ours))
             lines.append(f"| {env_id} | {agent} | {cells} | {shown} |")
     return lines + [""]
+
+
+def format_difference(diff: tuple[float, float, float] | None) -> str:
+    """``"+12.3 (-4.5 to +29.1)"``: a difference and its Welch 95% interval (:func:`welch_difference`); "-" for None."""
+    return "-" if diff is None else f"{diff[0]:+.1f} ({diff[1]:+.1f} to {diff[2]:+.1f})"
 
 
 def with_seeds(values: list[float]) -> str:
@@ -431,7 +436,7 @@ def no_harm_lines(records: list[dict[str, Any]], default: str | None) -> list[st
     verdicts: list[bool | None] = []
     for (env_id, agent), diff in rule_differences(records, default, list(TARGET_ENVS), min_seeds=len(SEEDS)).items():
         verdicts.append(None if diff is None else diff[2] >= 0)
-        shown = "-" if diff is None else f"{diff[0]:+.1f} ({diff[1]:+.1f} to {diff[2]:+.1f})"
+        shown = format_difference(diff)
         met = {None: "not decided", True: "yes", False: "no"}[verdicts[-1]]
         lines.append(f"| {env_id} | {agent} | {shown} | {met} |")
     return lines + ["", f"Target: **{overall_verdict(verdicts)}**.", ""]

@@ -51,9 +51,9 @@ class SaveLoadMixin:
         and ``model_trainer`` included (the saved state of the world model must fit the trainer given).
         """
         data = check_loadable(path, cls)  # a file of another algorithm, or a damaged one: one line saying what it is
-        for key, value in SETTINGS_BEFORE_THEY_EXISTED.items():
-            if data is not None and key not in data:
-                kwargs.setdefault(key, copy.deepcopy(value))
+        missing = {} if data is None else {k: v for k, v in SETTINGS_BEFORE_THEY_EXISTED.items() if k not in data}
+        for key, value in missing.items():
+            kwargs.setdefault(key, copy.deepcopy(value))
         if "target_entropy" in kwargs:
             kwargs["_target_entropy_spec"] = kwargs.pop("target_entropy")
         if "model_trainer" in kwargs:
