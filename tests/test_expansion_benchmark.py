@@ -245,12 +245,24 @@ def test_the_control_runs_without_the_rule_apart_from_the_curves_records_and_no_
     assert calls[0][0] == "control" and [path for path, _ in calls[0][1]] == [evidence.control_path(*run) for run in runs]
     assert all(job[0] is evidence.evidence_record for _, job in calls[0][1])
 
-    records = no_harm_records(0.0)  # the curves' SACSVG-H3 at 100-102, in_range at 100-104
+    records = no_harm_records(20.0)  # the curves' SACSVG-H3 at 100-102; in_range at 80-84 on HalfCheetah, 100-104 else
+    for record in records:  # every column differs between envs, so a row that reads another env's runs fails
+        if record["algorithm"] == "SACSVG-H3" and record["env"] == "Hopper-v4":
+            record["returns"] = [value + 10.0 for value in record["returns"]]
     controls = [end_record("SACSVG-H3", "HalfCheetah-v4", seed, 50.0 + seed) for seed in (0, 1)]
+    controls += [end_record("SACSVG-H3", "Hopper-v4", seed, 70.0 + 2 * seed) for seed in (0, 1)]
     text = "\n".join(evidence.control_lines(controls, records, "in_range"))
-    row = next(line for line in text.splitlines() if line.startswith("| HalfCheetah-v4 | SACSVG-H3 | 101.0"))
-    assert "| 50.5 ± 0.5 (50, 51) | 102.0 ± 1.2 (100, 102, 104) | +51.5 (" in row  # against the control, not the curves
-    assert "| Hopper-v4 |" not in text  # no control record there
+    rows = [line for line in text.splitlines() if line.startswith("| ") and "SACSVG-H3" in line]
+    assert rows == [  # against the control, not the curves
+        "| HalfCheetah-v4 | SACSVG-H3 | 101.0 ± 0.6 (100, 101, 102) | 50.5 ± 0.5 (50, 51) | 82.0 ± 1.2 (80, 82, 84) | "
+        + evidence.format_difference(evidence.welch_difference([80.0, 82.0, 84.0], [50.0, 51.0]))
+        + " |",
+        "| Hopper-v4 | SACSVG-H3 | 111.0 ± 0.6 (110, 111, 112) | 71.0 ± 1.0 (70, 72) | 102.0 ± 1.2 (100, 102, 104) | "
+        + evidence.format_difference(evidence.welch_difference([100.0, 102.0, 104.0], [70.0, 72.0]))
+        + " |",
+    ]
+    assert "| +31.5 (" in rows[0] and "| +31.0 (" in rows[1]
+    assert "| Walker2d-v4 |" not in text  # no control record there
     lone = "\n".join(evidence.control_lines(controls[:1], records, "in_range"))
     assert "| 50.0 (50) |" in lone and lone.rstrip().endswith("| - |")  # one control seed: no interval yet
     assert evidence.control_lines(controls, records, None) == [] and evidence.control_lines([], records, "in_range") == []
