@@ -15,6 +15,7 @@ from torch import nn
 from sb3_invariant_mbrl import SACSVG, InvariantSACSVG
 from sb3_invariant_mbrl.algorithms import cost_estimate
 from sb3_invariant_mbrl.algorithms.cost_estimate import RunCostWarning, with_cost_estimate
+from sb3_invariant_mbrl.algorithms.expansion_trust import EXPANSION_TRUST
 from sb3_invariant_mbrl.algorithms.presets import SAC_SVG_PRESETS, TRAINER_PRESETS
 from sb3_invariant_mbrl.world_model.dynamics import RecurrentDynamics
 from sb3_invariant_mbrl.zoo import default_conf_file, register
@@ -261,14 +262,38 @@ def test_zoo_params_preset_replaces_the_yml_sizes_and_keeps_the_rest(algo, tmp_p
         model.env.close()
 
 
-def test_zoo_params_preset_keeps_the_yml_trust_rule_a_choice_not_a_size():
-    from sb3_invariant_mbrl.zoo.preset_params import preset_hyperparams, resolved_hyperparams
+@pytest.mark.parametrize("yml_rule", ["disagreement", None])
+def test_zoo_params_preset_keeps_the_yml_trust_rule_a_choice_not_a_size(yml_rule, tmp_path):
+    """``-params preset:cpu`` on a yml entry that names a trust rule and a size: the size goes, the rule stays."""
+    from rl_zoo3.exp_manager import ExperimentManager
 
-    from_yml = {"preset": "cpu", "expansion_trust": "disagreement", "batch_size": 1024}
-    kept = preset_hyperparams(SACSVG, from_yml, {"preset": "cpu"})
-    assert kept == {"preset": "cpu", "expansion_trust": "disagreement"}  # the yml's size goes, its rule stays
-    assert resolved_hyperparams(SACSVG, kept)["expansion_trust"] == "disagreement"
-    assert resolved_hyperparams(SACSVG, {"preset": "cpu"})["expansion_trust"] == SAC_SVG_PRESETS["cpu"]["expansion_trust"]
+    register()
+    entry = dict(n_timesteps=100, policy="MlpPolicy", preset="cpu", batch_size=1024, buffer_size=1000)
+    if yml_rule is not None:
+        entry["expansion_trust"] = yml_rule
+    config = tmp_path / "sac_svg.yml"
+    config.write_text(yaml.safe_dump({"Pendulum-v1": entry}))
+    manager = ExperimentManager(
+        argparse.Namespace(),
+        "sac_svg",
+        "Pendulum-v1",
+        str(tmp_path),
+        n_timesteps=1,
+        eval_freq=-1,
+        verbose=0,
+        hyperparams={"preset": "cpu"},
+        config=str(config),
+        seed=0,
+        device="cpu",
+    )
+    model, saved = manager.setup_experiment()
+    try:
+        expected = yml_rule or SAC_SVG_PRESETS["cpu"]["expansion_trust"]  # without one in the yml: the preset's
+        assert model.expansion_trust == saved["expansion_trust"] == expected
+        assert isinstance(model.expansion_trust_rule, EXPANSION_TRUST[expected])  # the rule the agent trains with
+        assert model.batch_size == saved["batch_size"] == SAC_SVG_PRESETS["cpu"]["batch_size"] != entry["batch_size"]
+    finally:
+        model.env.close()
 
 
 # ---------------------------------------------------------------- benchmarks/presets_vs_sac.py tables
