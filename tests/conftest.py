@@ -1,6 +1,8 @@
 """Shared fixtures: tiny configurations so every test runs in seconds on two CPU cores."""
 
+import argparse
 import os
+from pathlib import Path
 
 import pytest
 import torch as th
@@ -24,3 +26,28 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if "cuda" in item.keywords:
             item.add_marker(skip)
+
+
+def experiment_manager(algo: str, env_id: str, folder: Path, hyperparams: dict, config: Path | None = None):
+    """
+    rl-zoo3's ExperimentManager for one step of ``algo`` on ``env_id`` with ``hyperparams`` over the yml ``config``
+    (default: the shipped ``zoo_hyperparams/<algo>.yml``).
+    """
+    from rl_zoo3.exp_manager import ExperimentManager
+
+    from sb3_invariant_mbrl.zoo import default_conf_file, register
+
+    register()
+    return ExperimentManager(
+        argparse.Namespace(),
+        algo,
+        env_id,
+        str(folder),
+        n_timesteps=1,
+        eval_freq=-1,
+        verbose=0,
+        hyperparams=hyperparams,
+        config=str(config or default_conf_file(algo)),
+        seed=0,
+        device="cpu",
+    )

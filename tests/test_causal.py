@@ -11,7 +11,7 @@ from sb3_invariant_mbrl.offline.evaluate import FitConfig
 from sb3_invariant_mbrl.trainers import TRAINERS, CausalModelTrainer, make_trainer
 from sb3_invariant_mbrl.trainers.causal import edge_agreement
 from sb3_invariant_mbrl.world_model.factored import FactoredDynamics
-from tests.conftest import tiny_sac_svg_kwargs
+from tests.conftest import experiment_manager, tiny_sac_svg_kwargs
 
 SMALL = "SpuriousCorrelation-v0"
 
@@ -239,30 +239,12 @@ def test_svg_learns_with_the_causal_trainer_and_save_load_keeps_the_mask(tmp_pat
 
 def test_a_yml_entry_builds_the_causal_trainer(tmp_path):
     """rl-zoo3 with ``model_trainer: causal`` (and its options) over the shipped sac_svg.yml entry."""
-    import argparse
-
-    from rl_zoo3.exp_manager import ExperimentManager
-
-    from sb3_invariant_mbrl.zoo import default_conf_file, register
-
-    register()
-    manager = ExperimentManager(
-        argparse.Namespace(),
-        "sac_svg",
-        "Pendulum-v1",
-        str(tmp_path),
-        n_timesteps=1,
-        eval_freq=-1,
-        verbose=0,
-        hyperparams={
-            "buffer_size": 1000,
-            "model_trainer": "causal",
-            "model_trainer_kwargs": {"discovery": "gated", "warmup_updates": 200},
-        },
-        config=str(default_conf_file("sac_svg")),
-        seed=0,
-        device="cpu",
-    )
+    overrides = {
+        "buffer_size": 1000,
+        "model_trainer": "causal",
+        "model_trainer_kwargs": {"discovery": "gated", "warmup_updates": 200},
+    }
+    manager = experiment_manager("sac_svg", "Pendulum-v1", tmp_path, overrides)
     manager._preprocess_hyperparams(dict(manager.read_hyperparameters()[0]))
     model, _saved = manager.setup_experiment()
     try:

@@ -27,10 +27,9 @@ from sb3_invariant_mbrl.algorithms.value_expansion import (
     with_model_ensemble,
 )
 from sb3_invariant_mbrl.buffers import TransitionWindows
-from tests.conftest import tiny_sac_svg_kwargs
+from tests.conftest import experiment_manager, tiny_sac_svg_kwargs
 from tests.test_tqc_svg import tiny as tiny_tqc
 from tests.test_value_expansion import AddActionDynamics, ToyTrainer, constant_policy, toy_world_model
-from tests.test_zoo import experiment_manager
 
 GAMMA, ALPHA = 0.5, 0.1
 

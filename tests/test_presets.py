@@ -1,6 +1,5 @@
 """Presets ("paper" / "cpu") and the warning about a CPU run's projected cost."""
 
-import argparse
 import copy
 import inspect
 import warnings
@@ -18,8 +17,7 @@ from sb3_invariant_mbrl.algorithms.cost_estimate import RunCostWarning, with_cos
 from sb3_invariant_mbrl.algorithms.expansion_trust import EXPANSION_TRUST
 from sb3_invariant_mbrl.algorithms.presets import SAC_SVG_PRESETS, TRAINER_PRESETS
 from sb3_invariant_mbrl.world_model.dynamics import RecurrentDynamics
-from sb3_invariant_mbrl.zoo import default_conf_file, register
-from tests.conftest import tiny_sac_svg_kwargs
+from tests.conftest import experiment_manager, tiny_sac_svg_kwargs
 
 SMALL = dict(buffer_size=1000, device="cpu")
 
@@ -223,22 +221,8 @@ def test_no_estimate_on_a_gpu():
 @pytest.mark.parametrize("algo", ["sac_svg", "invariant_sac_svg"])
 def test_zoo_params_preset_replaces_the_yml_sizes_and_keeps_the_rest(algo, tmp_path, capsys):
     """``-params preset:cpu model_gradient_steps:2`` on a MuJoCo entry that spells out the paper's sizes."""
-    from rl_zoo3.exp_manager import ExperimentManager
-
-    register()
-    manager = ExperimentManager(
-        argparse.Namespace(),
-        algo,
-        "HalfCheetah-v4",
-        str(tmp_path),
-        n_timesteps=1,
-        eval_freq=-1,
-        verbose=0,
-        hyperparams={"preset": "cpu", "model_gradient_steps": 2, "buffer_size": 1000},
-        config=str(default_conf_file(algo)),
-        seed=0,
-        device="cpu",
-    )
+    overrides = {"preset": "cpu", "model_gradient_steps": 2, "buffer_size": 1000}
+    manager = experiment_manager(algo, "HalfCheetah-v4", tmp_path, overrides)
     model, saved = manager.setup_experiment()
     try:
         assert built_sizes(model) == {**DOCUMENTED["cpu"], "model_gradient_steps": 2}  # the yml's 2 x 512 decoder too
@@ -265,27 +249,12 @@ def test_zoo_params_preset_replaces_the_yml_sizes_and_keeps_the_rest(algo, tmp_p
 @pytest.mark.parametrize("yml_rule", ["disagreement", None])
 def test_zoo_params_preset_keeps_the_yml_trust_rule_a_choice_not_a_size(yml_rule, tmp_path):
     """``-params preset:cpu`` on a yml entry that names a trust rule and a size: the size goes, the rule stays."""
-    from rl_zoo3.exp_manager import ExperimentManager
-
-    register()
     entry = dict(n_timesteps=100, policy="MlpPolicy", preset="cpu", batch_size=1024, buffer_size=1000)
     if yml_rule is not None:
         entry["expansion_trust"] = yml_rule
     config = tmp_path / "sac_svg.yml"
     config.write_text(yaml.safe_dump({"Pendulum-v1": entry}))
-    manager = ExperimentManager(
-        argparse.Namespace(),
-        "sac_svg",
-        "Pendulum-v1",
-        str(tmp_path),
-        n_timesteps=1,
-        eval_freq=-1,
-        verbose=0,
-        hyperparams={"preset": "cpu"},
-        config=str(config),
-        seed=0,
-        device="cpu",
-    )
+    manager = experiment_manager("sac_svg", "Pendulum-v1", tmp_path, {"preset": "cpu"}, config=config)
     model, saved = manager.setup_experiment()
     try:
         expected = yml_rule or SAC_SVG_PRESETS["cpu"]["expansion_trust"]  # without one in the yml: the preset's

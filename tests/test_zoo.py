@@ -1,6 +1,5 @@
 """The rl-zoo CLI, the zoo_hyperparams files and the paper-table runner."""
 
-import argparse
 import csv
 import inspect
 import os
@@ -17,6 +16,7 @@ from sb3_invariant_mbrl import SACSVG
 from sb3_invariant_mbrl.zoo import ALGORITHMS, algorithm_class, default_conf_file, register
 from sb3_invariant_mbrl.zoo.__main__ import main, with_default_conf_file
 from sb3_invariant_mbrl.zoo.hyperparams_opt import CONVERTERS, SAMPLERS, TRUST_RULES
+from tests.conftest import experiment_manager
 
 REPO = Path(__file__).resolve().parents[1]
 ENV = {**os.environ, "OMP_NUM_THREADS": "1"}
@@ -120,26 +120,6 @@ def test_default_conf_file_only_when_missing():
         ["--algo", "sac"],
     ):
         assert with_default_conf_file(given) == given
-
-
-def experiment_manager(algo: str, env_id: str, folder: Path, hyperparams: dict):
-    """rl-zoo3's ExperimentManager for one step of ``algo`` on ``env_id`` from our yml, with ``hyperparams`` overrides."""
-    from rl_zoo3.exp_manager import ExperimentManager
-
-    register()
-    return ExperimentManager(
-        argparse.Namespace(),
-        algo,
-        env_id,
-        str(folder),
-        n_timesteps=1,
-        eval_freq=-1,
-        verbose=0,
-        hyperparams=hyperparams,
-        config=str(default_conf_file(algo)),
-        seed=0,
-        device="cpu",
-    )
 
 
 @pytest.mark.parametrize(("algo", "env_id"), _yml_entries())
