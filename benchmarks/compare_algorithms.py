@@ -26,6 +26,7 @@ import numpy as np
 
 from benchmarks.agents import make_agent, run_one
 from benchmarks.claims import claim, release
+from benchmarks.machine import machine_stamp
 from benchmarks.records import is_recorded, load_records, save_record
 from sb3_invariant_mbrl.files import write_atomically
 from sb3_invariant_mbrl.summary import format_mean_sem, welch_difference
@@ -60,7 +61,7 @@ def run_and_save(job: tuple) -> str:
         return f"{algorithm} {env_id} seed {seed}: recorded or running in another process, skipped"
     try:
         record = run_one(algorithm, env_id, seed, checkpoints, eval_episodes, agent=ALGORITHMS[algorithm])
-        save_record(path, record)
+        save_record(path, {**record, "machine": machine_stamp()})
     finally:
         release(path)
     returns = [round(r) for r in record["returns"]]

@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from benchmarks.claims import claim, release
+from benchmarks.machine import machine_stamp
 from benchmarks.records import is_recorded, save_record
 
 #: One job: the path of its record, and ``(function, *args)`` whose call returns the record.
@@ -17,8 +18,9 @@ def run_jobs(jobs: list[Job], part: str, write: Callable[[], str]) -> None:
     """
     Run the jobs whose record is not there yet (or does not parse), one at a time: claim each just before it
     starts (:func:`benchmarks.claims.claim`, so that a second process with the same command runs the other jobs
-    alongside), save its record with the machine's 1-minute load average (the machine is shared: how busy it was),
-    then ``write()`` the tables; print them at the end.
+    alongside), save its record with the machine's 1-minute load average (the machine is shared: how busy it was)
+    and :func:`benchmarks.machine.machine_stamp` (runs repeat only on one machine and software), then ``write()``
+    the tables; print them at the end.
 
     :param part: What the jobs are, for the progress lines.
     """
@@ -31,7 +33,7 @@ def run_jobs(jobs: list[Job], part: str, write: Callable[[], str]) -> None:
         start = time.perf_counter()
         try:
             record: dict[str, Any] = function(*job_args)
-            save_record(path, {**record, "load_average_1min": os.getloadavg()[0]})
+            save_record(path, {**record, "load_average_1min": os.getloadavg()[0], "machine": machine_stamp()})
         finally:
             release(path)
         rate = (

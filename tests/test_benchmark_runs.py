@@ -116,6 +116,19 @@ def test_run_jobs_skips_the_runs_another_process_holds_and_releases_its_own(tmp_
     jobs.run_jobs(work, "learning", lambda: "")
     assert done == ["free"] and json.loads(free.read_text())["x"] == 2 and not held.exists()
     assert not free.with_suffix(".claim").exists()
+    assert_stamped(json.loads(free.read_text()))
+
+
+def assert_stamped(record: dict) -> None:
+    """The record says what it ran on: this process's torch, numpy, MuJoCo, core count and CPU."""
+    import mujoco
+    import numpy as np
+    import torch as th
+
+    machine = record["machine"]
+    assert (machine["versions"]["torch"], machine["versions"]["numpy"]) == (th.__version__, np.__version__)
+    assert machine["versions"]["mujoco"] == mujoco.__version__ and machine["cores"] == os.cpu_count()
+    assert machine["cpu"] and "host" not in json.dumps(machine)
 
 
 def test_compare_algorithms_skips_a_run_another_process_holds_and_releases_its_own(tmp_path, monkeypatch, holder):
@@ -133,6 +146,7 @@ def test_compare_algorithms_skips_a_run_another_process_holds_and_releases_its_o
     assert trained == [(1, "SAC-small")] and not held.exists()
     free = compare_algorithms.run_path("SAC", "Pendulum-v1", 1, tmp_path)
     assert free.exists() and not free.with_suffix(".claim").exists()
+    assert_stamped(json.loads(free.read_text()))
 
 
 def test_causal_skips_recorded_and_held_runs_and_writes_sorted_records(tmp_path, monkeypatch, holder):
