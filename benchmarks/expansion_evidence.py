@@ -280,9 +280,10 @@ def control_lines(controls: list[dict[str, Any]], records: list[dict[str, Any]],
     lines = [
         "### Control: the agents without the rule, run again beside the reruns",
         "",
-        "The curves' runs without the rule on these envs were made by older code in an earlier session, and runs are "
-        "not bit-reproducible across machines. The control runs the same agent without the rule again, with the reruns' "
-        "code and machine. No rule or target reads it.",
+        "The curves' runs without the rule on these envs were made in an earlier session on another machine, and runs "
+        "repeat only on one machine and software (the curves' own commit, run on the reruns' machine, does not give its "
+        "record). The control runs the same agent without the rule again, with the reruns' code and machine. No rule or "
+        "target reads it.",
         "",
         f"| env | agent | curves' runs, no rule (per seed) | control, no rule (per seed) | with `{default}` (per seed) "
         "| with it minus the control (95% Welch) |",
