@@ -218,7 +218,9 @@ def evidence_lines(
     lines += ["### The default trust rule", "", *rule_lines, "", f"Default: **{default}**.", ""]
     lines += ["### Humanoid's observation", "", humanoid_verdict(records, default), ""]
     lines += target_lines(records, None if default == "not decided" else default) + no_harm_lines(records, default)
-    return lines + control_lines(controls or [], records, default)
+    return (
+        lines + control_lines(controls or [], records, default) + control_verdict_lines(controls or [], records, cost_ratios)
+    )
 
 
 def humanoid_verdict(records: list[dict[str, Any]], default: str | None) -> str:
@@ -301,6 +303,46 @@ def control_lines(controls: list[dict[str, Any]], records: list[dict[str, Any]],
             cells = " | ".join(with_seeds(values) for values in (curves, control, ours))
             lines.append(f"| {env_id} | {agent} | {cells} | {shown} |")
     return lines + [""]
+
+
+def with_controls(records: list[dict[str, Any]], controls: list[dict[str, Any]]) -> tuple[list[dict[str, Any]], list[str]]:
+    """
+    ``records`` with each (agent, env of :data:`ENVS`) whose control has every seed of :data:`SEEDS` run by the control
+    instead of the curves; and those cells, ``"agent on env"``.
+    """
+    swapped = [
+        (agent, env_id)
+        for env_id in ENVS
+        for agent in CONTROL_AGENTS
+        if len(returns_at_end(controls, agent, env_id)) >= len(SEEDS)
+    ]
+    kept = [r for r in records if (r["algorithm"], r["env"]) not in swapped]
+    added = [r for r in controls if (r["algorithm"], r["env"]) in swapped]
+    return kept + added, [f"{agent} on {env_id}" for agent, env_id in swapped]
+
+
+def control_verdict_lines(
+    controls: list[dict[str, Any]], records: list[dict[str, Any]], cost_ratios: dict[str, float | None]
+) -> list[str]:
+    """
+    :data:`DEFAULT_RULE` applied again with the control's runs in place of the curves' (:func:`with_controls`), once a
+    control cell of :data:`ENVS` is complete. Information only: the default is the one the rule chose on the records.
+    """
+    swapped_records, swapped = with_controls(records, controls)
+    if not swapped:
+        return []
+    default, rule_lines = choose_default(swapped_records, cost_ratios)
+    return [
+        "### The default's rule on the control",
+        "",
+        f"The same rule, with the control's runs without a rule in place of the curves' for {', '.join(swapped)} "
+        "(every other cell, SAC included, keeps its records). Information only: it does not change the default.",
+        "",
+        *rule_lines,
+        "",
+        f"It would give: **{default}**.",
+        "",
+    ]
 
 
 def format_difference(diff: tuple[float, float, float] | None) -> str:

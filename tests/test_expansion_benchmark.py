@@ -49,15 +49,15 @@ def evidence_records(final_of) -> list[dict]:
 ALL_CHEAP = {rule: 1.1 for rule in evidence.RULES}
 
 
-def test_a_rule_that_helps_everywhere_and_costs_little_becomes_the_default():
-    def final(label, env_id, seed):
-        return (
-            100.0 + seed + (50.0 if label.endswith("-in_range") else 0.0) + (5.0 if label.endswith("-disagreement") else 0.0)
-        )
+def helps_everywhere(label: str, env_id: str, seed: int) -> float:
+    """A return at 50k where in_range adds 50 and disagreement 5 on every env, for every agent."""
+    return 100.0 + seed + (50.0 if label.endswith("-in_range") else 0.0) + (5.0 if label.endswith("-disagreement") else 0.0)
 
-    default, lines = evidence.choose_default(evidence_records(final), ALL_CHEAP)
+
+def test_a_rule_that_helps_everywhere_and_costs_little_becomes_the_default():
+    default, lines = evidence.choose_default(evidence_records(helps_everywhere), ALL_CHEAP)
     assert default == "in_range" and all("eligible" in line for line in lines)
-    assert evidence.choose_default(evidence_records(final), {**ALL_CHEAP, "in_range": 1.3})[0] == "disagreement"
+    assert evidence.choose_default(evidence_records(helps_everywhere), {**ALL_CHEAP, "in_range": 1.3})[0] == "disagreement"
 
 
 def test_a_rule_that_hurts_one_cell_beyond_its_interval_is_not_eligible_and_no_gain_keeps_none():
@@ -274,3 +274,21 @@ def test_the_control_runs_without_the_rule_apart_from_the_curves_records_and_no_
     decided = evidence_records(final) + records
     without, beside = (evidence.evidence_lines(decided, ALL_CHEAP, extra) for extra in (None, controls))
     assert beside[: len(without)] == without and "### Control" in beside[len(without)]
+
+
+def test_the_rule_is_applied_again_on_the_control_once_a_control_cell_of_the_evidence_envs_is_complete():
+    records = evidence_records(helps_everywhere)  # the rule picks in_range
+    assert evidence.choose_default(records, ALL_CHEAP)[0] == "in_range"
+
+    def control(env_id, value, seeds=evidence.SEEDS):
+        return [end_record("SACSVG-H3", env_id, seed, value + seed) for seed in seeds]
+
+    assert evidence.control_verdict_lines(control("Walker2d-v4", 400.0, [0, 1]), records, ALL_CHEAP) == []  # 2 seeds
+    assert evidence.control_verdict_lines(control("HalfCheetah-v4", 400.0), records, ALL_CHEAP) == []  # not an evidence env
+    same = "\n".join(evidence.control_verdict_lines(control("Walker2d-v4", 100.0), records, ALL_CHEAP))
+    assert "for SACSVG-H3 on Walker2d-v4 (" in same and "It would give: **in_range**." in same  # the curves' values again
+    # without the rule the control reached 400 on Walker2d: both rules fall wholly below it there, so neither is eligible
+    above = "\n".join(evidence.control_verdict_lines(control("Walker2d-v4", 400.0), records, ALL_CHEAP))
+    assert "It would give: **None**." in above and above.count("SACSVG-H3 on Walker2d-v4") == 3
+    text = "\n".join(evidence.evidence_lines(records, ALL_CHEAP, control("Walker2d-v4", 400.0)))
+    assert "Default: **in_range**." in text and text.index("### Control") < text.index("### The default's rule on the control")
