@@ -254,11 +254,11 @@ def planned_reruns(default: str | None) -> list[tuple[str, str, int]]:
 
 
 #: The ``control`` stage's agents: run again without a rule on :data:`CONTROL_ENVS`, beside the reruns. Added after the
-#: first reruns fell far below the curves' runs without a rule, which older code made in an earlier session (runs are not
-#: bit-reproducible across machines); it tells a change of code or machine from the rule's effect. No rule reads it.
+#: first reruns fell far below the curves' runs without a rule, made in an earlier session on another machine (runs
+#: repeat only on one machine and software); it tells that change from the rule's effect. No rule reads it.
 CONTROL_AGENTS = ["SACSVG-H3"]
 #: The reruns' envs, and Walker2d-v4, whose runs without a rule (read by the rule that chose the default) are also the
-#: learning curves' older ones.
+#: learning curves'.
 CONTROL_ENVS = [*RERUN_ENVS, "Walker2d-v4"]
 
 
