@@ -41,6 +41,7 @@ from typing import Any
 
 import torch as th
 
+from benchmarks.machine import git_commit, machine_stamp
 from sb3_invariant_mbrl.algorithms.presets import SAC_SVG_PRESETS
 from sb3_invariant_mbrl.compilation import COMPILED_METHODS, CompiledFunction
 from sb3_invariant_mbrl.files import write_atomically
@@ -210,13 +211,6 @@ def save(record: dict[str, Any], output: Path) -> None:
     write_atomically(output.with_suffix(".md"), markdown(record))
 
 
-def git_commit() -> str:
-    try:
-        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True, text=True).stdout.strip()
-    except OSError:
-        return "unknown"
-
-
 def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--dry-run", action="store_true", help="cpu preset, CPU, Pendulum-v1, few steps")
@@ -261,6 +255,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "torch": th.__version__,
         "cuda": th.version.cuda,
         "device": th.cuda.get_device_name() if args.device == "cuda" else "CPU",
+        "machine": machine_stamp(),
         "dry_run": args.dry_run,
         "settings": {
             key: getattr(args, key) for key in ("preset", "envs", "steps", "warmup_steps", "random_steps", "time_limit")

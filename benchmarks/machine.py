@@ -1,22 +1,28 @@
 """
 What a benchmark record was measured on: the CPU model, the core count and the versions of the libraries that decide
 a run's numbers. A run repeats exactly on one machine and software, but not across them (the learning curves'
-records of 2026-12-18 are not reproduced by the same commit on a later machine), so every record says which it had.
+records of 2026-12-18 are not reproduced by the same commit on a later machine), so every record says which it had,
+and from which commit of this repository.
 """
 
 import os
 import platform
+import subprocess
 from importlib import metadata
+from pathlib import Path
 from typing import Any
+
+#: The repository's root, where :func:`git_commit` asks git.
+REPO = Path(__file__).resolve().parent.parent
 
 #: The distributions whose versions change a run's floating point or physics.
 VERSIONED = ("torch", "numpy", "mujoco", "gymnasium", "stable_baselines3", "sb3_contrib")
 
 
-def cpu_model() -> str:
-    """The CPU's model name (Linux's ``/proc/cpuinfo``; ``platform.processor()`` elsewhere, "unknown" if empty)."""
+def cpu_model(cpuinfo: str | Path = "/proc/cpuinfo") -> str:
+    """The CPU's model name (Linux's ``cpuinfo``; ``platform.processor()`` elsewhere, "unknown" if empty)."""
     try:
-        with open("/proc/cpuinfo") as file:
+        with open(cpuinfo) as file:
             for line in file:
                 if line.startswith("model name"):
                     return line.split(":", 1)[1].strip()
@@ -33,9 +39,24 @@ def version_of(distribution: str) -> str | None:
         return None
 
 
+def git_commit(repo: Path = REPO) -> str:
+    """``repo``'s short commit, with ``+dirty`` when tracked files differ from it; "unknown" outside a git checkout."""
+    try:
+        head, dirty = (
+            subprocess.run(["git", *args], cwd=repo, capture_output=True, text=True)
+            for args in (["rev-parse", "--short", "HEAD"], ["status", "--porcelain", "--untracked-files=no"])
+        )
+    except OSError:
+        return "unknown"
+    if head.returncode != 0 or not head.stdout.strip():
+        return "unknown"
+    return head.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
+
+
 def machine_stamp() -> dict[str, Any]:
-    """``{"cpu", "cores", "python", "versions"}``: the record's machine and software (no host name)."""
+    """``{"commit", "cpu", "cores", "python", "versions"}``: the record's code, machine and software (no host name)."""
     return dict(
+        commit=git_commit(),
         cpu=cpu_model(),
         cores=os.cpu_count(),
         python=platform.python_version(),

@@ -51,3 +51,18 @@ def experiment_manager(algo: str, env_id: str, folder: Path, hyperparams: dict, 
         seed=0,
         device="cpu",
     )
+
+
+def assert_stamped(record: dict) -> None:
+    """The record says what it ran on: this checkout's commit, this process's torch, numpy, MuJoCo, cores and CPU."""
+    import json
+
+    import mujoco
+    import numpy as np
+
+    from benchmarks.machine import cpu_model, git_commit
+
+    machine = record["machine"]
+    assert (machine["versions"]["torch"], machine["versions"]["numpy"]) == (th.__version__, np.__version__)
+    assert machine["versions"]["mujoco"] == mujoco.__version__ and machine["cores"] == os.cpu_count()
+    assert machine["cpu"] == cpu_model() and machine["commit"] == git_commit() and "host" not in json.dumps(machine)

@@ -16,6 +16,7 @@ from pathlib import Path
 import pytest
 
 from benchmarks import causal, claims, compare_algorithms, invariance, jobs, presets_vs_sac, records
+from tests.conftest import assert_stamped
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -117,18 +118,6 @@ def test_run_jobs_skips_the_runs_another_process_holds_and_releases_its_own(tmp_
     assert done == ["free"] and json.loads(free.read_text())["x"] == 2 and not held.exists()
     assert not free.with_suffix(".claim").exists()
     assert_stamped(json.loads(free.read_text()))
-
-
-def assert_stamped(record: dict) -> None:
-    """The record says what it ran on: this process's torch, numpy, MuJoCo, core count and CPU."""
-    import mujoco
-    import numpy as np
-    import torch as th
-
-    machine = record["machine"]
-    assert (machine["versions"]["torch"], machine["versions"]["numpy"]) == (th.__version__, np.__version__)
-    assert machine["versions"]["mujoco"] == mujoco.__version__ and machine["cores"] == os.cpu_count()
-    assert machine["cpu"] and "host" not in json.dumps(machine)
 
 
 def test_compare_algorithms_skips_a_run_another_process_holds_and_releases_its_own(tmp_path, monkeypatch, holder):
