@@ -292,3 +292,22 @@ def test_the_rule_is_applied_again_on_the_control_once_a_control_cell_of_the_evi
     assert "It would give: **None**." in above and above.count("SACSVG-H3 on Walker2d-v4") == 3
     text = "\n".join(evidence.evidence_lines(records, ALL_CHEAP, control("Walker2d-v4", 400.0)))
     assert "Default: **in_range**." in text and text.index("### Control") < text.index("### The default's rule on the control")
+
+
+def test_each_control_agent_is_swapped_and_shown_apart(monkeypatch):
+    # one agent's complete control must not carry another agent's runs, or a short control, into the rule
+    monkeypatch.setattr(evidence, "CONTROL_AGENTS", ["SACSVG-H3", "InvariantSACSVG-H3"])
+    records = evidence_records(helps_everywhere)
+    controls = [end_record("SACSVG-H3", "Walker2d-v4", seed, 400.0 + seed) for seed in evidence.SEEDS]
+    controls += [end_record("InvariantSACSVG-H3", "Walker2d-v4", seed, 900.0 + seed) for seed in (0, 1)]
+    swapped, cells = evidence.with_controls(records, controls)
+    assert cells == ["SACSVG-H3 on Walker2d-v4"]
+    assert evidence.returns_at_end(swapped, "SACSVG-H3", "Walker2d-v4") == [400.0, 401.0, 402.0]
+    assert evidence.returns_at_end(swapped, "InvariantSACSVG-H3", "Walker2d-v4") == [100.0, 101.0, 102.0]  # 2 seeds: kept
+    assert [r for r in swapped if r["env"] != "Walker2d-v4"] == [r for r in records if r["env"] != "Walker2d-v4"]
+    rows = [line for line in evidence.control_lines(controls, records, "in_range") if line.startswith("| Walker2d-v4 |")]
+    assert [row.split(" | ")[1] for row in rows] == ["SACSVG-H3", "InvariantSACSVG-H3"]
+    assert "| 401.0 ± 0.6 (400, 401, 402) |" in rows[0] and "| 900.5 ± 0.5 (900, 901) |" in rows[1]
+    assert "| 151.0 ± 0.6 (150, 151, 152) |" in rows[1]  # InvariantSACSVG-H3's own runs with the rule
+    said = next(line for line in evidence.control_verdict_lines(controls, records, ALL_CHEAP) if line.startswith("The same"))
+    assert "for SACSVG-H3 on Walker2d-v4 (" in said and "InvariantSACSVG-H3" not in said

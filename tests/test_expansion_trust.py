@@ -417,11 +417,10 @@ def test_both_presets_default_to_the_chosen_rule_and_none_is_sac_svgs_expansion(
     assert literal.expansion_trust is None and literal.expansion_trust_rule is None
     tuned = cls("Pendulum-v1", preset=preset, **tiny(expansion_trust_kwargs=dict(bound=0.5)))  # options of the default
     assert tuned.expansion_trust_rule.out_of_range_bound == 0.5
-    if preset == "cpu":  # the preset's default acts in training: it cuts expansions that None keeps whole
-        for model in (tuned, literal):
-            model.learn(300)
-        assert tuned.logger.name_to_value["train/expansion_trust_weight"] < 1.0
-        assert literal.logger.name_to_value["train/expansion_trust_weight"] == 1.0
+    for model in (tuned, literal):  # each preset's default acts in training: it cuts expansions that None keeps whole
+        model.learn(300)
+    assert tuned.logger.name_to_value["train/expansion_trust_weight"] < 1.0
+    assert literal.logger.name_to_value["train/expansion_trust_weight"] == 1.0
 
 
 @pytest.mark.parametrize(
