@@ -6,7 +6,7 @@ Issue 24: why value expansion hurts on Humanoid and Walker2d, measured before an
     OMP_NUM_THREADS=1 python -m benchmarks.expansion evidence   # 50k x 3 seeds, with and without each trust rule
     OMP_NUM_THREADS=1 python -m benchmarks.expansion cost       # seconds per env step with and without each rule
     OMP_NUM_THREADS=1 python -m benchmarks.expansion rerun      # HalfCheetah and Hopper with the default, once chosen
-    OMP_NUM_THREADS=1 python -m benchmarks.expansion control    # SACSVG-H3 without a rule, on the reruns' code
+    OMP_NUM_THREADS=1 python -m benchmarks.expansion control    # SACSVG-H3 without a rule and SAC, on the reruns' code
     python -m benchmarks.expansion report                       # only rebuild the tables
 
 ``diagnose`` trains each run of :data:`DIAGNOSIS` (seed 0, 30k steps, the CPU-sized configuration of the learning
@@ -30,7 +30,8 @@ the MLE agent and the causal model with every edge (the architecture without the
 ``rerun`` trains the model-based agents with the default rule on HalfCheetah-v4 and Hopper-v4 (3 seeds, as
 ``evidence``) once the evidence and cost records have chosen one; while none is chosen (or the choice is None) it
 says so and trains nothing. ``control`` trains SACSVG-H3 without a rule there and on Walker2d-v4 again, the same way,
-so that the rule's effect can be told from a change of code or machine since the learning curves' runs.
+then SAC, so that the rule's effect, and each agent's ratio to SAC, can be told from a change of code or machine
+since the learning curves' runs.
 
 Records go to ``benchmarks/results/expansion/<stage>/`` (committed; a rerun skips what is recorded, and the same
 command in a second process runs the other runs alongside); the tables to ``benchmarks/results/expansion.md``.

@@ -218,9 +218,9 @@ def evidence_lines(
     lines += ["### The default trust rule", "", *rule_lines, "", f"Default: **{default}**.", ""]
     lines += ["### Humanoid's observation", "", humanoid_verdict(records, default), ""]
     lines += target_lines(records, None if default == "not decided" else default) + no_harm_lines(records, default)
-    return (
-        lines + control_lines(controls or [], records, default) + control_verdict_lines(controls or [], records, cost_ratios)
-    )
+    controls = controls or []
+    lines += control_lines(controls, records, default) + control_verdict_lines(controls, records, cost_ratios)
+    return lines + control_target_lines(controls, records, default)
 
 
 def humanoid_verdict(records: list[dict[str, Any]], default: str | None) -> str:
@@ -255,11 +255,15 @@ def planned_reruns(default: str | None) -> list[tuple[str, str, int]]:
 
 #: The ``control`` stage's agents: run again without a rule on :data:`CONTROL_ENVS`, beside the reruns. Added after the
 #: first reruns fell far below the curves' runs without a rule, made in an earlier session on another machine (runs
-#: repeat only on one machine and software); it tells that change from the rule's effect. No rule reads it.
-CONTROL_AGENTS = ["SACSVG-H3"]
+#: repeat only on one machine and software); it tells that change from the rule's effect. No rule reads it. SAC came
+#: later (its runs there are the curves' too, and the first target divides by them); it runs after SACSVG-H3.
+CONTROL_AGENTS = ["SACSVG-H3", "SAC"]
 #: The reruns' envs, and Walker2d-v4, whose runs without a rule (read by the rule that chose the default) are also the
 #: learning curves'.
 CONTROL_ENVS = [*RERUN_ENVS, "Walker2d-v4"]
+#: The order the ``control`` stage runs each agent's envs in: Walker2d-v4 first for SAC, whose ratio there (0.99x)
+#: is the first target's closest cell. SACSVG-H3 keeps the order it started with.
+CONTROL_ORDER = {"SACSVG-H3": CONTROL_ENVS, "SAC": ["Walker2d-v4", *RERUN_ENVS]}
 
 
 def control_path(label: str, env_id: str, seed: int) -> Path:
@@ -267,8 +271,13 @@ def control_path(label: str, env_id: str, seed: int) -> Path:
 
 
 def planned_controls() -> list[tuple[str, str, int]]:
-    """Every (label, env, seed) of the ``control`` stage, seed by seed."""
-    return [(agent, env_id, seed) for seed in SEEDS for env_id in CONTROL_ENVS for agent in CONTROL_AGENTS]
+    """
+    Every (label, env, seed) of the ``control`` stage, agent by agent of :data:`CONTROL_AGENTS`: SACSVG-H3 seed by
+    seed, as it started; SAC env by env (:data:`CONTROL_ORDER`), so that its cells complete one at a time.
+    """
+    first, *later = CONTROL_AGENTS
+    runs = [(first, env_id, seed) for seed in SEEDS for env_id in CONTROL_ORDER[first]]
+    return runs + [(agent, env_id, seed) for agent in later for env_id in CONTROL_ORDER[agent] for seed in SEEDS]
 
 
 def control_lines(controls: list[dict[str, Any]], records: list[dict[str, Any]], default: str | None) -> list[str]:
@@ -284,8 +293,8 @@ def control_lines(controls: list[dict[str, Any]], records: list[dict[str, Any]],
         "",
         "The curves' runs without the rule on these envs were made in an earlier session on another machine, and runs "
         "repeat only on one machine and software (the curves' own commit, run on the reruns' machine, does not give its "
-        "record). The control runs the same agent without the rule again, with the reruns' code and machine. No rule or "
-        "target reads it.",
+        "record). The control runs the same agents without the rule again, and SAC, with the reruns' code and machine. "
+        "No rule or target reads it.",
         "",
         f"| env | agent | curves' runs, no rule (per seed) | control, no rule (per seed) | with `{default}` (per seed) "
         "| with it minus the control (95% Welch) |",
@@ -296,7 +305,7 @@ def control_lines(controls: list[dict[str, Any]], records: list[dict[str, Any]],
             control = returns_at_end(controls, agent, env_id)
             if not control:
                 continue
-            ours = returns_at_end(records, f"{agent}-{default}", env_id)
+            ours = returns_at_end(records, f"{agent}-{default}", env_id) if agent in BASE_AGENTS else []  # SAC: no rule
             diff = welch_difference(ours, control) if min(len(ours), len(control)) >= 2 else None
             curves = returns_at_end(records, agent, env_id)
             shown = format_difference(diff)
@@ -305,14 +314,16 @@ def control_lines(controls: list[dict[str, Any]], records: list[dict[str, Any]],
     return lines + [""]
 
 
-def with_controls(records: list[dict[str, Any]], controls: list[dict[str, Any]]) -> tuple[list[dict[str, Any]], list[str]]:
+def with_controls(
+    records: list[dict[str, Any]], controls: list[dict[str, Any]], envs: list[str] = ENVS
+) -> tuple[list[dict[str, Any]], list[str]]:
     """
-    ``records`` with each (agent, env of :data:`ENVS`) whose control has every seed of :data:`SEEDS` run by the control
+    ``records`` with each (agent, env of ``envs``) whose control has every seed of :data:`SEEDS` run by the control
     instead of the curves; and those cells, ``"agent on env"``.
     """
     swapped = [
         (agent, env_id)
-        for env_id in ENVS
+        for env_id in envs
         for agent in CONTROL_AGENTS
         if len(returns_at_end(controls, agent, env_id)) >= len(SEEDS)
     ]
@@ -336,12 +347,34 @@ def control_verdict_lines(
         "### The default's rule on the control",
         "",
         f"The same rule, with the control's runs without a rule in place of the curves' for {', '.join(swapped)} "
-        "(every other cell, SAC included, keeps its records). Information only: it does not change the default.",
+        "(every other cell keeps its records). Information only: it does not change the default.",
         "",
         *rule_lines,
         "",
         f"It would give: **{default}**.",
         "",
+    ]
+
+
+def control_target_lines(controls: list[dict[str, Any]], records: list[dict[str, Any]], default: str | None) -> list[str]:
+    """
+    Issue 24's two targets (:func:`target_lines`, :func:`no_harm_lines`) again with each complete control cell of
+    :data:`CONTROL_ENVS` (:func:`with_controls`) in place of the curves' runs. Information only: the targets' verdicts
+    are the ones above, as fixed before the runs.
+    """
+    swapped_records, swapped = with_controls(records, controls, CONTROL_ENVS)
+    if not swapped or default is None or default == "not decided":
+        return []
+    again = target_lines(swapped_records, default) + no_harm_lines(swapped_records, default)
+    again = [line.replace("### Target:", "#### Target on the control:") for line in again]
+    return [
+        "### The targets on the control",
+        "",
+        f"Both targets again, with the control's runs in place of the curves' for {', '.join(swapped)}, so that every "
+        "cell compares runs of one machine and code where the control is complete (every other cell keeps its records). "
+        "Information only: the verdicts above stand as fixed.",
+        "",
+        *[line.replace("Target: **", "On the control: **") for line in again],
     ]
 
 

@@ -234,10 +234,13 @@ def test_the_no_harm_target_reads_every_env_and_misses_where_the_rule_is_wholly_
 
 def test_the_control_runs_without_the_rule_apart_from_the_curves_records_and_no_target_reads_them(monkeypatch):
     runs = evidence.planned_controls()
-    assert len(runs) == len(set(runs)) == 3 * 3 and [seed for _, _, seed in runs[:3]] == [0, 0, 0]
+    assert len(runs) == len(set(runs)) == 2 * 3 * 3 and [seed for _, _, seed in runs[:3]] == [0, 0, 0]
+    assert [label for label, _, _ in runs] == ["SACSVG-H3"] * 9 + ["SAC"] * 9  # SAC after the runs already started
+    assert [(env_id, seed) for _, env_id, seed in runs[9:12]] == [("Walker2d-v4", seed) for seed in evidence.SEEDS]
     assert {env_id for _, env_id, _ in runs} == {"HalfCheetah-v4", "Hopper-v4", "Walker2d-v4"}
     assert all(evidence.control_path(*run).parent.name == "control" for run in runs)
     assert agents.AGENTS[evidence.AGENT_OF["SACSVG-H3"]].kwargs["expansion_trust"] is None  # trained without a rule
+    assert evidence.AGENT_OF["SAC"] == "SAC-small"  # the curves' SAC, 2 x 128
     calls = []
     monkeypatch.setattr(expansion, "run_jobs", lambda jobs, part, write: calls.append((part, jobs)))
     monkeypatch.setattr("sys.argv", ["expansion", "control"])
@@ -311,3 +314,27 @@ def test_each_control_agent_is_swapped_and_shown_apart(monkeypatch):
     assert "| 151.0 ± 0.6 (150, 151, 152) |" in rows[1]  # InvariantSACSVG-H3's own runs with the rule
     said = next(line for line in evidence.control_verdict_lines(controls, records, ALL_CHEAP) if line.startswith("The same"))
     assert "for SACSVG-H3 on Walker2d-v4 (" in said and "InvariantSACSVG-H3" not in said
+
+
+def test_the_targets_are_read_again_on_the_control_where_its_cells_are_complete():
+    records = no_harm_records(60.0)  # in_range 40-44 on HalfCheetah against 100-102 without: wholly below
+    records += [end_record("SAC", env_id, seed, 90.0 + seed) for env_id in evidence.TARGET_ENVS for seed in evidence.SEEDS]
+    assert "Target: **missed**" in "\n".join(evidence.no_harm_lines(records, "in_range"))
+    controls = [end_record("SACSVG-H3", "HalfCheetah-v4", seed, 40.0 + seed) for seed in evidence.SEEDS]
+    controls += [end_record("SAC", "HalfCheetah-v4", seed, 30.0 + seed) for seed in evidence.SEEDS]
+    controls += [end_record("SAC", "Hopper-v4", seed, 500.0 + seed) for seed in (0, 1)]  # 2 seeds: the curves' SAC stays
+    text = "\n".join(evidence.control_target_lines(controls, records, "in_range"))
+    assert "for SACSVG-H3 on HalfCheetah-v4, SAC on HalfCheetah-v4, so" in text
+    assert "| HalfCheetah-v4 | SACSVG-H3 | +1.0 (" in text  # with it minus the control, not the curves' -59.0
+    assert "| HalfCheetah-v4 | SACSVG-H3-in_range | 42.0 ± 1.2 | 31.0 ± 0.6 | 1.35 | yes" in text  # over the control's SAC
+    assert "| Hopper-v4 | SACSVG-H3-in_range | 102.0 ± 1.2 | 91.0 ± 0.6 | 1.12 | yes" in text  # the curves' SAC
+    assert "| HalfCheetah-v4 | InvariantSACSVG-H3 | -59.0 (" in text  # no control of it: the curves' runs stay
+    assert "Target: **" not in text and text.count("On the control: **missed**") == 2  # Humanoid's 1.12x; that cell
+    assert text.count("#### Target on the control:") == 2
+    rows = [line for line in evidence.control_lines(controls, records, "in_range") if "| SAC |" in line]
+    assert rows[0].startswith("| HalfCheetah-v4 | SAC | 91.0 ± 0.6 (90, 91, 92) | 31.0 ± 0.6 (30, 31, 32) | - | - |")
+    assert evidence.control_target_lines(controls[-2:], records, "in_range") == []  # no complete cell
+    assert evidence.control_target_lines(controls, records, None) == []
+    decided = evidence_records(helps_everywhere) + records  # the evidence decides in_range; the report ends with these
+    full = "\n".join(evidence.evidence_lines(decided, ALL_CHEAP, controls))
+    assert "Default: **in_range**." in full and full.index("### Control:") < full.index("### The targets on the control")
