@@ -39,12 +39,20 @@ def version_of(distribution: str) -> str | None:
         return None
 
 
+#: Where the benchmarks write their tables: a rewritten table does not make the code differ from the commit.
+RESULTS_PATH = "benchmarks/results"
+
+
 def git_commit(repo: Path = REPO) -> str:
-    """``repo``'s short commit, with ``+dirty`` when tracked files differ from it; "unknown" outside a git checkout."""
+    """
+    ``repo``'s short commit, with ``+dirty`` when tracked files outside :data:`RESULTS_PATH` differ from it;
+    "unknown" outside a git checkout.
+    """
+    status = ["status", "--porcelain", "--untracked-files=no", "--", ".", f":(exclude){RESULTS_PATH}"]
     try:
         head, dirty = (
             subprocess.run(["git", *args], cwd=repo, capture_output=True, text=True)
-            for args in (["rev-parse", "--short", "HEAD"], ["status", "--porcelain", "--untracked-files=no"])
+            for args in (["rev-parse", "--short", "HEAD"], status)
         )
     except OSError:
         return "unknown"

@@ -40,10 +40,14 @@ def test_git_commit_names_the_head_and_says_when_tracked_files_differ(tmp_path):
     git(tmp_path, "init", "-q")
     assert git_commit(tmp_path) == "unknown"  # no commit yet
     (tmp_path / "a.py").write_text("x = 1\n")
-    git(tmp_path, "add", "a.py")
+    table = tmp_path / "benchmarks" / "results" / "table.md"
+    table.parent.mkdir(parents=True)
+    table.write_text("| a |\n")
+    git(tmp_path, "add", "a.py", str(table))
     git(tmp_path, "commit", "-q", "-m", "first")
     head = git(tmp_path, "rev-parse", "--short", "HEAD")
     (tmp_path / "untracked.txt").write_text("a result file\n")  # untracked outputs do not make it dirty
+    table.write_text("| b |\n")  # nor a table the benchmark rewrote
     assert git_commit(tmp_path) == head
     (tmp_path / "a.py").write_text("x = 2\n")
     assert git_commit(tmp_path) == head + "+dirty"
