@@ -41,7 +41,7 @@ from typing import Any
 
 import torch as th
 
-from benchmarks.machine import git_commit, machine_stamp
+from benchmarks.machine import machine_stamp
 from sb3_invariant_mbrl.algorithms.presets import SAC_SVG_PRESETS
 from sb3_invariant_mbrl.compilation import COMPILED_METHODS, CompiledFunction
 from sb3_invariant_mbrl.files import write_atomically
@@ -248,14 +248,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
         return 2
     start = time.perf_counter()
+    stamp = machine_stamp()  # one git call: the record's commit is the stamp's
     record: dict[str, Any] = {
         "command": "python -m benchmarks.gpu_check " + " ".join(sys.argv[1:] if argv is None else argv),
         "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
-        "commit": git_commit(),
+        "commit": stamp["commit"],
         "torch": th.__version__,
         "cuda": th.version.cuda,
         "device": th.cuda.get_device_name() if args.device == "cuda" else "CPU",
-        "machine": machine_stamp(),
+        "machine": stamp,
         "dry_run": args.dry_run,
         "settings": {
             key: getattr(args, key) for key in ("preset", "envs", "steps", "warmup_steps", "random_steps", "time_limit")
