@@ -9,7 +9,12 @@ agent's name, the benchmark maps it (``compare_algorithms.ALGORITHMS``, ``tqcsvg
 import copy
 import time
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from benchmarks.run_state import RunCheckpoint
 
 #: The CPU-sized configuration of ``compare_algorithms``, ``step_timing``, ``profile_train`` and the paper's learning
 #: curves, shared by every algorithm (SB3-SAC-style learning rate, smaller networks); the model-based agents add the
@@ -90,6 +95,11 @@ AGENTS: dict[str, Agent] = {
         for name, algorithm in (("SACSVG-H3", "SACSVG"), ("InvariantSACSVG-H3", "InvariantSACSVG"))
         for rule in ("disagreement", "in_range")
     },
+    # issue 39: InvariantSACSVG-H3 with the default rule and no invariance term (its second model and trainer alone)
+    "InvariantSACSVG-H3-in_range-w0-small": Agent(
+        "InvariantSACSVG",
+        dict(SMALL_SVG, horizon=3, expansion_trust="in_range", model_trainer_kwargs=dict(invariance_weight=0.0)),
+    ),
     # SACSVG-H3-small with the causal world model (issue 23's learning curves)
     "SACSVG-H3-causal-small": Agent("SACSVG", dict(SMALL_SVG, horizon=3, model_trainer="causal")),
     # ... and with every edge: the per-variable architecture without the mask (issue 23's learning diagnosis)
@@ -143,6 +153,56 @@ class Diagnostics:
     model_error_horizon: int = 3
 
 
+#: How far into a run the area-under-the-curve metric starts: the mean over the checkpoints after this share of the
+#: run (the last 60%), which has far lower variance than the return at the last checkpoint alone.
+AUC_FROM = 0.4
+#: The evaluation env's seed is this plus the run's seed: its own stream, apart from the training env's.
+EVAL_SEED_OFFSET = 10_000
+
+
+def evaluation_protocol(checkpoints: list[int], eval_episodes: int, seed: int) -> dict[str, Any]:
+    """How :func:`run_one` evaluates (record key ``protocol``)."""
+    return dict(
+        checkpoints=list(checkpoints),
+        eval_episodes=eval_episodes,
+        deterministic=True,
+        eval_env="separate, Monitor-wrapped, seeded once at the start",
+        eval_env_seed=EVAL_SEED_OFFSET + seed,
+        auc_from=AUC_FROM,
+    )
+
+
+def json_safe(value: Any) -> Any:
+    """``value`` with what JSON cannot hold (classes, functions, tuples, numpy scalars) as lists, numbers or repr."""
+    if isinstance(value, dict):
+        return {str(key): json_safe(item) for key, item in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_safe(item) for item in value]
+    if isinstance(value, (bool, int, float, str)) or value is None:
+        return value
+    if isinstance(value, (np.integer, np.floating)):
+        return value.item()
+    if isinstance(value, type):
+        return f"{value.__module__}.{value.__qualname__}"
+    return repr(value)
+
+
+def agent_arguments(name: str, env_id: str, seed: int, device: str = "cpu") -> dict[str, Any]:
+    """Every constructor argument :func:`make_agent` runs ``name`` with, after presets (record key ``arguments``)."""
+    from sb3_invariant_mbrl.algorithms.presets import resolved_arguments
+
+    agent = AGENTS[name]
+    positional = dict(policy="MlpPolicy", env=env_id)
+    given = {**positional, **copy.deepcopy(agent.kwargs), "seed": seed, "device": device}
+    return json_safe(resolved_arguments(agent_class(agent.algorithm), **given))
+
+
+def area_under_curve(checkpoints: list[int], returns: list[float], auc_from: float = AUC_FROM) -> float:
+    """The mean return over the checkpoints after ``auc_from`` of the run (``checkpoints[-1]`` steps)."""
+    later = [value for step, value in zip(checkpoints, returns) if step > auc_from * checkpoints[-1]]
+    return float(np.mean(later))
+
+
 def run_one(
     label: str,
     env_id: str,
@@ -151,15 +211,19 @@ def run_one(
     eval_episodes: int,
     agent: str | None = None,
     diagnostics: Diagnostics | None = None,
+    checkpoint: "RunCheckpoint | None" = None,
 ) -> dict[str, Any]:
     """
-    Train one run on one thread, evaluating the deterministic policy at each checkpoint (evaluation time is left out
-    of the training time).
+    Train one run on one thread, evaluating the deterministic policy at each checkpoint on its own evaluation env
+    (evaluation time is left out of the training time).
 
     :param label: The row label the record carries (``algorithm``).
     :param agent: The :data:`AGENTS` name to train (default: ``label``).
     :param diagnostics: Also keep what the agent logs (:class:`Diagnostics`); its callback's time counts as training.
-    :return: The JSON record.
+    :param checkpoint: Where to save the run at each evaluation point, and to resume it from (a killed run goes on
+        from its last checkpoint, with the same numbers); None saves nothing.
+    :return: The JSON record: besides the returns, each checkpoint's episode returns, ``auc`` (the mean return over
+        the last 60%), the resolved constructor ``arguments``, the evaluation ``protocol`` and ``resumed_from``.
     """
     import gymnasium as gym
     import torch as th
@@ -170,36 +234,63 @@ def run_one(
     from sb3_invariant_mbrl.callbacks import ModelTestErrorCallback
 
     th.set_num_threads(1)
-    model = make_agent(agent or label, env_id, seed)
-    recorder, observations = None, []
-    if diagnostics is not None:
-        logger, recorder = recording_logger(("model_error/",))
-        model.set_logger(logger)
+    name = agent or label
+
+    def fresh_agent() -> Any:
+        model = make_agent(name, env_id, seed)
+        if diagnostics is not None:
+            model.set_logger(recording_logger(("model_error/",))[0])
+        return model
+
     eval_env = Monitor(gym.make(env_id))  # evaluate_policy's episode returns, as SB3 asks (it draws no random numbers)
-    eval_env.reset(seed=10_000 + seed)
-    returns, train_seconds, done, checkpoint_seconds = [], 0.0, 0, []
-    for checkpoint in checkpoints:
+    eval_env.reset(seed=EVAL_SEED_OFFSET + seed)
+    restored = checkpoint.load(fresh_agent, eval_env) if checkpoint is not None else None
+    if restored is None:
+        model = fresh_agent()
+        progress: dict[str, Any] = dict(
+            done=0, returns=[], episode_returns=[], checkpoint_seconds=[], train_seconds=0.0, resumed_from=[]
+        )
+        progress.update(observations=[], dumps=[])
+    else:
+        model, progress = restored
+        progress["resumed_from"].append(progress["done"])
+    observations = progress["observations"]
+    recorder = model.logger.output_formats[0] if diagnostics is not None else None
+    if recorder is not None:
+        recorder.dumps = progress["dumps"]  # the callback's dumps so far, kept in the checkpoints
+    for step in checkpoints[len(progress["returns"]) :]:
         callback = []
         if diagnostics is not None:
             callback.append(StepValues(diagnostics.train_prefixes, observations))
             if diagnostics.model_error_every and getattr(model, "world_model", None) is not None:
                 callback.append(ModelTestErrorCallback(diagnostics.model_error_every, horizon=diagnostics.model_error_horizon))
         start = time.perf_counter()
-        model.learn(checkpoint - done, reset_num_timesteps=done == 0, callback=callback or None)
-        train_seconds += time.perf_counter() - start
-        checkpoint_seconds.append(train_seconds)
-        done = checkpoint
-        mean_return, _ = evaluate_policy(model, eval_env, n_eval_episodes=eval_episodes, deterministic=True)
-        returns.append(float(mean_return))
+        model.learn(step - progress["done"], reset_num_timesteps=progress["done"] == 0, callback=callback or None)
+        progress["train_seconds"] += time.perf_counter() - start
+        progress["checkpoint_seconds"].append(progress["train_seconds"])
+        progress["done"] = step
+        episodes, _ = evaluate_policy(
+            model, eval_env, n_eval_episodes=eval_episodes, deterministic=True, return_episode_rewards=True
+        )
+        progress["episode_returns"].append([float(value) for value in episodes])
+        progress["returns"].append(float(np.mean(episodes)))
+        if checkpoint is not None and step != checkpoints[-1]:
+            checkpoint.save(model, eval_env, progress)
+    returns = progress["returns"]
     record: dict[str, Any] = dict(
         algorithm=label,
         env=env_id,
         seed=seed,
         checkpoints=checkpoints,
         returns=returns,
-        train_seconds=train_seconds,
-        checkpoint_seconds=checkpoint_seconds,
-        seconds_per_step=train_seconds / checkpoints[-1],
+        auc=area_under_curve(checkpoints, returns),
+        episode_returns=progress["episode_returns"],
+        train_seconds=progress["train_seconds"],
+        checkpoint_seconds=progress["checkpoint_seconds"],
+        seconds_per_step=progress["train_seconds"] / checkpoints[-1],
+        resumed_from=progress["resumed_from"],
+        protocol=evaluation_protocol(checkpoints, eval_episodes, seed),
+        arguments=agent_arguments(name, env_id, seed),
     )
     if recorder is not None:
         record["metrics"] = interval_means(observations + recorder.dumps, checkpoints)

@@ -217,15 +217,36 @@ def uses_presets(init: InitT) -> InitT:
     def wrapper(self: Any, *args: Any, **kwargs: Any) -> None:
         bound = signature.bind(self, *args, **kwargs)
         given = {key: value for key, value in bound.arguments.items() if key != instance_parameter}
-        preset = given.get("preset", signature.parameters["preset"].default)
-        trainer_parameter = signature.parameters.get("model_trainer")
-        model_trainer = given.get("model_trainer", trainer_parameter.default if trainer_parameter else None)
-        settings = preset_settings(type(self).presets, preset, model_trainer, getattr(type(self), "trainer_presets", None))
-        settings = {key: value for key, value in settings.items() if key in signature.parameters}
-        explicit = {key: value for key, value in given.items() if key in settings}
-        for key, value in merge_explicit(settings, explicit).items():
-            bound.arguments[key] = value
+        bound.arguments.update(preset_arguments(type(self), signature, given))
         with _constructing(self, given):
             init(*bound.args, **bound.kwargs)
 
     return wrapper  # type: ignore[return-value]
+
+
+def preset_arguments(cls: type, signature: inspect.Signature, given: Mapping[str, Any]) -> dict[str, Any]:
+    """
+    The arguments of ``cls``'s constructor (``signature``) that its preset sets, with the ``given`` ones merged in
+    (:func:`merge_explicit`): what :func:`uses_presets` puts into the call.
+    """
+    preset = given.get("preset", signature.parameters["preset"].default)
+    trainer_parameter = signature.parameters.get("model_trainer")
+    model_trainer = given.get("model_trainer", trainer_parameter.default if trainer_parameter else None)
+    settings = preset_settings(cls.presets, preset, model_trainer, getattr(cls, "trainer_presets", None))  # type: ignore[attr-defined]
+    settings = {key: value for key, value in settings.items() if key in signature.parameters}
+    explicit = {key: value for key, value in given.items() if key in settings}
+    return merge_explicit(settings, explicit)
+
+
+def resolved_arguments(cls: type, **given: Any) -> dict[str, Any]:
+    """
+    Every constructor argument ``cls(**given)`` runs with: the given ones, the preset's where ``cls`` uses presets,
+    and the signature's defaults for the rest (``**kwargs`` under ``"kwargs"``). Builds nothing.
+    """
+    signature = inspect.signature(cls.__init__)
+    bound = signature.bind_partial(None, **given)
+    instance_parameter = next(iter(signature.parameters))
+    if "preset" in signature.parameters and hasattr(cls, "presets"):
+        bound.arguments.update(preset_arguments(cls, signature, {k: v for k, v in given.items() if k in signature.parameters}))
+    bound.apply_defaults()
+    return {key: value for key, value in bound.arguments.items() if key != instance_parameter}
