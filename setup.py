@@ -47,7 +47,10 @@ setup(
             "seaborn>=0.12",
             "submitit>=1.5",
             "minari[hdf5]>=0.5,<0.6",
+            "rliable>=1.2",
         ],
+        # the learning evidence's statistics (benchmarks/evidence_report.py: IQM, bootstrap intervals, profiles)
+        "evidence": ["rliable>=1.2"],
         # Minari datasets in the offline commands; hdf5 storage only, no jax (minari[create] is not needed)
         "minari": ["minari[hdf5]>=0.5,<0.6"],
         "notebooks": ["nbclient>=0.8", "nbformat>=5.7", "ipykernel>=6", "jupyterlab>=4"],

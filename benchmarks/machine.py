@@ -5,6 +5,9 @@ records of 2026-12-18 are not reproduced by the same commit on a later machine),
 and from which commit of this repository.
 """
 
+import datetime
+import hashlib
+import json
 import os
 import platform
 import subprocess
@@ -45,14 +48,16 @@ RESULTS_PATH = "benchmarks/results"
 
 def git_commit(repo: Path = REPO) -> str:
     """
-    ``repo``'s short commit, with ``+dirty`` when tracked files outside :data:`RESULTS_PATH` differ from it;
-    "unknown" outside a git checkout.
+    The short commit of ``repo``'s code: the newest commit that changed a file outside :data:`RESULTS_PATH` (so a
+    record committed as it lands does not give the next run another commit), with ``+dirty`` when tracked files
+    outside it differ from HEAD; "unknown" outside a git checkout.
     """
-    status = ["status", "--porcelain", "--untracked-files=no", "--", ".", f":(exclude){RESULTS_PATH}"]
+    outside_results = ["--", ".", f":(exclude){RESULTS_PATH}"]
+    status = ["status", "--porcelain", "--untracked-files=no", *outside_results]
     try:
         head, dirty = (
             subprocess.run(["git", *args], cwd=repo, capture_output=True, text=True)
-            for args in (["rev-parse", "--short", "HEAD"], status)
+            for args in (["log", "-1", "--format=%h", *outside_results], status)
         )
     except OSError:
         return "unknown"
@@ -61,12 +66,28 @@ def git_commit(repo: Path = REPO) -> str:
     return head.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
 
 
+def library_set(versions: dict[str, str | None], python: str) -> str:
+    """
+    A short name of one library set: the Python version and ``versions`` (those of :data:`VERSIONED`), hashed. Runs
+    compare only within one set: on another, MuJoCo's chaos turns the same seed into a new draw.
+    """
+    text = json.dumps(dict(python=python, **versions), sort_keys=True)
+    return "set-" + hashlib.sha256(text.encode()).hexdigest()[:8]
+
+
 def machine_stamp() -> dict[str, Any]:
-    """``{"commit", "cpu", "cores", "python", "versions"}``: the record's code, machine and software (no host name)."""
+    """
+    ``{"commit", "cpu", "cores", "python", "versions", "library_set", "date"}``: the record's code, machine, software
+    (:func:`library_set` names it) and the time it was stamped (UTC, ISO 8601); no host name.
+    """
+    python = platform.python_version()
+    versions = {name: version_of(name) for name in VERSIONED}
     return dict(
         commit=git_commit(),
         cpu=cpu_model(),
         cores=os.cpu_count(),
-        python=platform.python_version(),
-        versions={name: version_of(name) for name in VERSIONED},
+        python=python,
+        versions=versions,
+        library_set=library_set(versions, python),
+        date=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
     )

@@ -35,7 +35,7 @@ def git(repo: Path, *args: str) -> str:
 
 
 @pytest.mark.skipif(shutil.which("git") is None, reason="needs git")
-def test_git_commit_names_the_head_and_says_when_tracked_files_differ(tmp_path):
+def test_git_commit_names_the_code_commit_and_says_when_tracked_files_differ(tmp_path):
     assert git_commit(tmp_path) == "unknown"  # not a checkout
     git(tmp_path, "init", "-q")
     assert git_commit(tmp_path) == "unknown"  # no commit yet
@@ -49,8 +49,13 @@ def test_git_commit_names_the_head_and_says_when_tracked_files_differ(tmp_path):
     (tmp_path / "untracked.txt").write_text("a result file\n")  # untracked outputs do not make it dirty
     table.write_text("| b |\n")  # nor a table the benchmark rewrote
     assert git_commit(tmp_path) == head
+    git(tmp_path, "commit", "-q", "-am", "a record lands")  # a results-only commit: the code's commit is unchanged
+    assert git(tmp_path, "rev-parse", "--short", "HEAD") != head
+    assert git_commit(tmp_path) == head
     (tmp_path / "a.py").write_text("x = 2\n")
     assert git_commit(tmp_path) == head + "+dirty"
+    git(tmp_path, "commit", "-q", "-am", "code")
+    assert git_commit(tmp_path) == git(tmp_path, "rev-parse", "--short", "HEAD")
 
 
 def test_the_gpu_check_record_carries_the_stamp(tmp_path):
