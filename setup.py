@@ -5,6 +5,9 @@ from pathlib import Path
 from setuptools import find_packages, setup
 
 here = Path(__file__).parent
+#: The learning evidence's statistics (benchmarks/evidence_report.py: IQM, bootstrap intervals, profiles). rliable 1.2
+#: needs arch<8, and arch 7 does not import beside pandas 3: hence the pandas cap that comes with it.
+EVIDENCE = ["rliable>=1.2", "pandas>=1.5,<3"]
 
 setup(
     name="sb3_invariant_mbrl",
@@ -47,10 +50,10 @@ setup(
             "seaborn>=0.12",
             "submitit>=1.5",
             "minari[hdf5]>=0.5,<0.6",
-            "rliable>=1.2",
+            *EVIDENCE,
         ],
         # the learning evidence's statistics (benchmarks/evidence_report.py: IQM, bootstrap intervals, profiles)
-        "evidence": ["rliable>=1.2"],
+        "evidence": EVIDENCE,
         # Minari datasets in the offline commands; hdf5 storage only, no jax (minari[create] is not needed)
         "minari": ["minari[hdf5]>=0.5,<0.6"],
         "notebooks": ["nbclient>=0.8", "nbformat>=5.7", "ipykernel>=6", "jupyterlab>=4"],
