@@ -121,6 +121,14 @@ def env_estimate(data: Evidence, cache: IntervalCache, agent: str, env_id: str, 
     return cache.iqm(scores[:, None]) if scores.size >= MIN_RUNS else None
 
 
+def env_cell(data: Evidence, cache: IntervalCache, agent: str, env_id: str, metric: str) -> str:
+    """``IQM [low, high] (runs)``; below :data:`MIN_RUNS` runs, their mean without an interval."""
+    scores = data.scores(agent, env_id, metric)
+    if 0 < scores.size < MIN_RUNS:
+        return f"{scores.mean():.1f} ({scores.size}, no interval)"
+    return f"{interval_text(env_estimate(data, cache, agent, env_id, metric))} ({scores.size})"
+
+
 def aggregate_estimate(data: Evidence, cache: IntervalCache, agent: str, envs: list[str], metric: str) -> Estimate | None:
     seeds = data.common_seeds([agent, "SAC"], envs)
     scores = data.normalised(agent, envs, metric, seeds) if len(seeds) >= MIN_RUNS else None
@@ -144,10 +152,7 @@ def score_table(data: Evidence, cache: IntervalCache, metric: str, envs: list[st
         "|---|" + "---|" * (len(envs) + 1),
     ]
     for agent in agents:
-        cells = [
-            f"{interval_text(env_estimate(data, cache, agent, env_id, metric))} ({len(data.seeds(agent, env_id))})"
-            for env_id in envs
-        ]
+        cells = [env_cell(data, cache, agent, env_id, metric) for env_id in envs]
         overall = interval_text(aggregate_estimate(data, cache, agent, envs, metric), 2)
         lines.append(f"| {agent} | {' | '.join(cells)} | {overall} |")
     return lines

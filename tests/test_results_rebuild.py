@@ -5,6 +5,7 @@ can never drift from its records. The tables that cannot be rebuilt yet are list
 says so in its own file; the hand-written notes beside the tables (no table generated from records) are listed too.
 """
 
+import json
 import re
 import shutil
 from pathlib import Path
@@ -14,7 +15,9 @@ import pytest
 from benchmarks import (
     causal,
     causal_edges,
+    chaos,
     compare_algorithms,
+    evidence_report,
     expansion,
     invariance,
     observation_scale,
@@ -23,6 +26,7 @@ from benchmarks import (
     step_timing,
     tqcsvg_vs_tqc,
 )
+from benchmarks.interval_estimates import IntervalCache
 from benchmarks.records import load_records
 from sb3_invariant_mbrl.offline.report import markdown_table, read_csv
 
@@ -51,6 +55,8 @@ REBUILT = {
     "timing.md",
     "timing_compiled.md",
     "expansion_observation.md",
+    "chaos.md",
+    "evidence.md",
 }
 
 
@@ -164,3 +170,25 @@ def test_the_humanoid_observation_table_is_rebuilt_from_its_record():
     # `python -m benchmarks.observation_scale --report`
     record = load_records(observation_scale.RECORD.parent)[0]
     assert observation_scale.table(record) == observation_scale.OUTPUT.read_text()
+
+
+def test_chaos_rows_of_this_install_are_rebuilt(tmp_path):
+    """The nudged-start rows need only this install; the rows of other installs need their virtualenvs (`--python`)."""
+    import mujoco
+
+    committed = (RESULTS / "chaos.md").read_text()
+    ours = f"| mujoco {mujoco.__version__}, start nudged by"
+    if ours not in committed:
+        pytest.skip(f"chaos.md was made under another MuJoCo than this install's {mujoco.__version__}")
+    chaos.main(["--output", str(tmp_path / "chaos.md")])
+    rebuilt = [line for line in (tmp_path / "chaos.md").read_text().splitlines() if ours in line]
+    assert rebuilt and rebuilt == [line for line in committed.splitlines() if ours in line]
+
+
+def test_evidence_report_is_rebuilt_from_its_records(tmp_path):
+    """`python -m benchmarks.evidence report`, from the committed records and bootstrap estimates (the figures apart)."""
+    cache = IntervalCache(tmp_path / "intervals.json")
+    cache.entries = json.loads((RESULTS / "evidence" / "intervals.json").read_text())
+    evidence_report.write_report(output=tmp_path / "evidence.md", cache=cache, figures=None)
+    assert (tmp_path / "evidence.md").read_text() == (RESULTS / "evidence.md").read_text()
+    assert set(cache.used) <= set(cache.entries)  # the rest are the figures' (per checkpoint of the curves)
