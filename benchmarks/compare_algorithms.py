@@ -26,7 +26,7 @@ import numpy as np
 
 from benchmarks.agents import make_agent, run_one
 from benchmarks.claims import claim, release
-from benchmarks.machine import machine_stamp
+from benchmarks.machine import machine_stamp, record_sets_note
 from benchmarks.records import is_recorded, load_records, save_record
 from sb3_invariant_mbrl.files import write_atomically
 from sb3_invariant_mbrl.summary import format_mean_sem, welch_difference
@@ -69,8 +69,8 @@ def run_and_save(job: tuple) -> str:
 
 
 def tables(records: list[dict[str, Any]], algorithms: list[str], envs: list[str]) -> str:
-    """The markdown tables, from whatever runs are recorded."""
-    lines = []
+    """The markdown tables, from whatever runs are recorded (first, which record sets they come from)."""
+    lines = record_sets_note([r for r in records if r["algorithm"] in algorithms and r["env"] in envs])
     for env_id in envs:
         runs = {a: [r for r in records if r["algorithm"] == a and r["env"] == env_id] for a in algorithms}
         checkpoints = next((r["checkpoints"] for rs in runs.values() for r in rs), [])

@@ -48,6 +48,7 @@ if not __package__:  # run by its path (python benchmarks/expansion.py): the pac
 from benchmarks import expansion_evidence as evidence
 from benchmarks.agents import Diagnostics, run_one
 from benchmarks.jobs import Job, run_jobs
+from benchmarks.machine import record_sets_note
 from benchmarks.records import load_records
 from sb3_invariant_mbrl.files import write_atomically
 
@@ -151,11 +152,9 @@ def write_tables(output: Path = OUTPUT) -> str:
             else [f"## {TITLES[stage]}", "", "Nothing recorded yet.", ""]
         )
     costs = load_records(RUNS / "cost")
-    lines += evidence.evidence_lines(
-        load_records(RUNS / "evidence") + load_records(evidence.CURVES_RUNS),
-        evidence.cost_ratios(costs),
-        load_records(RUNS / "control"),
-    )
+    learning = load_records(RUNS / "evidence") + load_records(evidence.CURVES_RUNS)
+    lines += record_sets_note([*learning, *load_records(RUNS / "control")])
+    lines += evidence.evidence_lines(learning, evidence.cost_ratios(costs), load_records(RUNS / "control"))
     lines += evidence.cost_lines(costs)
     text = "\n".join(lines)
     write_atomically(output, text)

@@ -91,3 +91,24 @@ def machine_stamp() -> dict[str, Any]:
         library_set=library_set(versions, python),
         date=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
     )
+
+
+def record_sets_note(records: list[dict[str, Any]]) -> list[str]:
+    """
+    The lines an older learning table carries about the sets its records come from (issue 39): how many records
+    each library set has, "unstamped" for those made before stamps existed, and what that means for comparing them.
+    """
+    counts: dict[str, int] = {}
+    for record in records:
+        name = record.get("machine", {}).get("library_set") or "unstamped"
+        counts[name] = counts.get(name, 0) + 1
+    if not counts:
+        return []
+    sets = ", ".join(f"{count} {name}" for name, count in sorted(counts.items()))
+    mixed = "mixes record sets" if len(counts) > 1 or "unstamped" in counts else "comes from one record set"
+    return [
+        f"> **Record sets**: this table {mixed} ({sets}; an unstamped record's library set is unknown). A rerun on "
+        "another library set is a new seed (`benchmarks/results/chaos.md`), and 3 seeds with one 5-episode evaluation "
+        "decide nothing: differences here are anecdotes. The 10-seed comparison is `benchmarks/results/evidence.md`.",
+        "",
+    ]

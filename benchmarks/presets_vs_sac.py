@@ -43,6 +43,7 @@ import numpy as np
 
 from benchmarks.agents import make_agent, run_one
 from benchmarks.jobs import Job, run_jobs
+from benchmarks.machine import record_sets_note
 from benchmarks.records import load_records
 from sb3_invariant_mbrl.files import write_atomically
 from sb3_invariant_mbrl.summary import format_mean_sem
@@ -251,6 +252,7 @@ def write_tables(envs: list[str], seeds: list[int], output: Path) -> str:
             *load_note(parts["headline"]),
             *warning_lines(parts["warning"]),
             *load_note(parts["warning"]),
+            *record_sets_note(parts["learning"]),
             *learning_lines(parts["learning"], envs, seeds),
             *load_note(parts["learning"]),
         ]

@@ -39,6 +39,7 @@ import numpy as np
 
 from benchmarks.agents import make_agent, run_one
 from benchmarks.jobs import Job, run_jobs
+from benchmarks.machine import record_sets_note
 from benchmarks.presets_vs_sac import RUNS as PRESET_RUNS
 from benchmarks.presets_vs_sac import add_learning_arguments, load_note, one_thread, return_table, seed_count
 from benchmarks.records import load_records, read_record
@@ -155,7 +156,9 @@ def timing_lines(records: list[dict[str, Any]]) -> list[str]:
 
 def write_tables(envs: list[str], seeds: list[int], output: Path) -> str:
     timing = load_records(RUNS / "timing")
-    text = "\n".join([line for env_id in envs for line in learning_lines(env_id, seeds)] + timing_lines(timing))
+    learning = [record for env_id in envs for runs in learning_records(env_id, seeds).values() for record in runs]
+    lines = [*record_sets_note(learning), *[line for env_id in envs for line in learning_lines(env_id, seeds)]]
+    text = "\n".join(lines + timing_lines(timing))
     output.parent.mkdir(parents=True, exist_ok=True)
     write_atomically(output, text + "\n")
     return text

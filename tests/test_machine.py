@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from benchmarks import gpu_check
-from benchmarks.machine import cpu_model, git_commit
+from benchmarks.machine import cpu_model, git_commit, record_sets_note
 from tests.conftest import assert_stamped
 
 CPUINFO = """processor\t: 0
@@ -64,3 +64,12 @@ def test_the_gpu_check_record_carries_the_stamp(tmp_path):
     record = json.loads(output.read_text())
     assert_stamped(record)
     assert record["commit"] == record["machine"]["commit"]
+
+
+def test_record_sets_note_counts_the_sets_and_says_when_a_table_mixes_them():
+    stamped = {"machine": {"library_set": "set-a"}}
+    mixed = record_sets_note([stamped, stamped, {"returns": [1.0]}])
+    assert "mixes record sets (2 set-a, 1 unstamped;" in mixed[0]
+    assert "comes from one record set (2 set-a;" in record_sets_note([stamped, stamped])[0]
+    assert "mixes" in record_sets_note([{}])[0]  # unstamped alone: the set is unknown
+    assert record_sets_note([]) == []
