@@ -122,7 +122,7 @@ def main(argv: list[str] | None = None) -> None:
         return
     version = next(iter(ours.values()))["mujoco"]
     rows = [
-        (e, f"mujoco {version}, start nudged by {NUDGE:g}", divergence(ours[e], trajectory(e, nudge=NUDGE))) for e in args.envs
+        (e, f"mujoco {version}, start nudged by {NUDGE:g}", divergence(trajectory(e, nudge=NUDGE), ours[e])) for e in args.envs
     ]
     for python in args.python:
         theirs = trajectories_from(python, args.envs)
@@ -131,7 +131,8 @@ def main(argv: list[str] | None = None) -> None:
         "# The same actions, two trajectories: why a rerun on another build is a new seed",
         "",
         "Rebuilt by `python -m benchmarks.chaos` (with `--python` for each other install compared; see its docstring). "
-        f"The same {STEPS} uniform random actions from `reset(seed=0)`; the largest difference of any observation entry.",
+        f"The same {STEPS} uniform random actions from `reset(seed=0)`; the largest difference of any observation entry; "
+        f"lengths and returns: the compared trajectory's, then this install's.",
         "",
         *table(rows),
     ]
