@@ -152,3 +152,23 @@ def test_a_damaged_checkpoint_is_not_resumed(tmp_path):
     (folder / "step_000000150" / "state.pkl").write_bytes(b"not a pickle")
     with pytest.warns(UserWarning, match="does not load"):
         assert RunCheckpoint(folder).load(lambda: None, None) is None
+
+
+@pytest.mark.parametrize("algorithm", ["SAC", "InvariantSACSVG"])
+def test_the_evidence_agents_resume_exactly_from_a_leftover_checkpoint(tmp_path, monkeypatch, algorithm):
+    """SB3's SAC and the invariant trainer (two models, a critic) carry all their state through a checkpoint too."""
+    from benchmarks import agents
+
+    if algorithm == "SAC":
+        kwargs = dict(policy_kwargs=dict(net_arch=[32, 32]), learning_starts=100, batch_size=32, buffer_size=2000)
+    else:
+        kwargs = tiny_sac_svg_kwargs(model_trainer_kwargs=dict(critic_hidden=(16,), critic_output_dim=8))
+        for key in ("seed", "device"):
+            kwargs.pop(key)
+    monkeypatch.setitem(agents.AGENTS, "tiny-test", agents.Agent(algorithm, kwargs))
+    unkilled = agents.run_one("tiny-test", "Hopper-v4", 1, CHECKPOINTS, 2)
+    checkpoint = RunCheckpoint(tmp_path / "run")
+    agents.run_one("tiny-test", "Hopper-v4", 1, CHECKPOINTS[:2], 2, checkpoint=checkpoint)  # leaves its 150 checkpoint
+    resumed = agents.run_one("tiny-test", "Hopper-v4", 1, CHECKPOINTS, 2, checkpoint=checkpoint)
+    assert resumed["resumed_from"] == [CHECKPOINTS[0]]
+    assert resumed["episode_returns"] == unkilled["episode_returns"]
