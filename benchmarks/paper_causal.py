@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from benchmarks.fig5_tables import fig5_lines, paired_ratios, plot_fig5_ratios
 from sb3_invariant_mbrl.offline.report import read_csv
 from sb3_invariant_mbrl.summary import t_interval
 
@@ -80,8 +81,6 @@ def protocol_grid(results: Path, env_id: str) -> dict[tuple[int, int], set[int]]
 
 def shifted_means(rows: list[dict[str, Any]], trainer: str = CAUSAL_LABEL) -> dict[tuple[int, int], tuple[float, int]]:
     """Per (N, H): the mean over seeds of ``trainer``'s shifted error over MLE's (same seed and size), and the seed count."""
-    from benchmarks.paper_report import paired_ratios
-
     return {key: (float(np.mean(values)), len(values)) for key, values in paired_ratios(rows, trainer, "shifted").items()}
 
 
@@ -105,10 +104,12 @@ def causal_fig5_verdict(results: Path, per_env: dict[str, list[dict[str, Any]]])
     return ("met" if all(everywhere) and any(small_on) else "missed") + f" ({first}; {second})"
 
 
-def causal_fig5_lines(results: Path, envs: list[str]) -> list[str]:
-    """The causal rows' Figure 5 tables per env (with their ratio figures), the buffer checks and the target's verdict."""
-    from benchmarks.paper_report import REPOSITORY, fig5_lines, plot_fig5_ratios
+def causal_fig5_lines(results: Path, envs: list[str], repository: Path) -> list[str]:
+    """
+    The causal rows' Figure 5 tables per env (with their ratio figures), the buffer checks and the target's verdict.
 
+    :param repository: The root the figures' paths are shown relative to.
+    """
     envs = [env_id for env_id in envs if causal_fig5_path(results, env_id).exists()]
     if not envs:
         return []
@@ -119,7 +120,7 @@ def causal_fig5_lines(results: Path, envs: list[str]) -> list[str]:
         lines += fig5_lines(rows, env_id, title="Figure 5 with the causal world model (issue 23)", with_verdict=False)
         lines += [check_line, ""]
         figure = plot_fig5_ratios(rows, env_id, results / f"causal_fig5_{env_id}_ratio_figure.png")
-        lines += [f"Figure: `{figure.resolve().relative_to(REPOSITORY)}`", ""] if figure else []
+        lines += [f"Figure: `{figure.resolve().relative_to(repository)}`", ""] if figure else []
     verdict = causal_fig5_verdict(results, per_env)
     return lines + [
         f"Target (issue 23, shifted slice: causal at most {AT_MOST_EVERYWHERE}x MLE at every N and H, at most "

@@ -6,8 +6,8 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
+from benchmarks import fig5_tables
 from benchmarks import paper_causal as causal
-from benchmarks import paper_report
 from sb3_invariant_mbrl.offline.learned_masks import REFERENCE_SUFFIX
 from sb3_invariant_mbrl.offline.mask import HUMANOID_SCHEMES, joint_observation_indices
 from sb3_invariant_mbrl.offline.parents import run_key, save_runs
@@ -46,13 +46,12 @@ def write_env(
 
 
 def verdict(results: Path, envs=("A-v0", "B-v0")) -> str:
-    return [line for line in causal.causal_fig5_lines(results, list(envs)) if line.startswith("Target")][0]
+    return [line for line in causal.causal_fig5_lines(results, list(envs), results) if line.startswith("Target")][0]
 
 
 @pytest.fixture
 def results(tmp_path, monkeypatch):
-    monkeypatch.setattr(paper_report, "REPOSITORY", tmp_path)
-    monkeypatch.setattr(paper_report, "plot_error_curves", lambda rows, path, **kwargs: Path(path))
+    monkeypatch.setattr(fig5_tables, "plot_error_curves", lambda rows, path, **kwargs: Path(path))
     return tmp_path
 
 
@@ -85,7 +84,7 @@ def test_not_decided_until_mle_and_causal_cover_the_committed_grid(results):
 def test_another_buffer_is_said_and_the_ratios_use_the_mle_refit_on_it(results):
     write_env(results, "A-v0", {5000: 0.8, 20000: 0.85, 80000: 1.0}, refit_error_scale=1.5)
     write_env(results, "B-v0", {5000: 0.95, 20000: 0.97, 80000: 0.99})
-    lines = causal.causal_fig5_lines(results, ["A-v0", "B-v0"])
+    lines = causal.causal_fig5_lines(results, ["A-v0", "B-v0"], results)
     assert any("A-v0" in line and "by at most 5.0e-01" in line and "**another buffer**" in line for line in lines)
     assert any("B-v0" in line and "the same buffer." in line for line in lines)
     # divided by the committed MLE, A's causal rows would be 1.2x to 1.5x MLE: a miss
@@ -95,7 +94,7 @@ def test_another_buffer_is_said_and_the_ratios_use_the_mle_refit_on_it(results):
 
 def test_tables_hold_the_committed_and_the_causal_trainers(results):
     write_env(results, "A-v0", {5000: 0.8, 20000: 0.85, 80000: 1.0})
-    text = "\n".join(causal.causal_fig5_lines(results, ["A-v0"]))
+    text = "\n".join(causal.causal_fig5_lines(results, ["A-v0"], results))
     for trainer, ratio in (("invariant_living", "2.000"), ("causal", "0.800"), ("causal_dense", "1.500")):
         assert f"| {trainer} | 1 | {ratio} ± 0.000 (3)" in text
 

@@ -5,6 +5,7 @@ from pathlib import Path
 
 import numpy as np
 
+from benchmarks import fig5_tables as fig5
 from benchmarks import paper_report as report
 from sb3_invariant_mbrl.summary import welch_difference
 
@@ -24,7 +25,7 @@ def fig5_rows(ratio_at: dict[int, float], noise: float = 0.01, seeds: int = 5) -
 
 
 def verdict(rows: list[dict]) -> str:
-    return report.fig5_verdict(report.paired_ratios(rows, "invariant", "shifted"), HORIZONS)
+    return fig5.fig5_verdict(fig5.paired_ratios(rows, "invariant", "shifted"), HORIZONS)
 
 
 def test_fig5_gain_at_small_data_that_closes_at_large_data_is_reproduced():
@@ -40,9 +41,9 @@ def test_fig5_no_gain_or_no_convergence_or_a_noisy_gain_is_not_reproduced():
 
 def test_fig5_with_a_size_or_seeds_missing_decides_nothing():
     rows = [row for row in fig5_rows({5000: 0.7, 10000: 0.8, 80000: 1.0}) if row["size"] != 80000]
-    assert report.fig5_verdict(report.paired_ratios(rows, "invariant", "shifted"), HORIZONS).startswith("not decided")
+    assert fig5.fig5_verdict(fig5.paired_ratios(rows, "invariant", "shifted"), HORIZONS).startswith("not decided")
     few_seeds = fig5_rows({5000: 0.7, 10000: 0.8, 80000: 1.0}, seeds=4)
-    assert report.fig5_verdict(report.paired_ratios(few_seeds, "invariant", "shifted"), HORIZONS).startswith("not decided")
+    assert fig5.fig5_verdict(fig5.paired_ratios(few_seeds, "invariant", "shifted"), HORIZONS).startswith("not decided")
 
 
 def test_fig4_verdict_needs_mask_below_and_mask_2_above_no_mask_at_every_horizon():
@@ -65,14 +66,14 @@ def test_fig5_ratio_figure_pairs_each_fit_with_mles_on_the_same_seed_size_slice_
     rows.append(
         dict(trainer="invariant", seed=99, size=5000, test="shifted", horizon=1, error=5.0)
     )  # no MLE partner: left out
-    ratios = report.ratio_rows(rows)
+    ratios = fig5.ratio_rows(rows)
     assert len(ratios) == 5 * len(SIZES) * len(HORIZONS)
     for row in ratios:
         expected = {5000: 0.7, 10000: 0.8, 80000: 1.0}[row["size"]]
         assert abs(row["error"] - expected) < 1e-12 and row["horizon"].startswith("shifted, H=")
-    path = report.plot_fig5_ratios(rows, "Toy-v0", tmp_path / "ratio.png")
+    path = fig5.plot_fig5_ratios(rows, "Toy-v0", tmp_path / "ratio.png")
     assert path.stat().st_size > 10_000
-    assert report.plot_fig5_ratios([r for r in rows if r["trainer"] == "mle"], "Toy-v0", tmp_path / "none.png") is None
+    assert fig5.plot_fig5_ratios([r for r in rows if r["trainer"] == "mle"], "Toy-v0", tmp_path / "none.png") is None
 
 
 def test_knee_summary_reads_the_mask_and_parent_joints_of_each_stored_fit(tmp_path):
