@@ -12,19 +12,19 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks import evidence
+from benchmarks import evidence_plan as plan
 from benchmarks.interval_estimates import BOOTSTRAP_SEED, Estimate, IntervalCache, seeded_bootstrap
 from benchmarks.records import load_records
 from sb3_invariant_mbrl.files import write_atomically
 
-CACHE = evidence.RESULTS / "evidence" / "intervals.json"
+CACHE = plan.RESULTS / "evidence" / "intervals.json"
 #: The figures' file names, in the results folder.
 CURVES_FIGURE, INTERVALS_FIGURE, PROFILE_FIGURE = (
     "evidence_curves_figure.png",
     "evidence_figure.png",
     "evidence_profile_figure.png",
 )
-LOCK_FILE = evidence.RESULTS.parents[1] / "requirements" / "lock.txt"
+LOCK_FILE = plan.RESULTS.parents[1] / "requirements" / "lock.txt"
 METRICS = {"auc": "area under the curve (mean return at 25k..50k)", "final": "return at 50k"}
 #: The comparisons the report shows: (X, Y) for P(X > Y); the decisions read the marked ones.
 COMPARISONS = [
@@ -104,7 +104,7 @@ class Evidence:
         return np.stack(columns, axis=1)
 
 
-def load_evidence(runs: Path = evidence.RUNS, random_runs: Path = evidence.RANDOM_RUNS) -> Evidence:
+def load_evidence(runs: Path = plan.RUNS, random_runs: Path = plan.RANDOM_RUNS) -> Evidence:
     records = load_records(runs)
     random_records = {r["env"]: r for r in load_records(random_runs)}
     return Evidence(records, random_records, chosen_set(records))
@@ -190,7 +190,7 @@ def thinnest(data: Evidence, agents: list[str], envs: list[str]) -> int:
 
 
 def lead_verdict(lead: Estimate, term: Estimate, second: Estimate) -> str:
-    """:data:`benchmarks.evidence.LEAD_RULE` on P(Inv > SACSVG-H3), P(Inv > Inv-w0) and P(Inv-w0 > SACSVG-H3)."""
+    """:data:`benchmarks.plan.LEAD_RULE` on P(Inv > SACSVG-H3), P(Inv > Inv-w0) and P(Inv-w0 > SACSVG-H3)."""
     if not lead.above(0.5):
         return "No lead at 10 seeds"
     if term.above(0.5):
@@ -201,7 +201,7 @@ def lead_verdict(lead: Estimate, term: Estimate, second: Estimate) -> str:
 
 
 def lead_answer(data: Evidence, cache: IntervalCache, envs: list[str]) -> str:
-    """The answer :data:`benchmarks.evidence.LEAD_RULE` gives on the records, with its numbers."""
+    """The answer :data:`benchmarks.plan.LEAD_RULE` gives on the records, with its numbers."""
     agents = ["SACSVG-H3", "InvariantSACSVG-H3", "InvariantSACSVG-H3-w0"]
     runs = thinnest(data, agents, envs)
     lead, _ = improvement(data, cache, "InvariantSACSVG-H3", "SACSVG-H3", envs)
@@ -211,18 +211,18 @@ def lead_answer(data: Evidence, cache: IntervalCache, envs: list[str]) -> str:
         f"P(Inv > SACSVG-H3) {interval_text(lead, 2)}, P(Inv > Inv-w0) {interval_text(term, 2)}, "
         f"P(Inv-w0 > SACSVG-H3) {interval_text(second, 2)}"
     )
-    if runs < len(evidence.SEEDS) or lead is None or term is None or second is None:
-        return f"**Not decided yet**: {runs} of {len(evidence.SEEDS)} seeds in the thinnest cell ({numbers})."
+    if runs < len(plan.SEEDS) or lead is None or term is None or second is None:
+        return f"**Not decided yet**: {runs} of {len(plan.SEEDS)} seeds in the thinnest cell ({numbers})."
     return f"**{lead_verdict(lead, term, second)}**: {numbers}."
 
 
 def trust_answer(data: Evidence, cache: IntervalCache, envs: list[str]) -> str:
-    """The answer :data:`benchmarks.evidence.TRUST_RULE` gives on the records."""
+    """The answer :data:`benchmarks.plan.TRUST_RULE` gives on the records."""
     runs = thinnest(data, ["SACSVG-H3", "SACSVG-H3-no-trust"], envs)
     estimate, _ = improvement(data, cache, "SACSVG-H3", "SACSVG-H3-no-trust", envs)
     numbers = f"P(SACSVG-H3 with in_range > without) {interval_text(estimate, 2)}"
-    if runs < len(evidence.SEEDS) or estimate is None:
-        return f"**Not decided yet**: {runs} of {len(evidence.SEEDS)} seeds in the thinnest cell ({numbers})."
+    if runs < len(plan.SEEDS) or estimate is None:
+        return f"**Not decided yet**: {runs} of {len(plan.SEEDS)} seeds in the thinnest cell ({numbers})."
     if estimate.above(0.5):
         return f"**in_range stays the default**: {numbers}."
     return f"**The default becomes None** (SAC-SVG's literal expansion): {numbers}."
@@ -338,9 +338,9 @@ def plot_figures(
 
 def write_report(
     data: Evidence | None = None,
-    output: Path = evidence.OUTPUT,
+    output: Path = plan.OUTPUT,
     cache: IntervalCache | None = None,
-    figures: Path | None = evidence.RESULTS,
+    figures: Path | None = plan.RESULTS,
     figure_reps: int = CURVE_REPS,
 ) -> str:
     """
@@ -352,8 +352,8 @@ def write_report(
     """
     data = load_evidence() if data is None else data
     cache = IntervalCache(CACHE) if cache is None else cache
-    envs, agents = evidence.ENVS, list(evidence.AGENTS)
-    planned = len(agents) * len(envs) * len(evidence.SEEDS)
+    envs, agents = plan.ENVS, list(plan.AGENTS)
+    planned = len(agents) * len(envs) * len(plan.SEEDS)
     lines = [
         "# Learning evidence: 10 seeds, rliable's statistics (issue 39)",
         "",
@@ -367,7 +367,7 @@ def write_report(
         "",
         "50k steps, the CPU-sized configuration (SAC 2 x 128 with SB3's learning rate and batch 256; the model-based "
         'agents `preset="cpu"` with today\'s defaults, the `in_range` trust rule). Every 5k steps, 10 deterministic '
-        "episodes on a separate evaluation env seeded `10000 + seed`. " + evidence.METRIC_RULE,
+        "episodes on a separate evaluation env seeded `10000 + seed`. " + plan.METRIC_RULE,
         "",
         "Each cell is IQM [95% interval] (runs); the last column aggregates the envs on normalised scores (SAC = 1, the "
         f"random policy = 0; random returns: {', '.join(f'{e} {v:.1f}' for e, v in sorted(data.random.items()))}).",
@@ -386,9 +386,9 @@ def write_report(
         "",
         "## The two questions, by the rules written before the runs",
         "",
-        f"- Rule (lead): {evidence.LEAD_RULE}",
+        f"- Rule (lead): {plan.LEAD_RULE}",
         f"- Answer: {lead_answer(data, cache, envs)}",
-        f"- Rule (trust): {evidence.TRUST_RULE}",
+        f"- Rule (trust): {plan.TRUST_RULE}",
         f"- Answer: {trust_answer(data, cache, envs)}",
         "",
         "Figures: `evidence_curves_figure.png` (learning curves), `evidence_figure.png` (the AUC intervals), "

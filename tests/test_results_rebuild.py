@@ -19,6 +19,7 @@ from benchmarks import (
     compare_algorithms,
     evidence_report,
     expansion,
+    fig5_tables,
     invariance,
     observation_scale,
     paper_report,
@@ -90,6 +91,7 @@ def test_paper_report_and_its_curve_tables_are_rebuilt_from_their_records(tmp_pa
     shutil.copytree(RESULTS / "paper", results / "paper")
     monkeypatch.setattr(paper_report, "REPOSITORY", tmp_path)
     monkeypatch.setattr(paper_report, "plot_error_curves", lambda rows, path, **kwargs: Path(path))  # figures: not tables
+    monkeypatch.setattr(fig5_tables, "plot_error_curves", lambda rows, path, **kwargs: Path(path))
     paper_report.write_report(results / "paper", tmp_path / "paper_experiments.md")  # `paper_experiments report`
     assert (tmp_path / "paper_experiments.md").read_text() == (RESULTS / "paper_experiments.md").read_text()
     assert (results / "paper" / "curves.md").read_text() == (RESULTS / "paper" / "curves.md").read_text()
