@@ -1,5 +1,7 @@
 """The factored dynamics model and the causal trainer: the mask cuts inputs, discovery finds the testbed's parents."""
 
+import warnings
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -346,3 +348,97 @@ def test_training_logs_the_graph_and_the_callback_scores_the_factored_model(tmp_
     assert float(logged[-1]["train/n_edges"]) == model.model_trainer.parent_mask().sum() < 24
     errors = [float(row["model_error/model/h1"]) for row in rows if row.get("model_error/model/h1")]
     assert errors and all(np.isfinite(errors))
+
+
+#: Options refused at construction, each with a piece of its one-line message (issue 42).
+BAD_CAUSAL_OPTIONS = [
+    (dict(discovery="oracle", mask=np.full((3, 4), 0.3)), "mask must hold True/False .* got 0.3"),
+    (dict(discovery="oracle", mask=[[2, 0, 0, 0]] * 3), "mask must hold True/False .* got 2"),
+    (dict(discovery="oracle", mask=[["yes", "no", "no", "no"]] * 3), "mask must be a 2-D boolean array"),
+    (dict(discovery="oracle", mask=[True, False]), "mask must be a 2-D boolean array .* shape \\(2,\\)"),
+    (dict(discovery="oracle", mask="NoSuchEnv-v0"), "mask='NoSuchEnv-v0' is not a registered env id"),
+    (dict(reference_mask="NoSuchEnv-v0"), "reference_mask='NoSuchEnv-v0' is not a registered env id"),
+    (dict(warmup_updates=2.5), "warmup_updates must be an integer >= 1, got 2.5"),
+    (dict(warmup_updates=0), "warmup_updates must be an integer >= 1, got 0"),
+    (dict(discovery="gated", discovery_kwargs=dict(sparsity_price=-1.0)), "discovery_kwargs sparsity_price must be"),
+    (dict(discovery="gated", gate_learning_rate=-1.0), "gate_learning_rate must be a number > 0"),
+    (dict(discovery_kwargs=dict(drop_threshold=-1.0)), "discovery_kwargs drop_threshold must be a number >= 1.0"),
+    (dict(discovery_kwargs=dict(drop_threshold=0.0)), "discovery_kwargs drop_threshold must be a number >= 1.0"),
+    (dict(discovery_kwargs=dict(score_windows=0)), "discovery_kwargs score_windows must be an integer >= 1"),
+    (dict(discovery_kwargs=dict(score_windows=-3)), "discovery_kwargs score_windows must be an integer >= 1"),
+    (dict(discovery_kwargs=dict(keep_probability=1.0)), "discovery_kwargs keep_probability must be a number in"),
+    (dict(discovery_kwargs=dict(foo=1)), "discovery_kwargs \\['foo'\\] are not options of the 'drop' rule"),
+    (dict(discovery="dense", discovery_kwargs=dict(score_windows=3)), "are not options of the 'dense' rule"),
+    (dict(discovery_kwargs=dict(warmup_updates=3)), "options of the causal trainer itself"),
+    (dict(discovery_kwargs=["score_windows"]), "discovery_kwargs must be a dict of options"),
+    (dict(discovery="gated", warmup_updates=50), "dense_updates must be below warmup_updates=50"),
+    (dict(variable_hidden=[-4]), "variable_hidden must be a list of layer widths"),
+    (dict(variable_hidden=[0]), "variable_hidden must be a list of layer widths"),
+    (dict(variable_hidden=16), "variable_hidden must be a list of layer widths"),
+    (dict(variable_hidden=[2.5]), "variable_hidden must be a list of layer widths"),
+    (dict(variable_hidden="64"), "variable_hidden must be a list of layer widths"),
+    (dict(dynamics_kwargs=dict(hidden=5)), "dynamics_kwargs hidden must be a list of layer widths"),
+    (dict(dynamics_kwargs=dict(hiden=(8,))), "dynamics_kwargs \\['hiden'\\] are not options of FactoredDynamics"),
+    (dict(keep_self_edges="no"), "keep_self_edges must be True or False"),
+    (dict(warmup_loss="two_step"), "Unknown warmup_loss 'two_step'"),
+]
+
+
+@pytest.mark.parametrize(("options", "message"), BAD_CAUSAL_OPTIONS)
+def test_bad_causal_options_are_refused_at_construction_in_one_line(options, message):
+    with pytest.raises(ValueError, match=message) as error:
+        CausalModelTrainer(**options)
+    assert "\n" not in str(error.value)
+
+
+@pytest.mark.parametrize(
+    ("options", "unused"),
+    [
+        (dict(discovery="dense", warmup_updates=10), "warmup_updates=10 has no effect with discovery='dense'"),
+        (dict(discovery="oracle", mask=SMALL, warmup_updates=10), "warmup_updates=10 has no effect with discovery='oracle'"),
+        (dict(discovery="drop", gate_learning_rate=0.1), "gate_learning_rate=0.1 has no effect with discovery='drop'"),
+        (dict(discovery="oracle", mask=np.zeros((4, 6), dtype=bool)), "mask has no edge at all"),
+    ],
+)
+def test_options_the_rule_does_not_use_and_an_empty_mask_warn(options, unused):
+    with pytest.warns(UserWarning, match=unused):
+        CausalModelTrainer(**options)
+
+
+def test_the_options_a_rule_uses_and_their_defaults_do_not_warn(recwarn):
+    CausalModelTrainer(discovery="gated", warmup_updates=200, gate_learning_rate=0.1)
+    CausalModelTrainer(discovery="oracle", mask=np.eye(4, 6, dtype=int))  # 0/1 integers are a boolean mask
+    trainer = CausalModelTrainer(discovery="dense")
+    assert not [w for w in recwarn if issubclass(w.category, UserWarning)]
+    assert (trainer.warmup_updates, trainer.gate_learning_rate) == (500, 1e-2)
+
+
+def test_every_option_of_every_rule_is_checked():
+    """A new option of a rule (or of the trainer) cannot skip the checks: each has its entry in the checks' tables."""
+    import inspect
+
+    from sb3_invariant_mbrl.trainers.causal import CAUSAL_OPTION_CHECKS
+    from sb3_invariant_mbrl.trainers.discovery import DISCOVERY_RULES, ParentDiscovery
+
+    base = set(inspect.signature(ParentDiscovery.__init__).parameters)
+    for rule in DISCOVERY_RULES.values():
+        own = set(inspect.signature(rule.__init__).parameters) - base - {"kwargs", "mask"}
+        assert own == set(rule.option_checks), rule.__name__
+    trainer_options = set(inspect.signature(CausalModelTrainer.__init__).parameters) - {"self", "kwargs"}
+    assert trainer_options == set(CAUSAL_OPTION_CHECKS)
+
+
+@pytest.mark.parametrize("use", [lambda t: t.parent_mask(), lambda t: t.mask_fixed, lambda t: t.fix_mask(None)])
+def test_a_trainer_not_set_up_says_so(use):
+    with pytest.raises(ValueError, match="needs the trainer set up: call setup\\(obs_dim, action_dim\\) first"):
+        use(make_trainer("causal"))
+
+
+def test_recurrent_sizes_given_to_the_causal_trainer_warn_in_the_algorithm():
+    kwargs = tiny_sac_svg_kwargs(buffer_size=200, learning_starts=10)
+    with pytest.warns(UserWarning, match="dynamics_kwargs \\['encoder_hidden', 'gru_hidden', 'gru_layers', 'latent_dim'\\]"):
+        SACSVG("Pendulum-v1", model_trainer="causal", **kwargs)
+    kwargs["dynamics_kwargs"] = dict(hidden=(8,))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        SACSVG("Pendulum-v1", model_trainer="causal", **kwargs)

@@ -4,11 +4,11 @@ import warnings
 from dataclasses import dataclass, field
 from typing import Any
 
-import numpy as np
 from stable_baselines3.common.vec_env import VecNormalize
 
 from sb3_invariant_mbrl.algorithms.expansion_trust import make_expansion_trust
-from sb3_invariant_mbrl.trainers import ModelTrainer, make_trainer
+from sb3_invariant_mbrl.option_checks import is_integer
+from sb3_invariant_mbrl.trainers import TRAINERS, ModelTrainer, make_trainer
 from sb3_invariant_mbrl.trainers.base import REFERENCE_BATCH_SIZE, REFERENCE_LEARNING_RATE, REFERENCE_MAX_GRAD_NORM
 
 
@@ -38,10 +38,6 @@ TRAINER_ARGUMENTS = {
 }
 
 
-def is_integer(value: Any) -> bool:
-    return isinstance(value, (int, np.integer)) and not isinstance(value, bool)
-
-
 def check_world_model_arguments(
     horizon: int,
     model_trainer: Any,
@@ -50,6 +46,7 @@ def check_world_model_arguments(
     model_horizon: Any,
     base_name: str = "SAC",
     passed_trainer_kwargs: dict[str, Any] | None = None,
+    passed_dynamics_kwargs: dict[str, Any] | None = None,
     **trainer_arguments: Any,
 ) -> TrainerSettings:
     """
@@ -63,6 +60,8 @@ def check_world_model_arguments(
     :param base_name: The SB3 algorithm that ``horizon=0`` reproduces (``"SAC"``, ``"TQC"``), for the messages.
     :param passed_trainer_kwargs: The ``model_trainer_kwargs`` the caller passed, without those a preset added: the
         only ones ``horizon=0`` warns about (None: all of ``model_trainer_kwargs``).
+    :param passed_dynamics_kwargs: The ``dynamics_kwargs`` the caller passed (not a preset's): a warning names those
+        the trainer's model does not use (``ModelTrainer.ignored_dynamics_kwargs``).
     :param trainer_arguments: The constructor's ``TRAINER_ARGUMENTS``, ``None`` where not given.
     """
     if not is_integer(model_gradient_steps) or model_gradient_steps < 0:
@@ -75,6 +74,7 @@ def check_world_model_arguments(
         )
     if isinstance(model_trainer, str):
         make_trainer(model_trainer)  # fail now, with the list of names, rather than at setup
+    warn_about_ignored_dynamics_kwargs(model_trainer, passed_dynamics_kwargs or {})
     given = {name: value for name, value in trainer_arguments.items() if value is not None}
     unused = model_trainer_kwargs if passed_trainer_kwargs is None else passed_trainer_kwargs
     if horizon == 0 and unused:
@@ -97,6 +97,21 @@ def check_world_model_arguments(
         batch_size=model_trainer.batch_size,
         max_grad_norm=model_trainer.max_grad_norm,
     )
+
+
+def warn_about_ignored_dynamics_kwargs(model_trainer: Any, dynamics_kwargs: dict[str, Any]) -> None:
+    """Warn where the caller's ``dynamics_kwargs`` size parts the trainer's model does not have (the causal model's)."""
+    trainer_class = TRAINERS.get(model_trainer) if isinstance(model_trainer, str) else model_trainer
+    if not (isinstance(trainer_class, type) and issubclass(trainer_class, ModelTrainer)):
+        return
+    ignored = trainer_class.ignored_dynamics_kwargs(dynamics_kwargs)
+    if ignored:
+        warnings.warn(
+            f"dynamics_kwargs {ignored} size a recurrent model, which {trainer_class.__name__} does not build: they are "
+            "ignored (its model's sizes are dynamics_kwargs hidden, or model_trainer_kwargs variable_hidden).",
+            UserWarning,
+            stacklevel=4,
+        )
 
 
 def check_expansion_trust(

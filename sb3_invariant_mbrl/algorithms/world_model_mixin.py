@@ -118,6 +118,7 @@ class WorldModelMixin(SaveLoadMixin, LearnMixin):
             model_horizon,
             base_name=self.base_name,
             passed_trainer_kwargs=(given or {}).get("model_trainer_kwargs") or {},
+            passed_dynamics_kwargs=(given or {}).get("dynamics_kwargs") or {},
             dynamics_kwargs=dynamics_kwargs,
             model_learning_rate=model_learning_rate,
             model_batch_size=model_batch_size,

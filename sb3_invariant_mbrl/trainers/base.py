@@ -2,7 +2,7 @@
 
 import warnings
 from abc import ABC, abstractmethod
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Mapping
 from typing import Any
 
 import torch as th
@@ -67,6 +67,19 @@ class ModelTrainer(ABC):
         self.obs_dim, self.action_dim, self.device = obs_dim, action_dim, th.device(device)
         self._build()
         self.is_setup = True
+
+    def check_setup(self, what: str) -> None:
+        """Refuse, in one line, a use of ``what`` (a method or property) before :meth:`setup` built the models."""
+        if not self.is_setup:
+            raise ValueError(
+                f"{type(self).__name__}.{what} needs the trainer set up: call setup(obs_dim, action_dim) first (SACSVG, "
+                "WorldModel and the offline commands do)."
+            )
+
+    @classmethod
+    def ignored_dynamics_kwargs(cls, dynamics_kwargs: Mapping[str, Any]) -> list[str]:
+        """The keys of ``dynamics_kwargs`` the trainer's models do not use (the algorithms warn about those given)."""
+        return []
 
     @abstractmethod
     def _build(self) -> None:

@@ -8,7 +8,9 @@ trainer): the first ``warmup_updates`` updates are the discovery rule's warm-up
 masked model by multi-step MSE. ``docs/causal_model.md`` describes the options and the measurements.
 """
 
-from collections.abc import Sequence
+import inspect
+import warnings
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import gymnasium as gym
@@ -17,8 +19,26 @@ import torch as th
 from torch import nn
 
 from sb3_invariant_mbrl.buffers import TransitionWindows
+from sb3_invariant_mbrl.option_checks import (
+    OptionCheck,
+    boolean,
+    check_options,
+    integer_at_least,
+    layer_sizes,
+    number_above,
+    one_of,
+    optional,
+    options_dict,
+    options_mapping,
+)
 from sb3_invariant_mbrl.trainers.base import WindowSampler
-from sb3_invariant_mbrl.trainers.discovery import DISCOVERY_RULES, ParentDiscovery, one_step_errors
+from sb3_invariant_mbrl.trainers.discovery import (
+    DISCOVERY_RULES,
+    GatedDiscovery,
+    ParentDiscovery,
+    check_discovery_options,
+    one_step_errors,
+)
 from sb3_invariant_mbrl.trainers.losses import multistep_mse
 from sb3_invariant_mbrl.trainers.mle import MLEModelTrainer
 from sb3_invariant_mbrl.world_model.factored import FactoredDynamics
@@ -29,13 +49,53 @@ RECURRENT_SIZE_KEYS = frozenset({"encoder_hidden", "latent_dim", "gru_hidden", "
 #: What the warm-up fits: every transition of a window from its real state, or the open-loop window as after it.
 WARMUP_LOSSES = ("one_step", "multi_step")
 
+#: Defaults of the options whose use depends on the rule (None in the signature means "not given", so that an option
+#: given to a rule that does not use it is reported).
+WARMUP_UPDATES = 500
+GATE_LEARNING_RATE = 1e-2
+
 #: A parent mask as the user gives it: a boolean array-like, or the id of an env whose ``unwrapped.parents()`` is it.
 MaskSpec = str | np.ndarray | Sequence[Sequence[bool]]
 
 
+def check_mask_spec(name: str, spec: Any) -> None:
+    """
+    Refuse a :data:`MaskSpec` that is not one: an env id that is not registered, or an array that is not 2-D or whose
+    entries are not booleans (True/False, or exactly 0 and 1); warn about a mask without a single edge. The shape is
+    checked at setup (:func:`resolve_mask`), where the model's sizes are known.
+
+    :param name: The argument's name, for the messages.
+    """
+    if isinstance(spec, str):
+        import sb3_invariant_mbrl.envs  # noqa: F401  (registers the testbed ids)
+
+        try:
+            gym.spec(spec)
+        except gym.error.Error as error:
+            raise ValueError(
+                f"{name}={spec!r} is not a registered env id ({error}): give the id of an env with parents(), such as "
+                "'SpuriousCorrelation-v0', or the mask as a boolean array."
+            ) from None
+        return
+    try:
+        mask = np.asarray(spec)
+    except ValueError:  # a ragged list
+        mask = np.asarray(None)
+    numeric = np.issubdtype(mask.dtype, np.number)
+    if mask.ndim != 2 or not (mask.dtype == bool or numeric):
+        got = f"shape {mask.shape}" if mask.ndim != 2 else f"entries of type {mask.dtype}"
+        raise ValueError(f"{name} must be a 2-D boolean array or an env id with parents(), got {got}.")
+    if numeric and not np.isin(mask, (0, 1)).all():
+        other = mask[~np.isin(mask, (0, 1))].flat[0].item()
+        raise ValueError(f"{name} must hold True/False (or 0/1) entries, one per edge, got {other!r}.")
+    if not mask.any():
+        warnings.warn(f"{name} has no edge at all: no state variable reads any input; check the mask.", stacklevel=5)
+
+
 def resolve_mask(spec: MaskSpec, obs_dim: int, action_dim: int, name: str) -> np.ndarray:
     """
-    A boolean ``(obs_dim, obs_dim + action_dim)`` mask from ``spec`` (see :data:`MaskSpec`).
+    A boolean ``(obs_dim, obs_dim + action_dim)`` mask from ``spec`` (see :data:`MaskSpec`, checked by
+    :func:`check_mask_spec`).
 
     :param name: The argument's name, for the error message.
     """
@@ -56,6 +116,61 @@ def resolve_mask(spec: MaskSpec, obs_dim: int, action_dim: int, name: str) -> np
     return mask
 
 
+#: The check of each of the causal trainer's own options (the rule's: ``check_discovery_options``).
+CAUSAL_OPTION_CHECKS: dict[str, OptionCheck] = {
+    "discovery": one_of(DISCOVERY_RULES),
+    "mask": optional(check_mask_spec),
+    "reference_mask": optional(check_mask_spec),
+    "warmup_updates": optional(integer_at_least(1)),
+    "keep_self_edges": boolean,
+    "warmup_loss": one_of(WARMUP_LOSSES),
+    "discovery_kwargs": options_mapping,
+    "gate_learning_rate": optional(number_above(0.0)),
+    "variable_hidden": optional(layer_sizes),
+    "detach_feedback": boolean,
+}
+
+#: ``FactoredDynamics``' sizes in ``dynamics_kwargs`` (the other keys it takes are not checked here).
+FACTORED_SIZE_CHECKS: dict[str, OptionCheck] = {"hidden": layer_sizes}
+
+
+def check_causal_options(options: Mapping[str, Any], dynamics_kwargs: Mapping[str, Any]) -> None:
+    """
+    The one check of the causal trainer's options, called when it is constructed: a one-line ``ValueError`` naming
+    the option for a value of the wrong kind or range (the rule's ``discovery_kwargs`` too,
+    :func:`~sb3_invariant_mbrl.trainers.discovery.check_discovery_options`), and a warning for an option the chosen
+    rule does not use.
+
+    :param options: Every argument of :class:`CausalModelTrainer` but ``kwargs``, as given (None: not given).
+    :param dynamics_kwargs: The model's sizes (``dynamics_kwargs``).
+    """
+    check_options(CAUSAL_OPTION_CHECKS, options, "CausalModelTrainer")
+    check_factored_sizes(dynamics_kwargs)
+    name = options["discovery"]
+    if (options["mask"] is not None) != (name == "oracle"):
+        raise ValueError("discovery='oracle' needs mask= (the parents to use), and mask= is only for discovery='oracle'.")
+    warmup_updates = WARMUP_UPDATES if options["warmup_updates"] is None else options["warmup_updates"]
+    check_discovery_options(name, options_dict("discovery_kwargs", options["discovery_kwargs"]), warmup_updates)
+    rule = DISCOVERY_RULES[name]
+    for option, used in (("warmup_updates", rule.has_warmup), ("gate_learning_rate", rule is GatedDiscovery)):
+        if options[option] is not None and not used:
+            warnings.warn(f"{option}={options[option]!r} has no effect with discovery={name!r}: leave it out.", stacklevel=4)
+
+
+def check_factored_sizes(dynamics_kwargs: Mapping[str, Any]) -> None:
+    """Refuse ``dynamics_kwargs`` that ``FactoredDynamics`` does not take (the recurrent sizes pass, ignored)."""
+    accepted = [
+        name
+        for name in inspect.signature(FactoredDynamics.__init__).parameters
+        if name not in ("self", "obs_dim", "action_dim")
+    ]
+    unknown = sorted(set(dynamics_kwargs) - set(accepted) - RECURRENT_SIZE_KEYS)
+    if unknown:
+        raise ValueError(f"dynamics_kwargs {unknown} are not options of FactoredDynamics (its options: {accepted}).")
+    sizes = {key: value for key, value in dynamics_kwargs.items() if key in FACTORED_SIZE_CHECKS}
+    check_options(FACTORED_SIZE_CHECKS, sizes, "FactoredDynamics", prefix="dynamics_kwargs ")
+
+
 def edge_agreement(learned: np.ndarray, reference: np.ndarray) -> dict[str, float]:
     """Precision, recall and F1 of the learned edges against a reference mask, over every entry of the masks."""
     true_positive = float((learned & reference).sum())
@@ -73,13 +188,14 @@ class CausalModelTrainer(MLEModelTrainer):
         gates with an L0 price), ``"oracle"`` (the mask given as ``mask``) or ``"dense"`` (every edge). See
         :data:`~sb3_invariant_mbrl.trainers.discovery.DISCOVERY_RULES`.
     :param mask: The oracle's mask (only with ``discovery="oracle"``): a boolean ``(obs_dim, obs_dim + action_dim)``
-        array in the layout of the testbed's ``parents()``, or the id of an env with ``parents()``
-        (e.g. ``"SpuriousCorrelation-v0"``).
+        array in the layout of the testbed's ``parents()`` (True/False or 0/1 entries; anything else is refused, and
+        a mask without an edge warns), or the id of an env with ``parents()`` (e.g. ``"SpuriousCorrelation-v0"``).
     :param reference_mask: A ground-truth mask (same forms as ``mask``): ``update()`` then reports the precision,
         recall and F1 of the current mask against it.
     :param warmup_updates: Updates of the rule's warm-up before the mask is fixed (not used by ``"dense"`` and
-        ``"oracle"``). 500 leaves 500 to 1000 updates of fine-tuning in an offline fit of 1000 to 1500 updates;
-        online, the mask is fixed 500 model updates after the first, on the data collected by then.
+        ``"oracle"``: given to them, a warning). The default 500 leaves 500 to 1000 updates of fine-tuning in an
+        offline fit of 1000 to 1500 updates; online, the mask is fixed 500 model updates after the first, on the data
+        collected by then.
     :param keep_self_edges: Always keep ``x_i -> x_i'``: the delta model carries ``x_i`` anyway, and the drop test
         cannot judge these edges. False lets the rule decide them too.
     :param warmup_loss: ``"one_step"`` (default): the warm-up fits each transition of a window from its real state,
@@ -87,7 +203,7 @@ class CausalModelTrainer(MLEModelTrainer):
         rewards spurious edges); ``"multi_step"``: the open-loop multi-step MSE, as after the warm-up.
     :param discovery_kwargs: Options of the rule (e.g. ``keep_probability``, ``drop_threshold``, ``score_windows``
         for ``"drop"``; ``dense_updates``, ``sparsity_price``, ``initial_logit`` for ``"gated"``).
-    :param gate_learning_rate: Adam learning rate of the gates' logits (``"gated"`` only).
+    :param gate_learning_rate: Adam learning rate of the gates' logits (``"gated"`` only; default 1e-2).
     :param variable_hidden: Hidden widths of each variable's network, overriding ``dynamics_kwargs``' ``hidden`` (the
         offline commands fill ``dynamics_kwargs`` with recurrent sizes, so ``--trainer-kwargs`` sizes the model here).
     :param detach_feedback: As in :class:`MLEModelTrainer` (default True); applies to the multi-step fits.
@@ -101,29 +217,43 @@ class CausalModelTrainer(MLEModelTrainer):
         discovery: str = "drop",
         mask: MaskSpec | None = None,
         reference_mask: MaskSpec | None = None,
-        warmup_updates: int = 500,
+        warmup_updates: int | None = None,
         keep_self_edges: bool = True,
         warmup_loss: str = "one_step",
         discovery_kwargs: dict[str, Any] | None = None,
-        gate_learning_rate: float = 1e-2,
+        gate_learning_rate: float | None = None,
         variable_hidden: Sequence[int] | None = None,
         detach_feedback: bool = True,
         **kwargs: Any,
     ) -> None:
         super().__init__(detach_feedback=detach_feedback, **kwargs)
-        if discovery not in DISCOVERY_RULES:
-            raise ValueError(f"Unknown discovery {discovery!r}: use one of {sorted(DISCOVERY_RULES)}.")
-        if (mask is not None) != (discovery == "oracle"):
-            raise ValueError("discovery='oracle' needs mask= (the parents to use), and mask= is only for discovery='oracle'.")
-        if warmup_loss not in WARMUP_LOSSES:
-            raise ValueError(f"Unknown warmup_loss {warmup_loss!r}: use one of {WARMUP_LOSSES}.")
+        check_causal_options(
+            dict(
+                discovery=discovery,
+                mask=mask,
+                reference_mask=reference_mask,
+                warmup_updates=warmup_updates,
+                keep_self_edges=keep_self_edges,
+                warmup_loss=warmup_loss,
+                discovery_kwargs=discovery_kwargs,
+                gate_learning_rate=gate_learning_rate,
+                variable_hidden=variable_hidden,
+                detach_feedback=detach_feedback,
+            ),
+            self.dynamics_kwargs,
+        )
         self.discovery_name, self.mask_spec, self.reference_spec = discovery, mask, reference_mask
-        self.warmup_updates, self.keep_self_edges, self.warmup_loss = warmup_updates, keep_self_edges, warmup_loss
+        self.warmup_updates = WARMUP_UPDATES if warmup_updates is None else warmup_updates
+        self.keep_self_edges, self.warmup_loss = keep_self_edges, warmup_loss
         self.discovery_kwargs = dict(discovery_kwargs or {})
-        self.gate_learning_rate = gate_learning_rate
+        self.gate_learning_rate = GATE_LEARNING_RATE if gate_learning_rate is None else gate_learning_rate
         self.variable_hidden = None if variable_hidden is None else tuple(variable_hidden)
         self.reference: np.ndarray | None = None
         self._mask_cache: np.ndarray | None = None
+
+    @classmethod
+    def ignored_dynamics_kwargs(cls, dynamics_kwargs: Mapping[str, Any]) -> list[str]:
+        return sorted(set(dynamics_kwargs) & RECURRENT_SIZE_KEYS)
 
     def make_dynamics(self) -> FactoredDynamics:  # type: ignore[override]
         sizes = {key: value for key, value in self.dynamics_kwargs.items() if key not in RECURRENT_SIZE_KEYS}
@@ -162,6 +292,7 @@ class CausalModelTrainer(MLEModelTrainer):
     @property
     def mask_fixed(self) -> bool:
         """Whether the warm-up is over and the mask fixed."""
+        self.check_setup("mask_fixed")
         return bool(self.discovery.mask_fixed)
 
     def parent_mask(self) -> np.ndarray:
@@ -170,12 +301,14 @@ class CausalModelTrainer(MLEModelTrainer):
         ``parents()`` (rows: predicted state variables; columns: state variables, then action dimensions). Every
         edge until the mask is fixed.
         """
+        self.check_setup("parent_mask()")
         if self._mask_cache is None:
             self._mask_cache = self.model.parent_mask.detach().cpu().numpy() > 0.5
         return self._mask_cache.copy()
 
     def fix_mask(self, sample: WindowSampler) -> None:
         """End the warm-up now: choose the mask with the rule (drawing its windows from ``sample``) and fix it."""
+        self.check_setup("fix_mask()")
         self._fix_mask(sample)
 
     def _fix_mask(self, sample: WindowSampler) -> None:
@@ -196,6 +329,7 @@ class CausalModelTrainer(MLEModelTrainer):
         return multistep_mse(th.stack(predicted), windows.observations[1:])
 
     def update(self, sample: WindowSampler) -> dict[str, float]:
+        self.check_setup("update()")
         discovery = self.discovery
         updates_done = int(discovery.updates_done)
         if not self.mask_fixed and updates_done >= discovery.warmup_updates:

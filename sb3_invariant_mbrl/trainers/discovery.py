@@ -27,18 +27,28 @@ dropped, gated nor priced, and always kept; without it they are treated like eve
 """
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any, ClassVar
 
 import torch as th
 from torch import nn
 
 from sb3_invariant_mbrl.buffers import TransitionWindows
+from sb3_invariant_mbrl.option_checks import (
+    OptionCheck,
+    check_options,
+    finite_number,
+    integer_at_least,
+    number_above,
+    number_between,
+)
 from sb3_invariant_mbrl.world_model.factored import FactoredDynamics
 
 #: Hard-concrete stretch interval and temperature (Louizos et al., 2018).
 GATE_STRETCH = (-0.1, 1.1)
 GATE_TEMPERATURE = 2.0 / 3.0
+#: The gated rule's dense warm-up before its gates learn (its ``dense_updates`` default).
+DENSE_UPDATES = 100
 
 
 def self_edges(obs_dim: int, action_dim: int, device: th.device | str = "cpu") -> th.Tensor:
@@ -72,14 +82,14 @@ class ParentDiscovery(nn.Module):
 
     #: Whether the rule has a warm-up before its mask is fixed.
     has_warmup: ClassVar[bool] = True
+    #: The check of each of the rule's own options (``discovery_kwargs``; see :func:`check_discovery_options`).
+    option_checks: ClassVar[dict[str, OptionCheck]] = {}
     #: Whether the one-step warm-up fits the Gaussian negative log-likelihood per variable (variance = its MSE,
     #: ``0.5 log MSE_i``) instead of the MSE, so that a price is in nats whatever a variable's error scale.
     log_likelihood: ClassVar[bool] = False
 
     def __init__(self, obs_dim: int, action_dim: int, warmup_updates: int = 500, keep_self_edges: bool = True) -> None:
         super().__init__()
-        if self.has_warmup and warmup_updates < 1:
-            raise ValueError(f"warmup_updates must be >= 1 for the {type(self).__name__} rule, got {warmup_updates}.")
         self.obs_dim, self.action_dim = obs_dim, action_dim
         self.warmup_updates = warmup_updates if self.has_warmup else 0
         self.keep_self_edges = keep_self_edges
@@ -149,6 +159,14 @@ class DropDiscovery(ParentDiscovery):
         turn a negligible change into a large ratio.
     """
 
+    option_checks = {
+        "keep_probability": number_between(0.0, 1.0),
+        # a ratio below 1 would keep an edge whose drop lowers the error; at or below 0 every edge is kept
+        "drop_threshold": number_above(1.0, inclusive=True, meaning="a ratio of one-step errors"),
+        "score_windows": integer_at_least(1),
+        "error_floor": number_above(0.0, inclusive=True),
+    }
+
     def __init__(
         self,
         obs_dim: int,
@@ -160,8 +178,6 @@ class DropDiscovery(ParentDiscovery):
         **kwargs: Any,
     ) -> None:
         super().__init__(obs_dim, action_dim, **kwargs)
-        if not 0.0 < keep_probability < 1.0:
-            raise ValueError(f"keep_probability must be in (0, 1), got {keep_probability}.")
         self.keep_probability, self.drop_threshold = keep_probability, drop_threshold
         self.score_windows, self.error_floor = score_windows, error_floor
 
@@ -198,19 +214,22 @@ class GatedDiscovery(ParentDiscovery):
     """
 
     log_likelihood = True
+    option_checks = {
+        "dense_updates": integer_at_least(0),
+        "sparsity_price": number_above(0.0, inclusive=True, meaning="nats per open edge"),
+        "initial_logit": finite_number,
+    }
 
     def __init__(
         self,
         obs_dim: int,
         action_dim: int,
-        dense_updates: int = 100,
+        dense_updates: int = DENSE_UPDATES,
         sparsity_price: float = 1.0,
         initial_logit: float = 3.0,
         **kwargs: Any,
     ) -> None:
         super().__init__(obs_dim, action_dim, **kwargs)
-        if not 0 <= dense_updates < self.warmup_updates:
-            raise ValueError(f"dense_updates must be in [0, warmup_updates={self.warmup_updates}), got {dense_updates}.")
         self.dense_updates, self.sparsity_price = dense_updates, sparsity_price
         self.log_alpha = nn.Parameter(th.full((obs_dim, obs_dim + action_dim), float(initial_logit)))
 
@@ -253,3 +272,28 @@ DISCOVERY_RULES: dict[str, type[ParentDiscovery]] = {
     "drop": DropDiscovery,
     "gated": GatedDiscovery,
 }
+
+
+def check_discovery_options(rule: str, options: Mapping[str, Any], warmup_updates: int) -> None:
+    """
+    Refuse, in one line naming the option, ``discovery_kwargs`` that the rule ``rule`` does not take or whose values
+    are out of range (:attr:`ParentDiscovery.option_checks`). The causal trainer calls it when it is constructed.
+
+    :param rule: A name of :data:`DISCOVERY_RULES`.
+    :param options: The rule's options (``discovery_kwargs``).
+    :param warmup_updates: The trainer's warm-up length (the gated rule's dense warm-up must be shorter).
+    """
+    rule_class = DISCOVERY_RULES[rule]
+    taken_by_the_trainer = sorted(set(options) & {"warmup_updates", "keep_self_edges", "mask"})
+    if taken_by_the_trainer:
+        raise ValueError(
+            f"discovery_kwargs {taken_by_the_trainer} are options of the causal trainer itself: pass them beside "
+            "discovery=, not in discovery_kwargs."
+        )
+    check_options(rule_class.option_checks, options, f"the {rule!r} rule", prefix="discovery_kwargs ")
+    dense_updates = options.get("dense_updates", DENSE_UPDATES)
+    if rule_class is GatedDiscovery and dense_updates >= warmup_updates:
+        raise ValueError(
+            f"discovery_kwargs dense_updates must be below warmup_updates={warmup_updates} (the gates learn in the rest "
+            f"of the warm-up), got {dense_updates}."
+        )
