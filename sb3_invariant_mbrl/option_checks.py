@@ -44,11 +44,11 @@ def number_above(bound: float, inclusive: bool = False, meaning: str = "") -> Op
     :param meaning: What the option is, added to the message (e.g. ``"a ratio of errors"``).
     """
     relation = ">=" if inclusive else ">"
+    what = ", ".join(["a number", *([meaning] if meaning else [])])
 
     def check(name: str, value: Any) -> None:
         if not is_number(value) or not (value >= bound if inclusive else value > bound):
-            what = f" ({meaning})" if meaning else ""
-            raise ValueError(f"{name} must be a number {relation} {bound}{what}, got {value!r}.")
+            raise ValueError(f"{name} must be {relation} {bound:g} ({what}), got {value!r}.")
 
     return check
 
@@ -58,7 +58,7 @@ def number_between(low: float, high: float) -> OptionCheck:
 
     def check(name: str, value: Any) -> None:
         if not is_number(value) or not low < value < high:
-            raise ValueError(f"{name} must be a number in ({low}, {high}), got {value!r}.")
+            raise ValueError(f"{name} must be a number in ({low:g}, {high:g}), got {value!r}.")
 
     return check
 

@@ -8,6 +8,7 @@ import torch as th
 
 from sb3_invariant_mbrl import SACSVG, TQCSVG, InvariantSACSVG
 from sb3_invariant_mbrl.algorithms.expansion_trust import (
+    EXPANSION_TRUST,
     CandidateObjectives,
     DisagreementTrust,
     ExpansionTrust,
@@ -432,6 +433,14 @@ def test_both_presets_default_to_the_chosen_rule_and_none_is_sac_svgs_expansion(
         ("in_range", dict(bound=-1.0), "bound must be > 0"),
         ("in_range", dict(eps=1.0), r"\['eps'\] are not options of 'in_range' \(its options: \['bound'\]\)"),
         (None, dict(bound=3.0), r"\['bound'\] need an expansion_trust rule"),
+        ("in_range", dict(bound="5"), r"expansion_trust_kwargs bound must be > 0 \(a number, running std\), got '5'"),
+        ("in_range", ["bound"], r"expansion_trust_kwargs must be a dict of options by name, .* got \['bound'\]"),
+        ("in_range", dict(bound=float("nan")), "expansion_trust_kwargs bound must be > 0"),
+        ("disagreement", dict(eps="1e-6"), "expansion_trust_kwargs eps must be > 0"),
+        ("disagreement", dict(include_models=1), "expansion_trust_kwargs include_models must be True or False"),
+        ("error", dict(tolerance=None), r"expansion_trust_kwargs tolerance must be >= 0 \(a number, squared running std\)"),
+        ("error", dict(newest=2.5), "expansion_trust_kwargs newest must be an integer >= 1, got 2.5"),
+        ("error", dict(max_windows=True), "expansion_trust_kwargs max_windows must be an integer >= 1, got True"),
     ],
 )
 def test_bad_options_are_one_line_errors(rule, kwargs, message):
@@ -454,6 +463,24 @@ def test_disagreement_refuses_a_single_critic_at_construction():
         SACSVG("Pendulum-v1", **kwargs)
     kwargs["model_trainer_kwargs"] = dict(critic_hidden=(16,), critic_output_dim=8)
     assert InvariantSACSVG("Pendulum-v1", **kwargs).critic.n_critics == 1  # f and h make 2 members
+
+
+def test_include_models_with_one_dynamics_model_warns_and_with_two_does_not(recwarn):
+    kwargs = tiny_sac_svg_kwargs(expansion_trust="disagreement", expansion_trust_kwargs=dict(include_models=True))
+    for trainer in ("mle", "causal"):
+        with pytest.warns(UserWarning, match="include_models=True has no effect: the trainer fits 1 dynamics model"):
+            SACSVG("Pendulum-v1", model_trainer=trainer, **kwargs)
+    recwarn.clear()
+    InvariantSACSVG("Pendulum-v1", **kwargs, model_trainer_kwargs=dict(critic_hidden=(16,), critic_output_dim=8))
+    assert not [w for w in recwarn if "include_models" in str(w.message)]
+
+
+def test_every_option_of_every_rule_is_checked():
+    """A new option of a trust rule cannot skip make_expansion_trust's checks: each has its entry in option_checks."""
+    import inspect
+
+    for rule in EXPANSION_TRUST.values():
+        assert set(inspect.signature(rule.__init__).parameters) - {"self"} == set(rule.option_checks), rule.name
 
 
 def test_a_rule_without_value_expansion_warns_only_when_passed():

@@ -18,7 +18,7 @@ gradients. ``J_1`` is SAC's actor objective (the critic alone), ``J_H`` SAC-SVG'
 See ``docs/expansion_trust.md``.
 """
 
-import inspect
+import warnings
 from abc import ABC, abstractmethod
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -28,6 +28,7 @@ import numpy as np
 import torch as th
 
 from sb3_invariant_mbrl.buffers import TransitionWindows
+from sb3_invariant_mbrl.option_checks import OptionCheck, boolean, check_options, integer_at_least, number_above, options_dict
 
 if TYPE_CHECKING:
     from sb3_invariant_mbrl.learned_world_model import WorldModel
@@ -69,6 +70,8 @@ class ExpansionTrust(ABC):
     out_of_range_bound: float = DEFAULT_OUT_OF_RANGE_BOUND
     #: Whether :attr:`CandidateObjectives.member_objectives` should also hold every other dynamics model's rollout.
     uses_model_ensemble: bool = False
+    #: The check of each option of the rule (``expansion_trust_kwargs``; :func:`make_expansion_trust` runs them).
+    option_checks: ClassVar[dict[str, OptionCheck]] = {}
 
     @abstractmethod
     def weights(self, candidates: CandidateObjectives) -> th.Tensor:
@@ -108,12 +111,9 @@ class DisagreementTrust(ExpansionTrust):
     """
 
     name = "disagreement"
+    option_checks = {"eps": number_above(0.0), "include_models": boolean}
 
     def __init__(self, eps: float = 1e-6, include_models: bool = False) -> None:
-        if not eps > 0:
-            raise ValueError(f"expansion_trust_kwargs eps must be > 0, got {eps!r}.")
-        if not isinstance(include_models, bool):
-            raise ValueError(f"expansion_trust_kwargs include_models must be True or False, got {include_models!r}.")
         self.eps = float(eps)
         self.uses_model_ensemble = include_models
 
@@ -123,6 +123,13 @@ class DisagreementTrust(ExpansionTrust):
                 f'expansion_trust="disagreement" needs an ensemble of at least 2 members, here {n_critics} critic(s)'
                 + (f" and {n_models} dynamics model(s)" if self.uses_model_ensemble else "")
                 + ": use policy_kwargs n_critics >= 2 or another rule."
+            )
+        if self.uses_model_ensemble and n_models < 2:
+            warnings.warn(
+                f"expansion_trust_kwargs include_models=True has no effect: the trainer fits {n_models} dynamics model "
+                "(the invariant trainers fit 2); leave it out.",
+                UserWarning,
+                stacklevel=3,
             )
 
     def weights(self, candidates: CandidateObjectives) -> th.Tensor:
@@ -143,10 +150,9 @@ class InRangeTrust(ExpansionTrust):
     """
 
     name = "in_range"
+    option_checks = {"bound": number_above(0.0, meaning="running std")}
 
     def __init__(self, bound: float = DEFAULT_OUT_OF_RANGE_BOUND) -> None:
-        if not bound > 0:
-            raise ValueError(f"expansion_trust_kwargs bound must be > 0 (running std), got {bound!r}.")
         self.out_of_range_bound = float(bound)
 
     def weights(self, candidates: CandidateObjectives) -> th.Tensor:
@@ -173,13 +179,14 @@ class ModelErrorTrust(ExpansionTrust):
     """
 
     name = "error"
+    option_checks = {
+        "tolerance": number_above(0.0, inclusive=True, meaning="squared running std"),
+        "refresh_every": integer_at_least(1),
+        "newest": integer_at_least(1),
+        "max_windows": integer_at_least(1),
+    }
 
     def __init__(self, tolerance: float = 0.1, refresh_every: int = 1000, newest: int = 1000, max_windows: int = 256):
-        if not tolerance >= 0:
-            raise ValueError(f"expansion_trust_kwargs tolerance must be >= 0 (squared running std), got {tolerance!r}.")
-        for option, value in (("refresh_every", refresh_every), ("newest", newest), ("max_windows", max_windows)):
-            if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < 1:
-                raise ValueError(f"expansion_trust_kwargs {option} must be an integer >= 1, got {value!r}.")
         self.tolerance, self.refresh_every, self.newest, self.max_windows = (
             float(tolerance),
             refresh_every,
@@ -215,10 +222,12 @@ EXPANSION_TRUST: dict[str, type[ExpansionTrust]] = {
 
 def make_expansion_trust(rule: Any, kwargs: dict[str, Any] | None = None) -> ExpansionTrust | None:
     """
-    The rule ``expansion_trust=rule`` names with its options ``kwargs``; None for ``rule=None`` (no trust rule). Bad
-    input is one ``ValueError`` line naming what is valid.
+    The rule ``expansion_trust=rule`` names with its options ``kwargs``; None for ``rule=None`` (no trust rule). The
+    one check of the trust rules' options, called when the algorithm is constructed: bad input (an unknown rule or
+    option, a value of the wrong kind or range, :attr:`ExpansionTrust.option_checks`) is one ``ValueError`` line
+    naming what is valid.
     """
-    kwargs = dict(kwargs or {})
+    kwargs = options_dict("expansion_trust_kwargs", kwargs)
     if rule is None:
         if kwargs:
             raise ValueError(f"expansion_trust_kwargs {sorted(kwargs)} need an expansion_trust rule: one of {valid_rules()}.")
@@ -226,10 +235,7 @@ def make_expansion_trust(rule: Any, kwargs: dict[str, Any] | None = None) -> Exp
     if not isinstance(rule, str) or rule not in EXPANSION_TRUST:
         raise ValueError(f"Unknown expansion_trust {rule!r}: use one of {valid_rules()}.")
     cls = EXPANSION_TRUST[rule]
-    options = [name for name in inspect.signature(cls.__init__).parameters if name != "self"]
-    unknown = sorted(set(kwargs) - set(options))
-    if unknown:
-        raise ValueError(f"expansion_trust_kwargs {unknown} are not options of {rule!r} (its options: {options}).")
+    check_options(cls.option_checks, kwargs, repr(rule), prefix="expansion_trust_kwargs ")
     return cls(**kwargs)
 
 
