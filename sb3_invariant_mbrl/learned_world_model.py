@@ -20,7 +20,7 @@ import numpy as np
 import torch as th
 
 from sb3_invariant_mbrl.buffers import TransitionWindows
-from sb3_invariant_mbrl.evaluation import PredictionError, prediction_error
+from sb3_invariant_mbrl.evaluation import PredictionError, as_float_tensor, check_rollout_inputs, prediction_error
 from sb3_invariant_mbrl.trainers import ModelTrainer
 from sb3_invariant_mbrl.trainers.base import load_part_states
 from sb3_invariant_mbrl.world_model.dynamics import DynamicsModel, RolloutPolicy
@@ -247,11 +247,16 @@ class WorldModel:
         return self.trainer.dynamics_models()
 
     @th.no_grad()
-    def predict(self, observations: th.Tensor, actions: th.Tensor) -> th.Tensor:
+    def predict(self, observations: th.Tensor | np.ndarray, actions: th.Tensor | np.ndarray) -> th.Tensor:
         """
         Open-loop prediction in raw units: ``(k + 1, batch, obs_dim)`` observations from raw ``observations``
-        ``(batch, obs_dim)`` under ``actions`` ``(k, batch, action_dim)``; entry 0 is the start.
+        ``(batch, obs_dim)`` under ``actions`` ``(k, batch, action_dim)``, time first; entry 0 is the start. Tensors
+        or numpy arrays; shapes that do not fit the model are refused in one line.
         """
+        device = self.normalizer.mean.device
+        observations = as_float_tensor("observations", observations, device)
+        actions = as_float_tensor("actions", actions, device)
+        check_rollout_inputs(observations, actions, self.dynamics.obs_dim, self.dynamics.action_dim, "observations")
         x0 = self.normalizer.normalize(observations)
         return self.normalizer.denormalize(self.dynamics.rollout(x0, actions.shape[0], actions=actions).states)
 

@@ -172,3 +172,67 @@ def test_normalizer_statistics_are_exactly_the_eager_ones_and_load_old_files():
     for batch in batches[4:]:
         loaded.update(batch)
     assert all(th.equal(a, b) for a, b in zip(loaded.state_dict().values(), normalizer.state_dict().values()))
+
+
+def scoring_world_model():
+    """A WorldModel of 3 state variables and 2 action dimensions, only scored (issue 42's public API cases)."""
+    from sb3_invariant_mbrl.learned_world_model import WorldModel
+
+    th.manual_seed(0)
+    return WorldModel(MLEModelTrainer(dynamics_kwargs=TINY_DYNAMICS), 3, 2, with_heads=False)
+
+
+def windows_of(observations, actions) -> TransitionWindows:
+    return TransitionWindows(observations, actions, None, None)  # type: ignore[arg-type]  (scoring reads neither)
+
+
+@pytest.mark.parametrize(
+    ("observations", "actions", "message"),
+    [
+        (th.zeros(4, 2), th.zeros(2, 4, 2), r"observations must be \(batch, obs_dim=3\), got shape \(4, 2\)"),
+        (
+            th.zeros(4, 3),
+            th.zeros(2, 4, 5),
+            r"actions must be \(k, batch=4, action_dim=2\), time first, got shape \(2, 4, 5\)",
+        ),
+        (
+            th.zeros(4, 3),
+            th.zeros(4, 2),
+            r"got shape \(4, 2\) \(one step of a \(batch, action_dim\) tensor is actions\[None\]\)",
+        ),
+        (th.zeros(4, 3), th.zeros(2, 5, 2), r"actions must be \(k, batch=4, action_dim=2\)"),
+        (th.zeros(4, 3), "up", "actions must be a tensor or an array of numbers, got str"),
+    ],
+)
+def test_predict_refuses_shapes_that_do_not_fit_the_model(observations, actions, message):
+    with pytest.raises(ValueError, match=message):
+        scoring_world_model().predict(observations, actions)
+
+
+def test_predict_and_prediction_error_take_numpy_arrays_as_tensors():
+    world_model = scoring_world_model()
+    observations, actions = np.random.default_rng(0).normal(size=(3, 4, 3)), np.zeros((2, 4, 2))
+    predicted = world_model.predict(observations[0], actions)
+    th.testing.assert_close(predicted, world_model.predict(th.as_tensor(observations[0]).float(), th.zeros(2, 4, 2)))
+    error = world_model.prediction_error(windows_of(observations, actions))
+    expected = world_model.prediction_error(windows_of(th.as_tensor(observations).float(), th.zeros(2, 4, 2)))
+    np.testing.assert_allclose(error.normalized, expected.normalized)
+
+
+@pytest.mark.parametrize(
+    ("windows", "variables", "message"),
+    [
+        (windows_of(th.zeros(1, 4, 3), th.zeros(0, 4, 2)), None, "windows must hold T >= 1 transitions"),
+        (windows_of(th.zeros(3, 4, 3), th.zeros(4, 4, 2)), None, "got 3 observations and 4 actions per window"),
+        (windows_of(th.zeros(3, 0, 3), th.zeros(2, 0, 2)), None, "No windows to score the model on"),
+        (windows_of(th.zeros(3, 4, 2), th.zeros(2, 4, 2)), None, r"windows.observations\[0\] must be \(batch, obs_dim=3\)"),
+        (windows_of(th.zeros(3, 4, 3), th.zeros(2, 4, 1)), None, r"actions must be \(k, batch=4, action_dim=2\)"),
+        (windows_of(th.zeros(4, 3), th.zeros(2, 4, 2)), None, r"windows.observations must be \(T \+ 1, batch, obs_dim\)"),
+        (windows_of(th.zeros(3, 4, 3), th.zeros(2, 4, 2)), [], r"variables must be a non-empty list .* \[0, 3\)"),
+        (windows_of(th.zeros(3, 4, 3), th.zeros(2, 4, 2)), [7], r"variables must be .* got \[7\]"),
+        (windows_of(th.zeros(3, 4, 3), th.zeros(2, 4, 2)), [-1], r"variables must be .* got \[-1\]"),
+    ],
+)
+def test_prediction_error_refuses_windows_and_variables_that_do_not_fit(windows, variables, message):
+    with pytest.raises(ValueError, match=message):
+        scoring_world_model().prediction_error(windows, variables=variables)
