@@ -129,3 +129,71 @@ def test_the_check_leaves_a_stream_where_it_was_and_the_right_class_loads(tmp_pa
     np.testing.assert_array_equal(
         model.predict(observations, deterministic=True)[0], loaded.predict(observations, deterministic=True)[0]
     )
+
+
+@pytest.fixture(scope="module")
+def causal_file(tmp_path_factory):
+    """A SACSVG file whose world model is fit by the causal trainer (its warm-up length in model_trainer_kwargs)."""
+    path = tmp_path_factory.mktemp("causal") / "causal.zip"
+    SACSVG("Pendulum-v1", model_trainer="causal", **tiny_sac_svg_kwargs(model_trainer_kwargs=dict(warmup_updates=20))).save(
+        path
+    )
+    return path
+
+
+def _without(entry: str):
+    import json
+
+    def edit(content: bytes) -> bytes:
+        data = json.loads(content)
+        del data[entry]
+        return json.dumps(data).encode()
+
+    return edit
+
+
+@pytest.mark.parametrize("entry", ["model_trainer_spec", "model_trainer_kwargs", "dynamics_kwargs"])
+def test_a_file_without_a_world_model_setting_is_refused_naming_it(tmp_path, causal_file, entry):
+    _rewrite_data(causal_file, tmp_path / "cut.zip", _without(entry))
+    with pytest.raises(SaveFileError, match=rf"cut.zip is a damaged SACSVG file: its 'data' entry lacks \['{entry}'\]"):
+        SACSVG.load(tmp_path / "cut.zip")
+
+
+@pytest.mark.parametrize(
+    ("overrides", "error", "message"),
+    [
+        (
+            dict(model_trainer="mle"),
+            TypeError,
+            r"model_trainer='mle' cannot be built with model_trainer_kwargs \['warmup_updates'\]: .* load\(\) was given "
+            r"model_trainer: the saved world model fits only the trainer it was saved with \(model_trainer='causal'",
+        ),
+        (
+            dict(model_trainer="mle", model_trainer_kwargs={}),
+            ValueError,
+            r"MLEModelTrainer state has parts \['discovery', 'model', 'optimizer'\], expected \['model', 'optimizer'\]",
+        ),
+        (
+            dict(model_trainer_kwargs=dict(discovery="gated")),
+            ValueError,
+            r"CausalModelTrainer part 'discovery' does not fit its saved state: Error\(s\) in loading state_dict for "
+            r"GatedDiscovery: Missing key\(s\) in state_dict: \"log_alpha\"\. load\(\) was given model_trainer_kwargs",
+        ),
+    ],
+)
+def test_load_with_a_trainer_that_does_not_fit_the_file_says_why_in_one_line(causal_file, overrides, error, message):
+    with pytest.raises(error, match=message) as raised:
+        SACSVG.load(causal_file, **overrides)
+    assert "\n" not in str(raised.value)
+
+
+def test_an_invariant_variant_warns_when_the_file_has_another_trainer(causal_file, recwarn):
+    from sb3_invariant_mbrl import InvariantSACSVG
+    from sb3_invariant_mbrl.trainers import CausalModelTrainer
+
+    with pytest.warns(UserWarning, match="InvariantSACSVG.load: this file's world model is fit by CausalModelTrainer"):
+        loaded = InvariantSACSVG.load(causal_file)
+    assert isinstance(loaded.model_trainer, CausalModelTrainer)
+    recwarn.clear()
+    SACSVG.load(causal_file)  # the plain class takes every trainer
+    assert not [w for w in recwarn if "world model is fit by" in str(w.message)]

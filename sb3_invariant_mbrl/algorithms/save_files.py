@@ -100,6 +100,20 @@ def read_save_data(path: str | pathlib.Path | io.BufferedIOBase) -> dict[str, An
         ) from None
 
 
+#: The world-model settings every SACSVG / TQCSVG file's ``data`` holds (the files before ``expansion_trust`` too):
+#: without one, ``load()`` would build the world model from the constructor's default instead of what was saved.
+WORLD_MODEL_SETTINGS = (
+    "model_trainer_spec",
+    "model_trainer_kwargs",
+    "dynamics_kwargs",
+    "model_learning_rate",
+    "model_batch_size",
+    "model_max_grad_norm",
+    "model_gradient_steps",
+    "model_horizon",
+)
+
+
 def check_loadable(path: str | pathlib.Path | io.BufferedIOBase, algorithm: type) -> dict[str, Any] | None:
     """
     Refuse, with one line, a save file that ``algorithm.load`` (a SACSVG or TQCSVG class) cannot read; return its
@@ -107,13 +121,20 @@ def check_loadable(path: str | pathlib.Path | io.BufferedIOBase, algorithm: type
 
     :param path: The file (path or stream), as given to ``load()``.
     :param algorithm: The class whose ``load()`` was called; its ``base_name`` is the critic it needs.
-    :raises SaveFileError: for a damaged file, or a file of another algorithm.
+    :raises SaveFileError: for a damaged file (its ``data`` unreadable, or without a :data:`WORLD_MODEL_SETTINGS`
+        entry), or a file of another algorithm.
     """
     data = read_save_data(path)
     if data is None:
         return None
     kind = save_file_kind(data)
     if kind.world_model and kind.critic == algorithm.base_name:
+        missing = [name for name in WORLD_MODEL_SETTINGS if name not in data]
+        if missing:
+            raise SaveFileError(
+                f"{getattr(path, 'name', path)} is a damaged {kind.critic}SVG file: its 'data' entry lacks {missing}, so "
+                "its world model cannot be rebuilt as saved; save the model again or use an intact copy."
+            )
         return data
     raise SaveFileError(
         f"{getattr(path, 'name', path)} is {kind.describe()}, which {algorithm.__name__}.load cannot read: "

@@ -7,6 +7,7 @@ saved before the world model was one object load. What a file holds, read before
 import copy
 import io
 import pathlib
+import warnings
 from typing import Any, ClassVar, TypeVar
 
 import torch as th
@@ -16,13 +17,48 @@ from stable_baselines3.common.type_aliases import GymEnv
 from sb3_invariant_mbrl.algorithms.save_files import check_loadable
 from sb3_invariant_mbrl.compilation import COMPILED_METHODS
 from sb3_invariant_mbrl.learned_world_model import upgrade_legacy_parameters
-from sb3_invariant_mbrl.trainers import ModelTrainer
+from sb3_invariant_mbrl.trainers import TRAINERS, ModelTrainer
 
 SelfSaveLoad = TypeVar("SelfSaveLoad", bound="SaveLoadMixin")
 
 #: Settings that files saved before the setting existed lack, with the value those models were trained with (the
 #: constructor would fill the preset's, which may differ: the trust rule became the presets' default later).
 SETTINGS_BEFORE_THEY_EXISTED: dict[str, Any] = {"expansion_trust": None, "expansion_trust_kwargs": {}}
+
+
+def with_trainer_hint(error: Exception, data: dict[str, Any] | None, overrides: list[str]) -> Exception:
+    """
+    ``error`` of a ``load()`` given ``model_trainer`` or ``model_trainer_kwargs`` (``overrides``, as the attributes they
+    set), with what to do added to its message: the saved world-model state fits the trainer it was saved with.
+    """
+    if not overrides or type(error) not in (TypeError, ValueError):
+        return error
+    given = " and ".join(name.replace("_spec", "") for name in overrides)
+    saved = (
+        "" if data is None else f" (model_trainer={data.get('model_trainer_spec')!r}, {data.get('model_trainer_kwargs')!r})"
+    )
+    return type(error)(
+        f"{str(error).rstrip('.')}. load() was given {given}: the saved world model fits only the trainer it was "
+        f"saved with{saved}; leave {given} out to load it as saved."
+    )
+
+
+def warn_about_another_trainer(cls: type, model: Any) -> None:
+    """
+    Warn where a variant that only sets the default trainer (``InvariantSACSVG``, ``InvariantTQCSVG``:
+    ``with_default_model_trainer``) loaded a file whose trainer is not of that kind: the model keeps the saved trainer.
+    """
+    default = getattr(cls.__init__, "default_model_trainer", None)
+    trainer = model.model_trainer
+    if default is None or trainer is None or isinstance(trainer, TRAINERS[default]):
+        return
+    warnings.warn(
+        f"{cls.__name__}.load: this file's world model is fit by {type(trainer).__name__}, not the {default!r} trainer "
+        f"{cls.__name__} stands for; the model keeps the saved trainer. Load it with the base class's load (e.g. "
+        "SACSVG.load) to say so.",
+        UserWarning,
+        stacklevel=3,
+    )
 
 
 class SaveLoadMixin:
@@ -59,8 +95,9 @@ class SaveLoadMixin:
         if "model_trainer" in kwargs:
             spec = kwargs.pop("model_trainer")
             kwargs["model_trainer_spec"] = copy.deepcopy(spec) if isinstance(spec, ModelTrainer) else spec
+        trainer_overrides = sorted({"model_trainer_spec", "model_trainer_kwargs"} & set(kwargs))
         try:
-            return super().load(
+            model = super().load(
                 path,
                 env=env,
                 device=device,
@@ -73,8 +110,12 @@ class SaveLoadMixin:
             # SB3 answers a ValueError of set_parameters (e.g. a trainer whose parts differ) with a KeyError of its
             # DQN compatibility patch; surface the original
             if isinstance(error.__context__, ValueError):
-                raise error.__context__ from None
+                raise with_trainer_hint(error.__context__, data, trainer_overrides) from None
             raise
+        except (TypeError, ValueError) as error:
+            raise with_trainer_hint(error, data, trainer_overrides) from None
+        warn_about_another_trainer(cls, model)
+        return model
 
     def _excluded_save_params(self) -> list[str]:
         return [

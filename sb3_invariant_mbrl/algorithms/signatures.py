@@ -14,7 +14,8 @@ def with_default_model_trainer(init: InitT, model_trainer: str) -> InitT:
     """
     ``init`` with ``model_trainer`` defaulting to ``model_trainer`` (for a subclass such as InvariantTQCSVG that
     changes only that default). The signature ``inspect`` shows is ``init``'s with the new default, so rl-zoo3's
-    preset handling and the yml checks see it.
+    preset handling and the yml checks see it; ``default_model_trainer`` on the result names the default, for
+    ``load()``'s warning about a file of another trainer.
     """
     signature = inspect.signature(init)
 
@@ -26,6 +27,7 @@ def with_default_model_trainer(init: InitT, model_trainer: str) -> InitT:
 
     parameters = [p.replace(default=model_trainer) if p.name == "model_trainer" else p for p in signature.parameters.values()]
     wrapper.__signature__ = signature.replace(parameters=parameters)  # type: ignore[attr-defined]
+    wrapper.default_model_trainer = model_trainer  # type: ignore[attr-defined]  (what load() warns about)
     return wrapper  # type: ignore[return-value]
 
 

@@ -197,14 +197,20 @@ class WorldModelMixin(SaveLoadMixin, LearnMixin):
         if isinstance(self.model_trainer_spec, ModelTrainer):
             trainer = make_trainer(copy.deepcopy(self.model_trainer_spec))  # the spec stays a fresh instance, for load()
         else:
-            trainer = make_trainer(
-                self.model_trainer_spec,
-                dynamics_kwargs=self.dynamics_kwargs,
-                learning_rate=self.model_learning_rate,
-                batch_size=self.model_batch_size,
-                max_grad_norm=self.model_max_grad_norm,
-                **self.model_trainer_kwargs,
-            )
+            try:
+                trainer = make_trainer(
+                    self.model_trainer_spec,
+                    dynamics_kwargs=self.dynamics_kwargs,
+                    learning_rate=self.model_learning_rate,
+                    batch_size=self.model_batch_size,
+                    max_grad_norm=self.model_max_grad_norm,
+                    **self.model_trainer_kwargs,
+                )
+            except TypeError as error:  # an option the trainer does not take: name the argument it came from
+                raise TypeError(
+                    f"model_trainer={self.model_trainer_spec!r} cannot be built with model_trainer_kwargs "
+                    f"{sorted(self.model_trainer_kwargs)}: {error}"
+                ) from error
         world_model = WorldModel(
             trainer,
             int(self.observation_space.shape[0]),

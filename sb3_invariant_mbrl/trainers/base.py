@@ -183,11 +183,19 @@ def load_part_states(owner: str, parts: dict[str, Any], state: dict[str, Any], s
     :param owner: Whose state it is, for the error.
     """
     if strict and set(state) != set(parts):
-        raise ValueError(f"{owner} state has parts {sorted(state)}, expected {sorted(parts)}.")
+        raise ValueError(
+            f"{owner} state has parts {sorted(state)}, expected {sorted(parts)}: the saved state is damaged, or was saved "
+            "by another trainer."
+        )
     for name, part in parts.items():
         if name not in state:
             continue
         if isinstance(part, (nn.Module, ModelTrainer)):
-            part.load_state_dict(state[name], strict=strict)
+            try:
+                part.load_state_dict(state[name], strict=strict)
+            except RuntimeError as error:  # torch lists the missing and unexpected keys over several lines
+                raise ValueError(
+                    f"{owner} part {name!r} does not fit its saved state: {' '.join(str(error).split())}"
+                ) from None
         else:  # an optimizer
             part.load_state_dict(state[name])
