@@ -50,15 +50,18 @@ def as_float_tensor(name: str, value: Any, device: th.device) -> th.Tensor:
         raise ValueError(f"{name} must be a tensor or an array of numbers, got {type(value).__name__}.") from None
 
 
-def check_rollout_inputs(observations: th.Tensor, actions: th.Tensor, obs_dim: int, action_dim: int, start: str) -> None:
+def check_rollout_inputs(
+    observations: th.Tensor, actions: th.Tensor, dynamics: DynamicsModel, normalizer: RunningNormalizer, start: str
+) -> None:
     """
-    Refuse, in one line naming what was expected, start observations or actions whose shapes do not fit a rollout of a
-    model of ``obs_dim`` state variables and ``action_dim`` action dimensions.
+    Refuse, in one line naming what was expected, start observations or actions whose shapes do not fit a rollout of
+    ``dynamics`` (its observation width is the normaliser's; its action width its ``action_dim``, where it has one).
 
     :param observations: ``(batch, obs_dim)``.
     :param actions: ``(k, batch, action_dim)``, time first.
     :param start: How the caller names the start observations (e.g. ``"windows.observations[0]"``).
     """
+    obs_dim, action_dim = int(normalizer.mean.shape[-1]), getattr(dynamics, "action_dim", actions.shape[-1])
     if observations.dim() != 2 or observations.shape[1] != obs_dim:
         raise ValueError(f"{start} must be (batch, obs_dim={obs_dim}), got shape {tuple(observations.shape)}.")
     expected = (observations.shape[0], action_dim)
@@ -104,7 +107,7 @@ def prediction_error(
     all_actions = as_float_tensor("windows.actions", windows.actions, device)
     if all_observations.dim() != 3:
         raise ValueError(f"windows.observations must be (T + 1, batch, obs_dim), got shape {tuple(all_observations.shape)}.")
-    check_rollout_inputs(all_observations[0], all_actions, dynamics.obs_dim, dynamics.action_dim, "windows.observations[0]")
+    check_rollout_inputs(all_observations[0], all_actions, dynamics, normalizer, "windows.observations[0]")
     horizon, n_windows = int(all_actions.shape[0]), int(all_actions.shape[1])
     if n_windows == 0:
         raise ValueError("No windows to score the model on.")
@@ -113,7 +116,7 @@ def prediction_error(
             f"windows must hold T >= 1 transitions, observations (T + 1, ...) and actions (T, ...): got "
             f"{all_observations.shape[0]} observations and {horizon} actions per window."
         )
-    check_variables(variables, dynamics.obs_dim)
+    check_variables(variables, int(all_observations.shape[-1]))
     index = slice(None) if variables is None else th.as_tensor(list(variables), dtype=th.long)
     squared_sums = th.zeros(2, horizon, dtype=th.float64, device=device)
     for lo in range(0, n_windows, chunk_size):

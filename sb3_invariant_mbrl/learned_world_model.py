@@ -256,7 +256,7 @@ class WorldModel:
         device = self.normalizer.mean.device
         observations = as_float_tensor("observations", observations, device)
         actions = as_float_tensor("actions", actions, device)
-        check_rollout_inputs(observations, actions, self.dynamics.obs_dim, self.dynamics.action_dim, "observations")
+        check_rollout_inputs(observations, actions, self.dynamics, self.normalizer, "observations")
         x0 = self.normalizer.normalize(observations)
         return self.normalizer.denormalize(self.dynamics.rollout(x0, actions.shape[0], actions=actions).states)
 

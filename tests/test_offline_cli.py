@@ -251,3 +251,36 @@ def test_the_module_entry_point_prints_one_line_and_no_traceback(tmp_path):
     result = subprocess.run([*command, "--output", str(tmp_path / "e.csv")], capture_output=True, text=True, timeout=120)
     assert result.returncode == 2
     assert result.stderr.startswith("error: No replay buffer") and result.stderr.count("\n") == 1
+
+
+def test_evaluate_takes_trainer_kwargs_keyed_by_label(buffer_file, tmp_path, capsys):
+    """``evaluate --trainer-kwargs`` reaches each label's trainer: two causal rules side by side (issue 42)."""
+    options = '{"dense": {"discovery": "dense"}, "oracle": {"discovery": "oracle", "mask": [[1, 0, 0], [0, 1, 1]]}}'
+    argv = ["evaluate", str(buffer_file), "--sizes", "100", "--test-size", "50", "--horizons", "1"]
+    argv += ["--trainers", "dense=causal", "oracle=causal", "--trainer-kwargs", options, *fit_options(tmp_path)]
+    code, err = run(argv, capsys)
+    assert code == 0, err
+    rows = (tmp_path / "out.csv").read_text().splitlines()
+    assert [row.split(",")[0] for row in rows[1:]] == ["dense", "oracle"]
+    assert rows[1].split(",")[4] != rows[2].split(",")[4]  # the masks differ, so do the errors
+
+
+@pytest.mark.parametrize(
+    ("command", "trainer_kwargs", "message"),
+    [
+        ("evaluate", '{"causal": {"discovery": "oracle", "mask": [[1.5, 0, 0], [0, 1, 0]]}}', "mask must hold True/False"),
+        ("evaluate", '{"causal": {"variable_hidden": [-4]}}', "variable_hidden must be a list of layer widths"),
+        ("evaluate", '{"causal": {"reference_mask": "NoSuchEnv-v0"}}', "is not a registered env id"),
+        ("evaluate", '{"other": {}}', "--trainer-kwargs names ['other'], which are not among the --trainers labels"),
+        ("parents", '{"causal": {"discovery_kwargs": {"score_windows": 0}}}', "score_windows must be an integer >= 1"),
+        ("parents", '{"causal": {"variable_hidden": "64"}}', "variable_hidden must be a list of layer widths"),
+        ("parents", '{"causal": {"warmup_updates": 2.5}}', "warmup_updates must be an integer >= 1"),
+    ],
+)
+def test_bad_causal_trainer_kwargs_are_one_line_errors_before_any_fit(
+    buffer_file, tmp_path, capsys, command, trainer_kwargs, message
+):
+    argv = [command, str(buffer_file), "--test-size", "50", "--trainers", "causal", "--trainer-kwargs", trainer_kwargs]
+    argv += ["--sizes", "100"] if command == "evaluate" else ["--output", str(tmp_path / "parents.npz")]
+    code, err = run([*argv, *fit_options(tmp_path)[:-2]], capsys)
+    assert_one_line_error(code, err, message)

@@ -113,12 +113,13 @@ def run_evaluate(args: argparse.Namespace) -> None:
     from sb3_invariant_mbrl.offline.evaluate import EVALUATE_FIELDS, evaluate_trainers
     from sb3_invariant_mbrl.offline.report import markdown_table, plot_error_curves, write_csv
 
+    _trainer_choices(args)  # the labels of --trainer-kwargs, before any work
     check_writable(args.output, _figure_path(args))
     rows = evaluate_trainers(
         load_source(args.buffer, "evaluate"),
         args.trainers,
         args.sizes,
-        **_options(args, "seeds", "horizons", "test_size", "test_slice", "max_test_windows"),
+        **_options(args, "seeds", "horizons", "test_size", "test_slice", "max_test_windows", "trainer_kwargs"),
         config=_fit_config(args),
         progress=not args.no_progress,
     )

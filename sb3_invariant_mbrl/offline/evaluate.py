@@ -4,7 +4,7 @@ Fit model trainers from scratch on the oldest part of a saved buffer and score t
 """
 
 import importlib
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -336,16 +336,20 @@ def evaluate_trainers(
     config: FitConfig = FitConfig(),
     max_test_windows: int = 2000,
     progress: bool = True,
+    trainer_kwargs: Mapping[str, dict[str, Any]] | None = None,
 ) -> list[dict[str, Any]]:
     """
     For every trainer, seed and data size ``N``: fit on the first ``N`` transitions in time order with windows
     of ``max(horizons)`` transitions and score the ``k``-step error for each ``k`` in ``horizons`` on the
     held-out slice (see :func:`~sb3_invariant_mbrl.offline.replay.time_split`).
 
+    :param trainer_kwargs: Options of each trainer, by its label (``--trainer-kwargs``); every trainer is built with
+        them once before the first fit.
     :return: One row per (trainer, seed, size, horizon) with the columns of :data:`EVALUATE_FIELDS`.
     """
     seeds, sizes = list(seeds), sorted(sizes)
     specs = {trainer_label(name): resolve_trainer(name) for name in trainers}
+    options = {label: dict((trainer_kwargs or {}).get(label, {})) for label in specs}
     length = max(horizons)
     splits = {size: time_split(buffer, size, test_size, test_slice, largest_train_size=max(sizes)) for size in sizes}
     for size, split in splits.items():
@@ -357,13 +361,14 @@ def evaluate_trainers(
     for split in splits.values():
         training_windows(buffer, length, split.train)
     for name, spec in specs.items():
-        check_trainer(name, spec, buffer, config)
+        check_trainer(name, spec, buffer, config, **options[name])
     rows: list[dict[str, Any]] = []
     runs = [(name, seed, size) for name in specs for seed in seeds for size in sizes]
     with tqdm(total=len(runs) * config.updates, desc="evaluate", unit="update", disable=not progress, mininterval=2.0) as bar:
         for name, seed, size in runs:
             bar.set_postfix(trainer=name, seed=seed, size=str(size), refresh=False)
-            error = fit_and_score(specs[name], buffer, splits[size], seed, config, length, test_sets[size], bar=bar)
+            split, test_set = splits[size], test_sets[size]
+            error = fit_and_score(specs[name], buffer, split, seed, config, length, test_set, bar=bar, **options[name])
             for horizon in horizons:
                 rows.append(
                     {

@@ -228,7 +228,7 @@ def build_parser() -> argparse.ArgumentParser:
         ),
     )
     evaluate.add_argument("buffer", help=SOURCE_HELP)
-    _add_trainers(evaluate, ["mle", "invariant"])
+    _add_trainers(evaluate, ["mle", "invariant"], '{"causal": {"discovery": "gated"}}')
     _add_sizes_and_horizons(evaluate)
     evaluate.add_argument(
         "--test-slice",
