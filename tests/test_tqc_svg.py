@@ -286,7 +286,7 @@ def test_zoo_trains_tqc_svg_with_the_cpu_preset_and_our_class_loads_it(tmp_path)
 
 
 def test_bare_preset_name_on_the_command_line_is_quoted_for_rl_zoo3():
-    from sb3_invariant_mbrl.zoo.__main__ import with_quoted_preset
+    from sb3_invariant_mbrl.zoo.__main__ import with_quoted_names
 
     args = ["-params", "preset:cpu", "horizon:5", "preset:'paper'", "my_preset:cpu"]
-    assert with_quoted_preset(args) == ["-params", "preset:'cpu'", "horizon:5", "preset:'paper'", "my_preset:cpu"]
+    assert with_quoted_names(args) == ["-params", "preset:'cpu'", "horizon:5", "preset:'paper'", "my_preset:cpu"]

@@ -290,3 +290,33 @@ def test_table_runner_smoke_on_pendulum(tmp_path):
     assert (
         tmp_path / "runs" / "sac_svg" / "h3" / "Pendulum-v1" / "seed0" / "sac_svg" / "Pendulum-v1_1" / "Pendulum-v1.zip"
     ).is_file()
+
+
+def test_bare_names_of_every_string_option_are_quoted_and_python_constants_are_not():
+    from sb3_invariant_mbrl.zoo.__main__ import with_quoted_names
+
+    args = ["-params", "model_trainer:causal", "expansion_trust:error", "target_entropy:auto", "expansion_trust:None"]
+    quoted = ["-params", "model_trainer:'causal'", "expansion_trust:'error'", "target_entropy:'auto'", "expansion_trust:None"]
+    assert with_quoted_names(args) == quoted
+    assert with_quoted_names(["horizon:three", "model_trainer:'mle'", "compile_model:True"]) == [
+        "horizon:three",
+        "model_trainer:'mle'",
+        "compile_model:True",
+    ]
+
+
+@pytest.mark.parametrize(
+    ("params", "message"),
+    [
+        (["expansion_trust:bogus"], "error: Unknown expansion_trust 'bogus': use one of None"),
+        (["model_trainer:bogus"], "error: Unknown model_trainer 'bogus'"),
+        (["preset:bogus"], "error: Unknown preset 'bogus'"),
+        (["model_trainer:causal", "model_trainer_kwargs:dict(variable_hidden=[-4])"], "error: variable_hidden must be"),
+    ],
+)
+def test_a_bad_name_on_the_command_line_is_one_line_and_exit_2(tmp_path, capsys, params, message):
+    argv = ["train", "--algo", "sac_svg", "--env", "Pendulum-v1", "-f", str(tmp_path), *TINY, "-params", *params]
+    with pytest.raises(SystemExit) as exit_:
+        main(argv)
+    err = capsys.readouterr().err
+    assert exit_.value.code == 2 and err.count("\n") == 1 and err.startswith(message), err

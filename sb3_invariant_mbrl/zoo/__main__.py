@@ -9,8 +9,11 @@ Registers ``sac_svg``, ``invariant_sac_svg``, ``tqc_svg`` and ``invariant_tqc_sv
 - ``train`` merges ``model_trainer_kwargs`` / ``dynamics_kwargs`` overrides (``-params``, ``-optimize``,
   ``--trial-id``) into the yml's dicts (:mod:`sb3_invariant_mbrl.zoo.nested`), loads ``--trial-id 0``
   (rl-zoo3 ignores it) and refuses ``--trial-id`` without ``--storage`` and ``--study-name``;
-- ``train`` takes ``-params preset:cpu`` as written: rl-zoo3 evaluates every ``-params`` value as Python, where
-  a bare ``cpu`` is an undefined name, so a bare identifier after ``preset:`` is quoted first;
+- ``train`` takes ``-params preset:cpu`` (and ``model_trainer:causal``, ``expansion_trust:error``,
+  ``target_entropy:auto``) as written: rl-zoo3 evaluates every ``-params`` value as Python, where a bare ``cpu`` is an
+  undefined name, so a bare identifier after these keys is quoted first (``None``, ``True``, ``False`` are not);
+- a bad argument that this package's checks refuse (a preset, trainer or trust rule name, an option) is printed as
+  their one ``error:`` line, exit status 2, not a traceback;
 - ``enjoy`` and ``record-video`` load our models with ``buffer_size=1`` (rl-zoo3 does so only for its own
   off-policy algorithms), so watching an agent does not allocate a million-transition replay buffer;
 - without a display, ``record-video`` renders MuJoCo through EGL and refuses, in one line, an env that cannot
@@ -25,10 +28,14 @@ import runpy
 import sys
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import ExitStack, contextmanager
+from pathlib import Path
 from typing import Any
 
 from sb3_invariant_mbrl.zoo import ALGORITHMS, default_conf_file, headless, register
 from sb3_invariant_mbrl.zoo.nested import merging_nested_hyperparameters
+
+#: This package's source folder: an error raised in it is one of its own checks.
+PACKAGE_DIR = Path(__file__).resolve().parents[1]
 
 #: Sub-commands: rl-zoo3's functions as ``module:function``, or a script run as ``__main__`` as ``module``.
 COMMANDS = {
@@ -62,13 +69,33 @@ def with_default_conf_file(args: Sequence[str]) -> list[str]:
     return args
 
 
-#: ``preset:NAME`` with a bare identifier (``preset:cpu``), which rl-zoo3's ``eval`` would take for a variable.
-_BARE_PRESET = re.compile(r"preset:([A-Za-z_]\w*)")
+#: The string-valued options of our algorithms: rl-zoo3's ``-params`` evaluates every value as Python, so a bare name
+#: (``model_trainer:causal``) would be an undefined variable.
+STRING_OPTIONS = ("preset", "model_trainer", "expansion_trust", "target_entropy")
+#: ``KEY:NAME`` for one of :data:`STRING_OPTIONS` with a bare identifier as its value.
+_BARE_NAME = re.compile(rf"({'|'.join(STRING_OPTIONS)}):([A-Za-z_]\w*)")
+#: Bare names that are Python values, left as they are (``expansion_trust:None`` is no trust rule).
+PYTHON_CONSTANTS = ("None", "True", "False")
 
 
-def with_quoted_preset(args: Sequence[str]) -> list[str]:
-    """``preset:cpu`` -> ``preset:'cpu'``, so that rl-zoo3's ``-params`` parser reads the preset's name as a string."""
-    return [f"preset:{match.group(1)!r}" if (match := _BARE_PRESET.fullmatch(arg)) else arg for arg in args]
+def with_quoted_names(args: Sequence[str]) -> list[str]:
+    """
+    ``model_trainer:causal`` -> ``model_trainer:'causal'`` (and so for every :data:`STRING_OPTIONS` key), so that
+    rl-zoo3's ``-params`` parser reads the name as a string; ``None``, ``True`` and ``False`` stay Python's.
+    """
+    quoted = []
+    for arg in args:
+        match = _BARE_NAME.fullmatch(arg)
+        quoted.append(f"{match.group(1)}:{match.group(2)!r}" if match and match.group(2) not in PYTHON_CONSTANTS else arg)
+    return quoted
+
+
+def raised_here(error: BaseException) -> bool:
+    """Whether ``error`` was raised by this package's code (its argument checks), not by rl-zoo3 or a library."""
+    frame = error.__traceback__
+    while frame is not None and frame.tb_next is not None:
+        frame = frame.tb_next
+    return frame is not None and Path(frame.tb_frame.f_code.co_filename).resolve().is_relative_to(PACKAGE_DIR)
 
 
 class _ReplayFreeLoader:
@@ -136,7 +163,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     register()
     script = _load_command(command)
     if command == "train":
-        args = with_quoted_preset(with_default_conf_file(args))
+        args = with_quoted_names(with_default_conf_file(args))
         check_trial_id(args)
     if command == "plot-train":
         args, output = headless.split_output_argument(args)
@@ -153,6 +180,11 @@ def main(argv: Sequence[str] | None = None) -> None:
                 stack.enter_context(merging_nested_hyperparameters(tuple(ALGORITHMS)))
             stack.enter_context(headless.saving_shown_figures(output))
             script()
+    except (TypeError, ValueError) as error:
+        if not raised_here(error):
+            raise
+        print(f"error: {error}", file=sys.stderr)  # our checks' one line (an argument and what to do), not a traceback
+        raise SystemExit(2) from None
     finally:
         sys.argv = saved_argv
 
