@@ -58,6 +58,17 @@ def open_unit_interval(text: str) -> float:
     return value
 
 
+def env_id(text: str) -> str:
+    """A registered Gymnasium env id (gymnasium is imported only when the check runs)."""
+    import gymnasium as gym
+
+    try:
+        gym.spec(text)
+    except gym.error.Error as error:
+        raise argparse.ArgumentTypeError(f"{error} (a registered Gymnasium id such as Humanoid-v4)") from None
+    return text
+
+
 def check_writable(path: str | Path, folder: bool = False) -> None:
     """
     Make sure an output file (or, with ``folder``, files inside an output folder) can be written, creating

@@ -3,7 +3,7 @@
 import argparse
 import json
 
-from sb3_invariant_mbrl.cli_args import OneLineErrorParser, nonnegative_int, positive_float, positive_int
+from sb3_invariant_mbrl.cli_args import OneLineErrorParser, env_id, nonnegative_int, positive_float, positive_int
 
 DESCRIPTION = """\
 Model test error from saved SB3 replay buffers or local Minari datasets, without any environment interaction.
@@ -76,17 +76,6 @@ def trainer_name(text: str) -> str:
         resolve_trainer(text)
     except OfflineInputError as error:
         raise argparse.ArgumentTypeError(str(error)) from None
-    return text
-
-
-def env_id(text: str) -> str:
-    """A registered Gymnasium env id."""
-    import gymnasium as gym
-
-    try:
-        gym.spec(text)
-    except gym.error.Error as error:
-        raise argparse.ArgumentTypeError(f"{error} (a registered Gymnasium id such as Humanoid-v4)") from None
     return text
 
 
