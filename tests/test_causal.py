@@ -356,6 +356,7 @@ BAD_CAUSAL_OPTIONS = [
     (dict(discovery="oracle", mask=[[2, 0, 0, 0]] * 3), "mask must hold True/False .* got 2"),
     (dict(discovery="oracle", mask=[["yes", "no", "no", "no"]] * 3), "mask must be a 2-D boolean array"),
     (dict(discovery="oracle", mask=[True, False]), "mask must be a 2-D boolean array .* shape \\(2,\\)"),
+    (dict(discovery="oracle", mask=[[1, 0], [1]]), "mask must be a 2-D boolean array .* rows of unequal length"),
     (dict(discovery="oracle", mask="NoSuchEnv-v0"), "mask='NoSuchEnv-v0' is not a registered env id"),
     (dict(reference_mask="NoSuchEnv-v0"), "reference_mask='NoSuchEnv-v0' is not a registered env id"),
     (dict(warmup_updates=2.5), "warmup_updates must be an integer >= 1, got 2.5"),

@@ -79,8 +79,10 @@ def check_mask_spec(name: str, spec: Any) -> None:
         return
     try:
         mask = np.asarray(spec)
-    except ValueError:  # a ragged list
-        mask = np.asarray(None)
+    except ValueError:  # numpy refuses a ragged list
+        raise ValueError(
+            f"{name} must be a 2-D boolean array or an env id with parents(), got rows of unequal length."
+        ) from None
     numeric = np.issubdtype(mask.dtype, np.number)
     if mask.ndim != 2 or not (mask.dtype == bool or numeric):
         got = f"shape {mask.shape}" if mask.ndim != 2 else f"entries of type {mask.dtype}"
