@@ -446,3 +446,23 @@ def test_recurrent_sizes_given_to_the_causal_trainer_warn_in_the_algorithm():
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         SACSVG("Pendulum-v1", model_trainer="causal", **kwargs)
+
+
+# ---------------------------------------------------------------- issue 40
+
+
+def test_the_offline_fit_and_svg_tell_the_trainer_its_data_size(small_data):
+    _, _, trainer = fit(small_data, 20, discovery="dense")
+    assert trainer.data_size == 1000  # the training slice's transitions
+    model = SACSVG("Pendulum-v1", **tiny_sac_svg_kwargs(model_trainer="factored", dynamics_kwargs=dict(hidden=(16,))))
+    model.learn(300)
+    assert model.model_trainer.data_size == 300  # the replay buffer's, before the last train() call
+
+
+def test_the_factored_trainer_is_the_causal_model_with_every_edge():
+    trainer = make_trainer("factored")
+    trainer.setup(3, 1)
+    assert isinstance(trainer, CausalModelTrainer) and trainer.discovery_name == "dense"
+    assert trainer.parent_mask().all() and trainer.mask_fixed
+    with pytest.raises(ValueError, match="discovery"):
+        make_trainer("factored", discovery="bogus")

@@ -294,6 +294,8 @@ class WorldModelMixin(SaveLoadMixin, LearnMixin):
         timer = self.phase_timer
 
         world_model = self.world_model
+        if world_model is not None:  # the transitions the model's windows come from (the causal trainer's tests read it)
+            world_model.trainer.set_data_size(chronological_size(self.replay_buffer) * self.n_envs)  # type: ignore[arg-type]
         if use_expansion and self.expansion_trust_rule is not None:
             self.expansion_trust_rule.refresh(self.num_timesteps, self.horizon, world_model, self._recent_windows)
         for gradient_step in range(gradient_steps):

@@ -215,6 +215,7 @@ def fresh_world_model(
         device=config.device,
     )
     world_model.observe(buffer.observations[chronological_rows(buffer, *train_range)].reshape(-1, buffer.obs_shape[0]))
+    world_model.trainer.set_data_size((train_range[1] - train_range[0]) * buffer.n_envs)
     return world_model
 
 

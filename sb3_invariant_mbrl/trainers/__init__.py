@@ -3,7 +3,7 @@
 from typing import Any
 
 from sb3_invariant_mbrl.trainers.base import ModelTrainer, WindowSampler
-from sb3_invariant_mbrl.trainers.causal import CausalModelTrainer
+from sb3_invariant_mbrl.trainers.causal import CausalModelTrainer, FactoredModelTrainer
 from sb3_invariant_mbrl.trainers.invariant import (
     InvariantModelTrainer,
     LiteralInvariantModelTrainer,
@@ -18,6 +18,7 @@ TRAINERS: dict[str, type[ModelTrainer]] = {
     "invariant_literal": LiteralInvariantModelTrainer,
     "invariant_living": LivingInvariantModelTrainer,
     "causal": CausalModelTrainer,
+    "factored": FactoredModelTrainer,
 }
 
 
@@ -55,6 +56,7 @@ def make_trainer(spec: str | type[ModelTrainer] | ModelTrainer, **kwargs: Any) -
 __all__ = [
     "TRAINERS",
     "CausalModelTrainer",
+    "FactoredModelTrainer",
     "InvariantModelTrainer",
     "LiteralInvariantModelTrainer",
     "LivingInvariantModelTrainer",

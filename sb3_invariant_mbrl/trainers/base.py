@@ -61,12 +61,22 @@ class ModelTrainer(ABC):
         self.is_setup = False
         #: The latest measured diagnostics (name -> value), logged by ``ModelTestErrorCallback``; none by default.
         self.diagnostics: dict[str, float] = {}
+        #: How many real transitions the windows are drawn from (:meth:`set_data_size`); None when not told.
+        self.data_size: int | None = None
 
     def setup(self, obs_dim: int, action_dim: int, device: th.device | str = "cpu") -> None:
         """Build the models and optimizers for the given sizes, on ``device``."""
         self.obs_dim, self.action_dim, self.device = obs_dim, action_dim, th.device(device)
         self._build()
         self.is_setup = True
+
+    def set_data_size(self, transitions: int) -> None:
+        """
+        Tell the trainer how many real transitions its windows are drawn from (SACSVG does before every ``train()``,
+        the offline fits before fitting): the seam for a fit that depends on the data size, such as a parent test whose
+        power grows with the data (issue 40). The built-in trainers only keep it, in :attr:`data_size`.
+        """
+        self.data_size = int(transitions)
 
     def check_setup(self, what: str) -> None:
         """Refuse, in one line, a use of ``what`` (a method or property) before :meth:`setup` built the models."""

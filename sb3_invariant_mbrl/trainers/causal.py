@@ -354,3 +354,15 @@ class CausalModelTrainer(MLEModelTrainer):
         if self.reference is not None:
             metrics.update(edge_agreement(mask, self.reference))
         return metrics
+
+
+class FactoredModelTrainer(CausalModelTrainer):
+    """
+    The factored world model with every edge (``model_trainer="factored"``): one small network per state variable
+    reading the whole ``[state, action]``, fit by multi-step MSE; memoryless, unlike the GRU model of ``"mle"``. It is
+    :class:`CausalModelTrainer` with ``discovery="dense"`` (every option of that trainer is taken). When to use it:
+    ``docs/causal_model.md``.
+    """
+
+    def __init__(self, discovery: str = "dense", **kwargs: Any) -> None:
+        super().__init__(discovery=discovery, **kwargs)
