@@ -23,6 +23,7 @@ from benchmarks import (
     invariance,
     observation_scale,
     paper_report,
+    parent_test_probe,
     presets_vs_sac,
     step_timing,
     tqcsvg_vs_tqc,
@@ -58,6 +59,7 @@ REBUILT = {
     "expansion_observation.md",
     "chaos.md",
     "evidence.md",
+    "causal/parent_test_probe.md",
 }
 
 
@@ -194,3 +196,9 @@ def test_evidence_report_is_rebuilt_from_its_records(tmp_path):
     evidence_report.write_report(output=tmp_path / "evidence.md", cache=cache, figures=None)
     assert (tmp_path / "evidence.md").read_text() == (RESULTS / "evidence.md").read_text()
     assert set(cache.used) <= set(cache.entries)  # the rest are the figures' (per checkpoint of the curves)
+
+
+def test_parent_test_probe_table_is_rebuilt_from_its_records():
+    # `python -m benchmarks.parent_test_probe --report`
+    committed = (RESULTS / "causal" / "parent_test_probe.md").read_text()
+    assert parent_test_probe.table(load_records(parent_test_probe.RUNS)) + "\n" == committed
