@@ -466,3 +466,120 @@ def test_the_factored_trainer_is_the_causal_model_with_every_edge():
     assert trainer.parent_mask().all() and trainer.mask_fixed
     with pytest.raises(ValueError, match="discovery"):
         make_trainer("factored", discovery="bogus")
+
+
+def test_drop_test_keeps_the_true_graph_on_the_small_testbed():
+    data = shift.testbed_data(SMALL, [4000], 1000, 5, 300, seed=101)
+    config = FitConfig(updates=520, batch_size=128)
+    _, _, trainer = shift.shift_run(("causal", dict(discovery="drop_test")), data, 4000, 0, (1,), config)
+    assert trainer.mask_fixed and trainer.discovery.scored_transitions() == 400  # 10% of 4000 held out
+    assert edge_agreement(trainer.parent_mask(), small_parents())["f1"] >= 0.9
+
+
+def test_the_scored_transitions_grow_with_the_data_but_never_past_the_held_out_ones():
+    from sb3_invariant_mbrl.trainers.discovery import TestedDropDiscovery
+
+    rule = TestedDropDiscovery(2, 1, min_score_windows=100, max_score_windows=1000)
+    assert rule.scored_transitions() == 100  # the data size unknown: the fewest
+    sizes = []
+    for data_size in (500, 4000, 15_000, 100_000):
+        rule.data_size = data_size
+        sizes.append(rule.scored_transitions())
+    assert sizes == [50, 200, 750, 1000]  # 10% held out, half of them scored, at least 100 where they exist
+    assert TestedDropDiscovery(2, 1, score_windows=64).scored_transitions() == 64
+
+
+def test_held_out_transitions_are_always_the_same_and_never_fitted():
+    from sb3_invariant_mbrl.buffers import TransitionWindows
+    from sb3_invariant_mbrl.trainers.discovery import held_out
+
+    rng = np.random.default_rng(0)
+    actions = th.as_tensor(rng.uniform(-1, 1, size=(3, 20_000, 2)), dtype=th.float32)
+    rewards = th.as_tensor(rng.normal(size=(3, 20_000)), dtype=th.float32)
+    windows = TransitionWindows(th.zeros(4, 20_000, 1), actions, rewards, th.zeros(3, 20_000))
+    chosen = held_out(windows, 0.1)
+    assert 0.09 < float(chosen.float().mean()) < 0.11
+    shuffled = th.randperm(20_000)
+    again = TransitionWindows(windows.observations, actions[:, shuffled], rewards[:, shuffled], windows.terminated)
+    assert th.equal(held_out(again, 0.1), chosen[shuffled])  # a property of the transition, not of its draw
+    trainer = make_trainer("causal", discovery="drop_test")
+    trainer.setup(1, 2)
+    fitted = trainer.fitted_windows(windows)
+    assert fitted.batch_size == int((~chosen).sum()) and not held_out(fitted, 0.1).any()
+    dense = make_trainer("causal", discovery="dense")
+    dense.setup(1, 2)
+    assert dense.fitted_windows(windows) is windows
+
+
+def toy_sampler(phase: dict, rng: np.random.Generator):
+    """Windows of a 2-variable system: in phase 1 x0' = x0 + 0.5 x1 and the action does nothing; in phase 2 x0 is
+    constant and x1' = x1 + u."""
+    from sb3_invariant_mbrl.buffers import TransitionWindows
+
+    def sample(batch: int) -> TransitionWindows:
+        x = th.as_tensor(rng.normal(size=(batch, 2)), dtype=th.float32)
+        u = th.as_tensor(rng.uniform(-1, 1, size=(batch, 1)), dtype=th.float32)
+        if phase["second"]:
+            nxt = th.stack([x[:, 0], x[:, 1] + u[:, 0]], dim=1)
+        else:
+            nxt = th.stack([x[:, 0] + 0.5 * x[:, 1], x[:, 1]], dim=1)
+        nxt = nxt + 0.01 * th.randn_like(nxt)
+        rewards = th.as_tensor(rng.normal(size=(1, batch)), dtype=th.float32)
+        return TransitionWindows(th.stack([x, nxt]), u.unsqueeze(0), rewards, th.zeros(1, batch))
+
+    return sample
+
+
+def test_a_retest_brings_an_edge_back_and_lets_one_go():
+    th.manual_seed(0)
+    phase = {"second": False}
+    trainer = make_trainer(
+        "causal",
+        discovery="drop_test",
+        warmup_updates=150,
+        discovery_kwargs=dict(retest_updates=150, max_score_windows=2000),
+        batch_size=64,
+        dynamics_kwargs=dict(hidden=(16, 16)),
+    )
+    trainer.setup(2, 1)
+    sample = toy_sampler(phase, np.random.default_rng(0))
+    trainer.set_data_size(20_000)
+    for _ in range(300):
+        first = trainer.update(sample)
+    assert first["mask_fixed"] == 1.0
+    np.testing.assert_array_equal(trainer.parent_mask(), [[True, True, False], [False, True, False]])
+    phase["second"] = True
+    trainer.set_data_size(30_000)  # grown by 1.5x: not yet due (retest_growth 2)
+    trainer.update(sample)
+    assert trainer.mask_fixed and int(trainer.discovery.retests) == 0
+    trainer.set_data_size(40_000)
+    during = trainer.update(sample)
+    assert during["mask_fixed"] == 0.0 and during["n_edges"] == 6  # every edge back while it retests
+    for _ in range(200):
+        last = trainer.update(sample)
+    assert int(trainer.discovery.retests) == 1 and last["mask_fixed"] == 1.0
+    np.testing.assert_array_equal(trainer.parent_mask(), [[True, False, False], [False, True, True]])
+    assert last["n_edges"] == 3
+
+
+def test_svg_retests_the_mask_online_and_save_load_keeps_the_schedule(tmp_path):
+    kwargs = tiny_sac_svg_kwargs(
+        model_trainer="causal",
+        model_trainer_kwargs=dict(
+            discovery="drop_test", warmup_updates=50, discovery_kwargs=dict(retest_updates=20, min_score_windows=8)
+        ),
+        dynamics_kwargs=dict(hidden=(16,)),
+    )
+    model = SACSVG("Pendulum-v1", **kwargs)
+    model.learn(700)
+    trainer = model.model_trainer
+    assert trainer.data_size == 700
+    # the first test at 150 transitions (100 random steps, then 50 updates); a retest is due at twice the size of
+    # the last test and tests after its 20 updates: due at 300 (tested at about 320), then at about 640
+    tested_at = int(trainer.discovery.tested_at_size)
+    assert int(trainer.discovery.retests) == 2 and 640 < tested_at < 700
+    model.save(tmp_path / "causal")
+    loaded = SACSVG.load(tmp_path / "causal", device="cpu")
+    assert int(loaded.model_trainer.discovery.retests) == 2
+    assert int(loaded.model_trainer.discovery.tested_at_size) == tested_at
+    np.testing.assert_array_equal(loaded.model_trainer.parent_mask(), trainer.parent_mask())

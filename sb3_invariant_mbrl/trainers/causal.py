@@ -8,6 +8,7 @@ trainer): the first ``warmup_updates`` updates are the discovery rule's warm-up
 masked model by multi-step MSE. ``docs/causal_model.md`` describes the options and the measurements.
 """
 
+import dataclasses
 import inspect
 import warnings
 from collections.abc import Mapping, Sequence
@@ -37,6 +38,7 @@ from sb3_invariant_mbrl.trainers.discovery import (
     GatedDiscovery,
     ParentDiscovery,
     check_discovery_options,
+    held_out,
     one_step_errors,
 )
 from sb3_invariant_mbrl.trainers.losses import multistep_mse
@@ -313,7 +315,19 @@ class CausalModelTrainer(MLEModelTrainer):
         self.check_setup("fix_mask()")
         self._fix_mask(sample)
 
+    def fitted_windows(self, windows: TransitionWindows) -> TransitionWindows:
+        """``windows`` without those the rule holds out of every fit for its test (all of them for the other rules)."""
+        share = self.discovery.held_out_share
+        if not share:
+            return windows
+        keep = ~held_out(windows, share)
+        return TransitionWindows(
+            **{field.name: getattr(windows, field.name)[:, keep] for field in dataclasses.fields(windows)}
+        )
+
     def _fix_mask(self, sample: WindowSampler) -> None:
+        if hasattr(self.discovery, "data_size"):  # a rule whose test grows with the data
+            self.discovery.data_size = self.data_size
         self.model.set_parent_mask(self.discovery.choose_mask(self.model, sample))
         self.discovery.mask_fixed.fill_(True)
         self._mask_cache = None
@@ -334,9 +348,13 @@ class CausalModelTrainer(MLEModelTrainer):
         self.check_setup("update()")
         discovery = self.discovery
         updates_done = int(discovery.updates_done)
-        if not self.mask_fixed and updates_done >= discovery.warmup_updates:
+        if self.mask_fixed and discovery.retest_due(self.data_size):
+            discovery.start_retest(updates_done)
+            self.model.set_parent_mask(th.ones_like(self.model.parent_mask))  # every edge can come back
+            self._mask_cache = None
+        if not self.mask_fixed and discovery.warmup_over(updates_done):
             self._fix_mask(sample)
-        windows = sample(self.batch_size)
+        windows = self.fitted_windows(sample(self.batch_size))
         metrics: dict[str, float] = {}
         if self.mask_fixed:
             loss = total = self.compiled(self.model_loss, "model loss")(windows.observations, windows.actions)

@@ -16,6 +16,12 @@ rest of training.
   ``i``'s one-step MSE with input ``j`` dropped over its MSE with every input, and is kept above
   ``drop_threshold``. With a Gaussian likelihood of variance equal to the MSE, the CDL conditional mutual
   information is ``0.5 log(ratio)``, so the ratio threshold 1.5 is a CMI threshold of 0.20 nats.
+- ``"drop_test"``: the same warm-up, and a statistical test in place of the fixed ratio (issue 40,
+  :mod:`~sb3_invariant_mbrl.trainers.parent_tests`): a share of the transitions is held out of every fit (chosen by
+  a hash of each transition's action and reward, so the same ones always), and on as many held-out transitions as the
+  data allow an edge stays when dropping its input raises the error significantly (Benjamini-Hochberg over the
+  edges) and by at least ``min_rise``. Told the data size (online), the mask is tested again each time the data have
+  grown by ``retest_growth``: a short warm-up with every edge back, then the test, so edges can come back and go.
 - ``"gated"``: a learnable logit per edge drives a hard-concrete gate (Louizos et al., 2018), sampled per window
   and variable, with an L0 price per open edge; after ``dense_updates`` updates without gates (a dense warm-up),
   the gates and the model learn together; at the end of the warm-up an edge is kept where its deterministic gate
@@ -26,6 +32,7 @@ the drop test cannot judge them (the notes' measurement). With ``keep_self_edges
 dropped, gated nor priced, and always kept; without it they are treated like every other edge.
 """
 
+import dataclasses
 import math
 from collections.abc import Callable, Mapping
 from typing import Any, ClassVar
@@ -41,7 +48,9 @@ from sb3_invariant_mbrl.option_checks import (
     integer_at_least,
     number_above,
     number_between,
+    optional,
 )
+from sb3_invariant_mbrl.trainers.parent_tests import benjamini_hochberg, paired_improvement_pvalues
 from sb3_invariant_mbrl.world_model.factored import FactoredDynamics
 
 #: Hard-concrete stretch interval and temperature (Louizos et al., 2018).
@@ -104,6 +113,21 @@ class ParentDiscovery(nn.Module):
         """Boolean: the edges the rule decides on (every edge, or every edge but the self-edges)."""
         free = th.ones(self.obs_dim, self.obs_dim + self.action_dim, dtype=th.bool, device=self.scores.device)
         return free & ~self_edges(self.obs_dim, self.action_dim, free.device) if self.keep_self_edges else free
+
+    #: The share of transitions held out of every fit, for the rule's test (0: none).
+    held_out_share: float = 0.0
+
+    def warmup_over(self, updates_done: int) -> bool:
+        """Whether the warm-up (or a retest's) has run its updates, so that the mask is chosen now."""
+        return updates_done >= self.warmup_updates
+
+    def retest_due(self, data_size: int | None) -> bool:
+        """Whether the fixed mask is to be tested again, on ``data_size`` transitions (None: unknown); never here."""
+        return False
+
+    def start_retest(self, updates_done: int) -> None:
+        """Begin a retest's warm-up (only where :meth:`retest_due` can be true)."""
+        raise NotImplementedError
 
     def warmup_mask(self, batch_size: int, updates_done: int) -> th.Tensor | None:
         """The input mask of one warm-up update, ``(obs_dim, batch_size, inputs)``, or None for every input."""
@@ -200,6 +224,140 @@ class DropDiscovery(ParentDiscovery):
         return (self.scores > self.drop_threshold) | ~self.free_edges
 
 
+def held_out(windows: TransitionWindows, share: float) -> th.Tensor:
+    """
+    Boolean ``(batch,)``: the windows whose first transition is held out, a share ``share`` of all transitions chosen
+    by a hash of the bits of its action and reward (raw values, so the choice never changes for a transition).
+    """
+    values = th.cat([windows.actions[0], windows.rewards[0].unsqueeze(-1)], dim=1).to(th.float32).contiguous()
+    bits = values.view(th.int32).to(th.int64)
+    code = th.zeros(bits.shape[0], dtype=th.int64, device=bits.device)
+    for column in range(bits.shape[1]):
+        code = ((code * 1_000_003) ^ bits[:, column]) & 0x7FFFFFFF
+    return (code % 10_000) < round(share * 10_000)
+
+
+def first_step_errors(model: FactoredDynamics, windows: TransitionWindows, input_mask: th.Tensor | None = None) -> th.Tensor:
+    """Each window's first transition's squared one-step error per state variable, ``(batch, obs_dim)``."""
+    predicted = model.predict(windows.observations[0], windows.actions[0], input_mask)
+    return (predicted - windows.observations[1]) ** 2
+
+
+class TestedDropDiscovery(DropDiscovery):
+    """
+    The drop-one-input warm-up with a statistical parent test on held-out transitions, and retests as the data grow
+    (see the module docstring).
+
+    :param fdr: The false discovery rate over the edges tested (Benjamini-Hochberg).
+    :param min_rise: An edge also needs dropping its input to raise the held-out error by at least this share.
+    :param held_out_share: The share of transitions held out of every fit and scored by the test.
+    :param score_windows: Held-out transitions the test scores; None: as many as the data allow, half the held-out
+        transitions (windows are drawn with replacement), between ``min_score_windows`` and ``max_score_windows``, and
+        never more than there are held-out transitions (few data: a weak test, so a sparse mask).
+    :param min_score_windows: The fewest scored transitions where the data hold them (and the count when the data
+        size is not known).
+    :param max_score_windows: The most scored transitions.
+    :param retest_growth: Test the mask again once the data have grown by this factor since the last test (when the
+        trainer is told the data size, as SACSVG tells it); None: the mask stays as the first test left it.
+    :param retest_updates: Warm-up updates of a retest, every edge back and random drops, before its test.
+    """
+
+    option_checks = {
+        "keep_probability": DropDiscovery.option_checks["keep_probability"],
+        "fdr": number_between(0.0, 1.0),
+        "min_rise": number_above(0.0, inclusive=True, meaning="a relative rise of the error"),
+        "held_out_share": number_between(0.0, 1.0),
+        "score_windows": optional(integer_at_least(2)),
+        "min_score_windows": integer_at_least(2),
+        "max_score_windows": integer_at_least(2),
+        "retest_growth": optional(number_above(1.0, meaning="a growth factor of the data")),
+        "retest_updates": integer_at_least(1),
+    }
+    #: Draws of ``max_score_windows`` windows at most, to find the held-out transitions of one test.
+    MAX_DRAWS = 50
+
+    def __init__(
+        self,
+        obs_dim: int,
+        action_dim: int,
+        keep_probability: float = 0.8,
+        fdr: float = 0.05,
+        min_rise: float = 0.2,
+        held_out_share: float = 0.1,
+        score_windows: int | None = None,
+        min_score_windows: int = 512,
+        max_score_windows: int = 8192,
+        retest_growth: float | None = 2.0,
+        retest_updates: int = 200,
+        **kwargs: Any,
+    ) -> None:
+        super().__init__(obs_dim, action_dim, keep_probability=keep_probability, **kwargs)
+        self.fdr, self.min_rise, self.held_out_share = fdr, min_rise, held_out_share
+        self.score_windows = score_windows
+        self.min_score_windows, self.max_score_windows = min_score_windows, max_score_windows
+        self.retest_growth, self.retest_updates = retest_growth, retest_updates
+        #: The data size the trainer told last (None until it does).
+        self.data_size: int | None = None
+        #: The data size at the last test (0: none yet), the update at which the current warm-up ends, the retests.
+        self.register_buffer("tested_at_size", th.zeros((), dtype=th.long))
+        self.register_buffer("warmup_end", th.full((), self.warmup_updates, dtype=th.long))
+        self.register_buffer("retests", th.zeros((), dtype=th.long))
+
+    def scored_transitions(self) -> int:
+        """How many held-out transitions the test scores now (see ``score_windows``)."""
+        if self.score_windows is not None:
+            return self.score_windows
+        if self.data_size is None:
+            return self.min_score_windows
+        distinct = int(self.data_size * self.held_out_share)  # never more than the held-out transitions there are
+        return max(2, min(max(distinct // 2, self.min_score_windows), self.max_score_windows, distinct))
+
+    def warmup_over(self, updates_done: int) -> bool:
+        return updates_done >= int(self.warmup_end)
+
+    def retest_due(self, data_size: int | None) -> bool:
+        if self.retest_growth is None or data_size is None or int(self.tested_at_size) == 0:
+            return False
+        return data_size >= self.retest_growth * int(self.tested_at_size)
+
+    def start_retest(self, updates_done: int) -> None:
+        self.warmup_end.fill_(updates_done + self.retest_updates)
+        self.retests.add_(1)
+        self.mask_fixed.fill_(False)
+
+    def held_out_windows(self, sample: Callable[[int], TransitionWindows], count: int) -> TransitionWindows:
+        """``count`` windows whose first transition is held out (fewer if :data:`MAX_DRAWS` draws do not find them)."""
+        names = [field.name for field in dataclasses.fields(TransitionWindows)]
+        found: dict[str, list[th.Tensor]] = {name: [] for name in names}
+        total = 0
+        for _ in range(self.MAX_DRAWS):
+            windows = sample(self.max_score_windows)
+            keep = held_out(windows, self.held_out_share)
+            for name in names:
+                found[name].append(getattr(windows, name)[:, keep])
+            total += int(keep.sum())
+            if total >= count:
+                break
+        return TransitionWindows(**{name: th.cat(parts, dim=1)[:, :count] for name, parts in found.items()})
+
+    @th.no_grad()
+    def choose_mask(self, model: FactoredDynamics, sample: Callable[[int], TransitionWindows]) -> th.Tensor:
+        windows = self.held_out_windows(sample, self.scored_transitions())
+        full = first_step_errors(model, windows)
+        n_inputs = self.obs_dim + self.action_dim
+        drops = 1.0 - th.eye(n_inputs, device=full.device, dtype=full.dtype)
+        dropped = th.stack([first_step_errors(model, windows, drops[j]) for j in range(n_inputs)], dim=-1)
+        pvalues = paired_improvement_pvalues(full, dropped)
+        rise = (dropped - full.unsqueeze(-1)).mean(dim=0) / full.mean(dim=0).clamp_min(1e-12).unsqueeze(-1)
+        self.scores.copy_(pvalues)
+        self.tested_at_size.fill_(max(self.data_size or 0, 1))
+        kept = benjamini_hochberg(pvalues, self.fdr, self.free_edges) & (rise >= self.min_rise)
+        return kept | ~self.free_edges
+
+    def metrics(self, updates_done: int) -> dict[str, float]:
+        return {"mask_retests": float(self.retests)}
+
+
 class GatedDiscovery(ParentDiscovery):
     """
     Hard-concrete gates with an L0 price (see the module docstring). The gated warm-up fits the per-variable
@@ -270,6 +428,7 @@ DISCOVERY_RULES: dict[str, type[ParentDiscovery]] = {
     "dense": DenseDiscovery,
     "oracle": OracleDiscovery,
     "drop": DropDiscovery,
+    "drop_test": TestedDropDiscovery,
     "gated": GatedDiscovery,
 }
 
