@@ -43,6 +43,18 @@ WARMUP_UPDATES = 500
 MIN_SCORED, MAX_SCORED = 512, 8192
 
 
+#: How ``discovery="drop_test"``'s floor and rate will be chosen (issue 40), written before the calibration runs; the
+#: stage that runs it is not built yet.
+CALIBRATION_RULE = (
+    "drop_test's min_rise (0.05, 0.1 or 0.2) and fdr (0.01 or 0.05) are chosen on data the tables never use: the "
+    "testbed's selection seeds 100-102 (both variants, N = 1000, 4000 and 16000, the causal benchmark's fit) and a "
+    "Walker2d-v4 buffer of 100k SAC steps (offline collect, seed 0), fit as the Figure 5 protocol at N = 5k, 20k and "
+    "80k with seeds 100-102. Among the settings whose mean graph F1 is at least 0.95 at N >= 4000 on both testbed "
+    "variants, the one with the lowest mean shifted 1-step error over MLE's on Walker2d-v4 wins; within 0.01 of it, "
+    "the larger min_rise (the sparser mask), then the smaller fdr. If no setting reaches the F1, none becomes a default."
+)
+
+
 def run_path(env_id: str, size: int, seed: int) -> Path:
     return RUNS / f"{env_id}_N{size}_s{seed}.json"
 
