@@ -73,3 +73,13 @@ def test_record_sets_note_counts_the_sets_and_says_when_a_table_mixes_them():
     assert "comes from one record set (2 set-a;" in record_sets_note([stamped, stamped])[0]
     assert "mixes" in record_sets_note([{}])[0]  # unstamped alone: the set is unknown
     assert record_sets_note([]) == []
+
+
+def test_the_lock_file_pins_every_library_a_stamp_names():
+    """`LOCKED=1 bash scripts/install.sh` installs requirements/lock.txt: it must fix every version the stamp reads."""
+    from benchmarks.evidence_report import locked_versions
+    from benchmarks.machine import VERSIONED
+
+    pins = locked_versions()
+    assert {name.lower() for name in VERSIONED} <= set(pins)
+    assert pins["rliable"] and int(pins["pandas"].split(".")[0]) < 3  # rliable's arch<8 needs pandas 2
