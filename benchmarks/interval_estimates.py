@@ -12,6 +12,8 @@ hold a number that rliable would not give for those scores.
 
 import hashlib
 import json
+import logging
+import sys
 import warnings
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -52,9 +54,15 @@ class Estimate:
 def seeded_bootstrap(seed: int) -> Iterator[None]:
     """
     Run rliable's bootstraps with NumPy's global generator seeded by ``seed`` (and put back after): rliable 1.2's
-    ``StratifiedBootstrap`` draws its resamples from it whatever ``random_state`` says.
+    ``StratifiedBootstrap`` draws its resamples from it whatever ``random_state`` says. The root logger's handlers are
+    put back too.
     """
-    state = np.random.get_state()
+    from absl import logging as absl_logging  # rliable's logging
+
+    # absl's handler keeps the sys.stderr of its import and closes that stream when logging's handlers are shut down
+    # unless it is the process's own: under a capture (pytest), a later shutdown would close the capture's file
+    absl_logging.get_absl_handler().python_handler.stream = sys.__stderr__
+    state, handlers = np.random.get_state(), list(logging.root.handlers)
     np.random.seed(seed)
     try:
         with warnings.catch_warnings():
@@ -62,6 +70,9 @@ def seeded_bootstrap(seed: int) -> Iterator[None]:
             yield
     finally:
         np.random.set_state(state)
+        # rliable logs through absl, whose first call runs logging.basicConfig(): a root handler on the sys.stderr of
+        # that moment (in a test, a capture that is closed later). Leave the root logger as it was.
+        logging.root.handlers[:] = handlers
 
 
 def _iqm(scores: np.ndarray) -> np.ndarray:

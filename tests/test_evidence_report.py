@@ -153,3 +153,18 @@ def test_random_records_and_the_plan_go_seed_by_seed():
         "SAC__Walker2d-v4__0",
         "SACSVG-H3__Walker2d-v4__0",
     ]
+
+
+def test_the_bootstrap_leaves_the_logging_of_the_process_as_it_was():
+    """rliable logs through absl, which adds a stderr handler to the root logger and keeps the stderr of its import."""
+    import logging
+
+    import sys
+
+    from absl import logging as absl_logging
+
+    before = list(logging.root.handlers)
+    compute("iqm", [np.arange(12.0).reshape(6, 2)], 20)
+    assert logging.root.handlers == before
+    # absl's handler would close a captured stderr at a later logging shutdown (it broke a later test's capture)
+    assert absl_logging.get_absl_handler().python_handler.stream is sys.__stderr__
