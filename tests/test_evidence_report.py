@@ -158,7 +158,6 @@ def test_random_records_and_the_plan_go_seed_by_seed():
 def test_the_bootstrap_leaves_the_logging_of_the_process_as_it_was():
     """rliable logs through absl, which adds a stderr handler to the root logger and keeps the stderr of its import."""
     import logging
-
     import sys
 
     from absl import logging as absl_logging
