@@ -270,6 +270,7 @@ def plot_figures(
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
     from rliable import library, plot_utils
 
     colors = dict(zip(agents, plt.rcParams["axes.prop_cycle"].by_key()["color"]))
@@ -329,7 +330,9 @@ def plot_figures(
                 ax=axis,
                 xlabel=r"normalised AUC score $\tau$ (SAC = 1)",
             )
-            axis.legend([f"{agent}" for agent in agents], fontsize=8, loc="upper right")
+            # one line per agent: plot_performance_profiles draws a line and a band each, so label the lines alone
+            handles = [Line2D([0], [0], color=colors[agent]) for agent in agents]
+            axis.legend(handles, agents, fontsize=8, loc="upper right")
             axis.set_title(f"Performance profiles over {len(envs)} envs x {len(seeds)} seeds")
             figure.tight_layout()
             figure.savefig(folder / PROFILE_FIGURE, dpi=110)
