@@ -71,6 +71,7 @@ def probe_record(env_id: str, size: int, seed: int) -> dict[str, Any]:
     from sb3_invariant_mbrl.offline.evaluate import fresh_world_model, window_sampler
     from sb3_invariant_mbrl.offline.shift import testbed_data
     from sb3_invariant_mbrl.trainers.causal import edge_agreement
+    from sb3_invariant_mbrl.trainers.discovery import first_step_errors
     from sb3_invariant_mbrl.trainers.parent_tests import benjamini_hochberg, paired_improvement_pvalues
 
     th.set_num_threads(1)
@@ -96,10 +97,9 @@ def probe_record(env_id: str, size: int, seed: int) -> dict[str, Any]:
     for scoring, sample in (("in-sample", world_model.sample), ("held-out", from_held_out)):
         with th.no_grad():
             windows = sample(scored)
-            states, actions, target = windows.observations[0], windows.actions[0], windows.observations[1]
-            full = (model.predict(states, actions) - target) ** 2
+            full = first_step_errors(model, windows)
             drops = 1.0 - th.eye(n_inputs)
-            dropped = th.stack([(model.predict(states, actions, drops[j]) - target) ** 2 for j in range(n_inputs)], dim=-1)
+            dropped = th.stack([first_step_errors(model, windows, drops[j]) for j in range(n_inputs)], dim=-1)
         free = rule.free_edges
         pvalues = paired_improvement_pvalues(full, dropped)
         rise = (dropped - full.unsqueeze(-1)).mean(0) / full.mean(0).clamp_min(1e-12).unsqueeze(-1)
