@@ -45,8 +45,9 @@ from sb3_invariant_mbrl.offline.evaluate import FitConfig
 from sb3_invariant_mbrl.offline.minari_io import load_offline_data
 from sb3_invariant_mbrl.offline.report import markdown_table, plot_error_curves, write_csv
 from sb3_invariant_mbrl.offline.shift import RELIANCE_FIELDS, SHIFT_FIELDS, buffer_data, shift_run, testbed_data
+from sb3_invariant_mbrl.research.trainers import LIVING_OPTIONS
 from sb3_invariant_mbrl.summary import mean_std_sem
-from sb3_invariant_mbrl.trainers.invariant import LIVING_OPTIONS, InvariantModelTrainer
+from sb3_invariant_mbrl.trainers.invariant import InvariantModelTrainer
 
 ROOT = Path(__file__).resolve().parent
 RESULTS = ROOT / "results"

@@ -80,7 +80,9 @@ def one_of(choices: Collection[str]) -> OptionCheck:
 
     def check(name: str, value: Any) -> None:
         if not isinstance(value, str) or value not in choices:
-            raise ValueError(f"Unknown {name} {value!r}: use one of {sorted(choices)}.")
+            research = getattr(choices, "research_names", None)  # a Registry: say where its research options live
+            shelf = f" (research options {research()}: sb3_invariant_mbrl.research)" if research and research() else ""
+            raise ValueError(f"Unknown {name} {value!r}: use one of {sorted(choices)}{shelf}.")
 
     return check
 

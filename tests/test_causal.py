@@ -258,7 +258,8 @@ def test_a_yml_entry_builds_the_causal_trainer(tmp_path):
 
 
 def test_self_edges_are_never_dropped_unless_asked():
-    from sb3_invariant_mbrl.trainers.discovery import DropDiscovery, GatedDiscovery
+    from sb3_invariant_mbrl.research.discovery import GatedDiscovery
+    from sb3_invariant_mbrl.trainers.discovery import DropDiscovery
 
     th.manual_seed(0)
     kept = DropDiscovery(4, 2, keep_probability=0.5).warmup_mask(200, 0)
@@ -425,7 +426,7 @@ def test_every_option_of_every_rule_is_checked():
     from sb3_invariant_mbrl.trainers.discovery import DISCOVERY_RULES, ParentDiscovery
 
     base = set(inspect.signature(ParentDiscovery.__init__).parameters)
-    for rule in DISCOVERY_RULES.values():
+    for rule in map(DISCOVERY_RULES.__getitem__, DISCOVERY_RULES.all_names()):  # the research shelf's too
         own = set(inspect.signature(rule.__init__).parameters) - base - {"kwargs", "mask"}
         assert own == set(rule.option_checks), rule.__name__
     trainer_options = set(inspect.signature(CausalModelTrainer.__init__).parameters) - {"self", "kwargs"}
@@ -477,7 +478,7 @@ def test_drop_test_keeps_the_true_graph_on_the_small_testbed():
 
 
 def test_the_scored_transitions_grow_with_the_data_but_never_past_the_held_out_ones():
-    from sb3_invariant_mbrl.trainers.discovery import TestedDropDiscovery
+    from sb3_invariant_mbrl.research.discovery import TestedDropDiscovery
 
     rule = TestedDropDiscovery(2, 1, min_score_windows=100, max_score_windows=1000)
     assert rule.scored_transitions() == 100  # the data size unknown: the fewest

@@ -427,9 +427,14 @@ def test_both_presets_default_to_the_chosen_rule_and_none_is_sac_svgs_expansion(
 @pytest.mark.parametrize(
     "rule, kwargs, message",
     [
-        ("steve", None, "Unknown expansion_trust 'steve': use one of None, 'disagreement', 'in_range', 'error'"),
+        (
+            "steve",
+            None,
+            r"Unknown expansion_trust 'steve'. Available: \['in_range'\] or None .* Research options \('disagreement', "
+            r"'error'\) live in sb3_invariant_mbrl.research",
+        ),
         ("error", dict(refresh_every=0), "refresh_every must be an integer >= 1"),
-        (1, None, "Unknown expansion_trust 1: use one of None"),
+        (1, None, r"Unknown expansion_trust 1. Available: \[.in_range.\] or None"),
         ("in_range", dict(bound=-1.0), "bound must be > 0"),
         ("in_range", dict(eps=1.0), r"\['eps'\] are not options of 'in_range' \(its options: \['bound'\]\)"),
         (None, dict(bound=3.0), r"\['bound'\] need an expansion_trust rule"),
@@ -479,7 +484,7 @@ def test_every_option_of_every_rule_is_checked():
     """A new option of a trust rule cannot skip make_expansion_trust's checks: each has its entry in option_checks."""
     import inspect
 
-    for rule in EXPANSION_TRUST.values():
+    for rule in map(EXPANSION_TRUST.__getitem__, EXPANSION_TRUST.all_names()):  # the research shelf's too
         assert set(inspect.signature(rule.__init__).parameters) - {"self"} == set(rule.option_checks), rule.name
 
 

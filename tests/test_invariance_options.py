@@ -7,9 +7,9 @@ import pytest
 import torch as th
 from test_invariant import OBS_DIM, linear_system, make_invariant, parameters_of, same
 
-from sb3_invariant_mbrl.trainers import TRAINERS, InvariantModelTrainer, LiteralInvariantModelTrainer
+from sb3_invariant_mbrl.research.trainers import LITERAL_OPTIONS, LIVING_OPTIONS, LiteralInvariantModelTrainer
+from sb3_invariant_mbrl.trainers import TRAINERS, InvariantModelTrainer
 from sb3_invariant_mbrl.trainers.critics import CRITIC_UPDATES
-from sb3_invariant_mbrl.trainers.invariant import LITERAL_OPTIONS, LIVING_OPTIONS
 from sb3_invariant_mbrl.trainers.losses import (
     all_variables_critic_input,
     contrastive_loss,
@@ -300,7 +300,7 @@ def test_literal_trainer_fixes_the_pseudocode_options():
         if name != "temperature":
             assert getattr(trainer, name) == value
     assert trainer.temperature == 0.5 and trainer.model_steps_per_update == 0.5
-    assert set(CRITIC_UPDATES) == {"literal", "relic", "frozen", "ema"}
+    assert set(CRITIC_UPDATES.all_names()) == {"literal", "relic", "frozen", "ema"}
 
 
 def test_living_trainer_name_fixes_the_living_options_and_saves_under_its_name(tmp_path, tiny_kwargs):

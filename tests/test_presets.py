@@ -1,7 +1,9 @@
 """Presets ("paper" / "cpu") and the warning about a CPU run's projected cost."""
 
 import copy
+import dataclasses
 import inspect
+import pickle
 import warnings
 from pathlib import Path
 
@@ -11,11 +13,18 @@ import yaml
 from stable_baselines3.common.callbacks import BaseCallback
 from torch import nn
 
-from sb3_invariant_mbrl import SACSVG, InvariantSACSVG
+from sb3_invariant_mbrl import SACSVG, TQCSVG, InvariantSACSVG
 from sb3_invariant_mbrl.algorithms import cost_estimate
 from sb3_invariant_mbrl.algorithms.cost_estimate import RunCostWarning, with_cost_estimate
 from sb3_invariant_mbrl.algorithms.expansion_trust import EXPANSION_TRUST
-from sb3_invariant_mbrl.algorithms.presets import SAC_SVG_PRESETS, TRAINER_PRESETS
+from sb3_invariant_mbrl.algorithms.presets import (
+    FROM_PRESET,
+    PRESET_ARGUMENTS,
+    SAC_SVG_PRESETS,
+    PresetArguments,
+    resolved_arguments,
+)
+from sb3_invariant_mbrl.trainers import InvariantModelTrainer
 from sb3_invariant_mbrl.world_model.dynamics import RecurrentDynamics
 from tests.conftest import experiment_manager, tiny_sac_svg_kwargs
 
@@ -95,10 +104,28 @@ def test_paper_preset_is_the_default_and_matches_the_signature_defaults():
     parameters = inspect.signature(SACSVG.__init__).parameters
     assert parameters["preset"].default == "paper"
     for key, value in SAC_SVG_PRESETS["paper"].items():
-        if key not in ("policy_kwargs", "dynamics_kwargs"):
-            default = parameters[key].default
-            # None: resolved at construction (so that "given" can be told apart), to the paper's value
-            assert default == value or (default is None and getattr(model, key) == value), key
+        # FROM_PRESET: resolved at construction (so that "given" can be told apart), to the paper's value
+        assert parameters[key].default is FROM_PRESET, key
+        if key not in ("policy_kwargs", "dynamics_kwargs", *SMALL):
+            built, expected = getattr(model, key), list(value) if isinstance(value, tuple) else value
+            assert (list(built) if isinstance(value, tuple) else built) == expected, key
+
+
+def test_every_argument_a_preset_sets_defaults_to_from_preset_and_is_resolved():
+    fields = [field.name for field in dataclasses.fields(PresetArguments) if field.name != "given"]
+    assert sorted(fields) == sorted(PRESET_ARGUMENTS)
+    for cls in (SACSVG, TQCSVG):
+        parameters = inspect.signature(cls.__init__).parameters
+        for table in cls.presets.values():
+            assert set(table) <= set(PRESET_ARGUMENTS)
+        assert [name for name in parameters if parameters[name].default is FROM_PRESET] == [
+            name for name in parameters if name in PRESET_ARGUMENTS
+        ]
+    assert pickle.loads(pickle.dumps(FROM_PRESET)) is FROM_PRESET  # a pickled signature default stays the sentinel
+    resolved = resolved_arguments(SACSVG, env="Pendulum-v1", preset="cpu", batch_size=1024)
+    assert FROM_PRESET not in resolved.values() and resolved["model_trainer"] == "mle"
+    assert (resolved["batch_size"], resolved["learning_rate"]) == (1024, SAC_SVG_PRESETS["cpu"]["learning_rate"])
+
     # the paper's model is RecurrentDynamics' own defaults, so dynamics_kwargs={} means the same model
     dynamics_defaults = {
         k: p.default
@@ -127,7 +154,7 @@ def test_explicit_arguments_win_and_dicts_merge_key_by_key():
 
 
 def test_invariant_preset_sizes_its_critic_for_the_trainer_in_use():
-    cpu_critic = TRAINER_PRESETS["invariant"]["cpu"]
+    cpu_critic = InvariantModelTrainer.preset_kwargs["cpu"]
     model = InvariantSACSVG("Pendulum-v1", preset="cpu", model_trainer_kwargs=dict(invariance_weight=2.0), **SMALL)
     assert widths(model.model_trainer.critic) == [*cpu_critic["critic_hidden"], cpu_critic["critic_output_dim"]] == [64, 32]
     assert model.model_trainer.invariance_weight == 2.0
@@ -241,7 +268,7 @@ def test_zoo_params_preset_replaces_the_yml_sizes_and_keeps_the_rest(algo, tmp_p
             assert yaml.load(file, Loader=yaml.UnsafeLoader)["batch_size"] == 256
         if algo == "invariant_sac_svg":
             assert widths(model.model_trainer.critic) == [64, 32]
-            assert saved["model_trainer_kwargs"] == {"invariance_weight": 1.0, **TRAINER_PRESETS["invariant"]["cpu"]}
+            assert saved["model_trainer_kwargs"] == {"invariance_weight": 1.0, **InvariantModelTrainer.preset_kwargs["cpu"]}
     finally:
         model.env.close()
 
@@ -317,3 +344,42 @@ def test_a_trainer_instance_keeps_its_sizes_under_any_preset():
     for preset in ("paper", "cpu"):
         model = SACSVG("Pendulum-v1", preset=preset, model_trainer=copy.deepcopy(trainer), **SMALL)
         assert model.model_trainer.batch_size == 16 and model.model_trainer.rollout_model.gru_hidden == 8
+
+
+@pytest.mark.parametrize("cls", [SACSVG, TQCSVG])
+def test_every_constructor_argument_reaches_the_model(cls):
+    """The explicit pass-through of SACSVG's and TQCSVG's ``__init__``: an argument left out would keep SB3's default."""
+    given = dict(
+        learning_rate=2e-4,
+        buffer_size=777,
+        learning_starts=11,
+        batch_size=33,
+        tau=0.01,
+        gamma=0.9,
+        gradient_steps=2,
+        ent_coef=0.3,
+        target_update_interval=3,
+        horizon=2,
+        reward_net_arch=[7],
+        termination_net_arch=[5],
+        model_learning_rate=2e-3,
+        model_batch_size=9,
+        model_gradient_steps=3,
+        model_horizon=2,
+        model_max_grad_norm=0.5,
+        value_expansion_starts=13,
+        expansion_trust=None,
+        obs_std_bounds=(0.2, 5.0),
+        cost_warning_hours=None,
+        stats_window_size=7,
+        verbose=0,
+        seed=3,
+    )
+    if cls is TQCSVG:
+        given["top_quantiles_to_drop_per_net"] = 3
+    model = cls("Pendulum-v1", preset="cpu", device="cpu", **given)
+    for name, value in given.items():
+        built = getattr(model, name) if hasattr(model, name) else getattr(model, f"_{name}")  # SB3 hides a few
+        assert (list(built) if isinstance(built, (list, tuple)) else built) == (
+            list(value) if isinstance(value, (list, tuple)) else value
+        ), name

@@ -21,6 +21,7 @@ from torch import nn
 from sb3_invariant_mbrl import SACSVG, TQCSVG, InvariantTQCSVG, ModelTestErrorCallback
 from sb3_invariant_mbrl.algorithms.policies import NormalizedFlattenExtractor
 from sb3_invariant_mbrl.algorithms.value_expansion import sac_actor_loss
+from sb3_invariant_mbrl.trainers import InvariantModelTrainer
 from tests.conftest import tiny_sac_svg_kwargs
 from tests.test_save_load import state_equal
 from tests.test_zoo import TINY
@@ -167,12 +168,10 @@ def test_explicit_signature_documents_every_argument_and_matches_sacsvg():
     )
     undocumented = [name for name in tqc if name != "self" and f":param {name}:" not in TQCSVG.__doc__]
     assert undocumented == []
-    # the invariant variant: the same signature, with only model_trainer's default changed
-    invariant = inspect.signature(InvariantTQCSVG.__init__).parameters
-    assert list(invariant) == list(tqc) and invariant["model_trainer"].default == "invariant"
-    assert {name: p.default for name, p in invariant.items() if name != "model_trainer"} == {
-        name: p.default for name, p in tqc.items() if name != "model_trainer"
-    }
+    # the invariant variant: TQCSVG's constructor itself, only the trainer that model_trainer=None stands for changed
+    assert InvariantTQCSVG.__init__ is TQCSVG.__init__ and tqc["model_trainer"].default is None
+    assert (TQCSVG.default_model_trainer, InvariantTQCSVG.default_model_trainer) == ("mle", "invariant")
+    assert isinstance(InvariantTQCSVG("Pendulum-v1", **tiny()).model_trainer, InvariantModelTrainer)
 
 
 def test_horizon_0_warnings_name_tqc_not_sac():

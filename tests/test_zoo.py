@@ -308,7 +308,7 @@ def test_bare_names_of_every_string_option_are_quoted_and_python_constants_are_n
 @pytest.mark.parametrize(
     ("params", "message"),
     [
-        (["expansion_trust:bogus"], "error: Unknown expansion_trust 'bogus': use one of None"),
+        (["expansion_trust:bogus"], "error: Unknown expansion_trust 'bogus'. Available: ['in_range'] or None"),
         (["model_trainer:bogus"], "error: Unknown model_trainer 'bogus'"),
         (["preset:bogus"], "error: Unknown preset 'bogus'"),
         (["model_trainer:causal", "model_trainer_kwargs:dict(variable_hidden=[-4])"], "error: variable_hidden must be"),

@@ -6,9 +6,9 @@ from typing import Any
 
 from stable_baselines3.common.vec_env import VecNormalize
 
-from sb3_invariant_mbrl.algorithms.expansion_trust import make_expansion_trust
+from sb3_invariant_mbrl.algorithms.expansion_trust import check_expansion_trust_options
 from sb3_invariant_mbrl.option_checks import is_integer
-from sb3_invariant_mbrl.trainers import TRAINERS, ModelTrainer, make_trainer
+from sb3_invariant_mbrl.trainers import ModelTrainer, trainer_class
 from sb3_invariant_mbrl.trainers.base import REFERENCE_BATCH_SIZE, REFERENCE_LEARNING_RATE, REFERENCE_MAX_GRAD_NORM
 
 
@@ -72,9 +72,7 @@ def check_world_model_arguments(
         raise ValueError(
             f"model_horizon must be an integer >= 1 (transitions per training window) or None, got {model_horizon!r}."
         )
-    if isinstance(model_trainer, str):
-        make_trainer(model_trainer)  # fail now, with the list of names, rather than at setup
-    warn_about_ignored_dynamics_kwargs(model_trainer, passed_dynamics_kwargs or {})
+    warn_about_ignored_dynamics_kwargs(trainer_class(model_trainer), passed_dynamics_kwargs or {})
     given = {name: value for name, value in trainer_arguments.items() if value is not None}
     unused = model_trainer_kwargs if passed_trainer_kwargs is None else passed_trainer_kwargs
     if horizon == 0 and unused:
@@ -99,15 +97,12 @@ def check_world_model_arguments(
     )
 
 
-def warn_about_ignored_dynamics_kwargs(model_trainer: Any, dynamics_kwargs: dict[str, Any]) -> None:
-    """Warn where the caller's ``dynamics_kwargs`` size parts the trainer's model does not have (the causal model's)."""
-    trainer_class = TRAINERS.get(model_trainer) if isinstance(model_trainer, str) else model_trainer
-    if not (isinstance(trainer_class, type) and issubclass(trainer_class, ModelTrainer)):
-        return
-    ignored = trainer_class.ignored_dynamics_kwargs(dynamics_kwargs)
+def warn_about_ignored_dynamics_kwargs(trainer: type[ModelTrainer], dynamics_kwargs: dict[str, Any]) -> None:
+    """Warn where the caller's ``dynamics_kwargs`` size parts the ``trainer`` class's model does not have (causal)."""
+    ignored = trainer.ignored_dynamics_kwargs(dynamics_kwargs)
     if ignored:
         warnings.warn(
-            f"dynamics_kwargs {ignored} size a recurrent model, which {trainer_class.__name__} does not build: they are "
+            f"dynamics_kwargs {ignored} size a recurrent model, which {trainer.__name__} does not build: they are "
             "ignored (its model's sizes are dynamics_kwargs hidden, or model_trainer_kwargs variable_hidden).",
             UserWarning,
             stacklevel=4,
@@ -121,7 +116,7 @@ def check_expansion_trust(
     Refuse an unknown ``expansion_trust`` rule or options it does not take (one line naming the valid ones), and warn
     where no value expansion would use it (``horizon <= 1``), unless the rule is the preset's (``passed=False``).
     """
-    if make_expansion_trust(expansion_trust, expansion_trust_kwargs) is not None and horizon <= 1 and passed:
+    if check_expansion_trust_options(expansion_trust, expansion_trust_kwargs) is not None and horizon <= 1 and passed:
         warnings.warn(
             f"expansion_trust={expansion_trust!r} has no effect with horizon={horizon}: value expansion needs horizon >= 2.",
             UserWarning,

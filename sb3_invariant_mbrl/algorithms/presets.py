@@ -2,25 +2,23 @@
 Presets: named, coherent sets of defaults for the SAC-SVG family, chosen with one constructor argument.
 
 ``SACSVG(env, preset="cpu")`` takes every setting of the ``"cpu"`` table that the call does not give itself:
-explicit arguments always win. Dict-valued settings (``policy_kwargs``, ``dynamics_kwargs``,
-``model_trainer_kwargs``) are merged key by key, so ``policy_kwargs=dict(activation_fn=nn.Tanh)`` keeps the
-preset's ``net_arch``. Keyword arguments of a trainer that only one trainer accepts (the invariant trainer's
-critic) sit in :data:`TRAINER_PRESETS`, keyed by trainer name, and apply only when that trainer is used.
+explicit arguments always win. The arguments a preset sets default to :data:`FROM_PRESET` in the constructors'
+signatures, so an explicit value is told apart from a default even when they are equal. Dict-valued settings
+(``policy_kwargs``, ``dynamics_kwargs``, ``model_trainer_kwargs``) are merged key by key, so
+``policy_kwargs=dict(activation_fn=nn.Tanh)`` keeps the preset's ``net_arch``. Keyword arguments that only one trainer
+accepts (the invariant trainer's critic) are that trainer class's ``preset_kwargs``, and apply only when it is used.
 
-An algorithm opts in by decorating its ``__init__`` with :func:`uses_presets` (its signature must have a
-``preset`` parameter) and naming its tables in the class attributes ``presets`` and ``trainer_presets``;
-a subclass with more arguments (e.g. a TQC variant) extends the tables and decorates its own ``__init__``.
+The constructors call :func:`apply_preset` first thing; :func:`resolved_arguments` gives what a call would run with,
+building nothing.
 """
 
 import copy
-import functools
 import inspect
-from collections.abc import Callable, Iterator, Mapping
-from contextlib import contextmanager
-from contextvars import ContextVar
-from typing import Any, TypeVar
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any, Final
 
-from sb3_invariant_mbrl.trainers import TRAINERS, ModelTrainer
+from sb3_invariant_mbrl.trainers import ModelTrainer, trainer_class
 from sb3_invariant_mbrl.trainers.base import REFERENCE_BATCH_SIZE
 from sb3_invariant_mbrl.world_model.dynamics import RecurrentDynamics
 
@@ -96,51 +94,25 @@ TQC_SVG_PRESETS: dict[str, dict[str, Any]] = {
     for name, settings in SAC_SVG_PRESETS.items()
 }
 
-#: Per trainer name, per preset: extra ``model_trainer_kwargs`` (the invariant trainer's critic ``g``:
-#: Table 3's one hidden layer of 512 for the paper, one of 64 with 32 outputs on a CPU).
-TRAINER_PRESETS: dict[str, dict[str, dict[str, Any]]] = {
-    "invariant": {
-        "paper": dict(critic_hidden=(512,), critic_output_dim=128),
-        "cpu": dict(critic_hidden=(64,), critic_output_dim=32),
-    },
-}
-# the pseudocode's trainer and the living one have the same critic
-TRAINER_PRESETS["invariant_literal"] = TRAINER_PRESETS["invariant_living"] = TRAINER_PRESETS["invariant"]
-
 #: Presets sized for a CPU: learn() does not warn about their projected cost.
 CPU_SIZED_PRESETS = frozenset({"cpu"})
 
 
-def trainer_name(model_trainer: Any) -> str | None:
-    """The registered name of a ``model_trainer`` spec (a name or a class); None for an instance or an unknown spec."""
-    if isinstance(model_trainer, str):
-        return model_trainer
-    if isinstance(model_trainer, type) and issubclass(model_trainer, ModelTrainer):
-        return next((name for name, cls in TRAINERS.items() if cls is model_trainer), None)
-    return None
-
-
-def preset_settings(
-    presets: Mapping[str, Mapping[str, Any]],
-    preset: str,
-    model_trainer: Any = None,
-    trainer_presets: Mapping[str, Mapping[str, Mapping[str, Any]]] | None = None,
-) -> dict[str, Any]:
+def preset_settings(presets: Mapping[str, Mapping[str, Any]], preset: str, model_trainer: Any = None) -> dict[str, Any]:
     """
-    The settings of ``preset`` (a deep copy), with the trainer-specific ``model_trainer_kwargs`` of
-    ``model_trainer`` merged in.
+    The settings of ``preset`` (a deep copy), with the ``model_trainer_kwargs`` that the trainer class of
+    ``model_trainer`` sets for that preset (its ``preset_kwargs``) merged in.
 
     :param presets: The algorithm's tables, by preset name.
     :param preset: The preset's name.
     :param model_trainer: The ``model_trainer`` argument (name, class or instance) the preset is resolved for.
-    :param trainer_presets: Per trainer name, per preset, extra ``model_trainer_kwargs``.
     """
     if preset not in presets:
         raise ValueError(f"Unknown preset {preset!r}. Available: {sorted(presets)} (e.g. preset='cpu' on a CPU).")
     settings = copy.deepcopy(dict(presets[preset]))
     if isinstance(model_trainer, ModelTrainer):  # its own sizes stand; SACSVG refuses settings it would ignore
-        settings = {key: value for key, value in settings.items() if key not in INSTANCE_SETTINGS}
-    extra = (trainer_presets or {}).get(trainer_name(model_trainer) or "", {}).get(preset, {})
+        return {key: value for key, value in settings.items() if key not in INSTANCE_SETTINGS}
+    extra = trainer_class(model_trainer).preset_kwargs.get(preset, {}) if model_trainer is not None else {}
     if extra:
         settings["model_trainer_kwargs"] = {**settings.get("model_trainer_kwargs", {}), **copy.deepcopy(dict(extra))}
     return settings
@@ -173,80 +145,78 @@ def strip_preset_settings(settings: Mapping[str, Any], preset_keys: Mapping[str,
     return stripped
 
 
-InitT = TypeVar("InitT", bound=Callable[..., None])
+class PresetDefault:
+    """The type of :data:`FROM_PRESET`: one instance, which pickles as itself and reads ``FROM_PRESET``."""
 
-#: The instance the outermost preset-using ``__init__`` in progress builds, and the arguments its caller gave.
-_CONSTRUCTING: ContextVar[tuple[Any, dict[str, Any]] | None] = ContextVar("preset_construction", default=None)
+    def __repr__(self) -> str:
+        return "FROM_PRESET"
+
+    def __reduce__(self) -> str:
+        return "FROM_PRESET"
 
 
-def explicit_arguments(instance: Any) -> dict[str, Any] | None:
+#: The default of every constructor argument a preset sets: "not given, take the preset's".
+FROM_PRESET: Final = PresetDefault()
+
+#: The constructor arguments a preset sets: every table's keys, and the trainer's ``model_trainer_kwargs``.
+PRESET_ARGUMENTS = (*PAPER, "model_trainer_kwargs")
+
+
+@dataclass
+class PresetArguments:
     """
-    During ``instance``'s preset-using ``__init__``, the arguments its caller gave (before the preset filled the
-    others; ``**kwargs`` under ``"kwargs"``); None outside one. Lets a check speak only of what the user passed.
+    The constructor arguments a preset sets, resolved by :func:`apply_preset`: the caller's where given (dicts merged
+    into the preset's), the preset's elsewhere (None for a setting a ``ModelTrainer`` instance keeps for itself).
+
+    :param given: The arguments the caller passed itself, as passed: the only ones a warning may name.
     """
-    current = _CONSTRUCTING.get()
-    return current[1] if current is not None and current[0] is instance else None
+
+    learning_rate: Any
+    batch_size: Any
+    ent_coef: Any
+    policy_kwargs: Any
+    model_batch_size: Any
+    model_gradient_steps: Any
+    value_expansion_starts: Any
+    dynamics_kwargs: Any
+    reward_net_arch: Any
+    termination_net_arch: Any
+    expansion_trust: Any
+    model_trainer_kwargs: Any
+    given: dict[str, Any] = field(default_factory=dict)
 
 
-@contextmanager
-def _constructing(instance: Any, given: dict[str, Any]) -> Iterator[None]:
-    """Record ``given`` for ``instance`` unless an outer ``__init__`` (e.g. a subclass's) already recorded its caller's."""
-    current = _CONSTRUCTING.get()
-    if current is not None and current[0] is instance:
-        yield
-        return
-    token = _CONSTRUCTING.set((instance, given))
-    try:
-        yield
-    finally:
-        _CONSTRUCTING.reset(token)
-
-
-def uses_presets(init: InitT) -> InitT:
+def apply_preset(
+    presets: Mapping[str, Mapping[str, Any]], preset: str, model_trainer: Any, **arguments: Any
+) -> PresetArguments:
     """
-    Decorate an algorithm's ``__init__`` so that arguments not given in the call come from its preset
-    (``type(self).presets[preset]``, plus ``type(self).trainer_presets`` for the trainer in use).
-    Only parameters of the decorated signature are filled; the signature itself is kept for ``inspect``.
+    Fill every argument left at :data:`FROM_PRESET` from the preset ``preset`` for ``model_trainer``; an argument
+    given wins, and a dict given is merged into the preset's key by key (:func:`merge_explicit`).
+
+    :param presets: The algorithm's tables, by preset name.
+    :param preset: The preset's name (an unknown one is a one-line ``ValueError``).
+    :param model_trainer: The trainer in use (name, class or instance).
+    :param arguments: Every argument of :data:`PRESET_ARGUMENTS`, as the constructor received it.
     """
-    signature = inspect.signature(init)
-    if "preset" not in signature.parameters:
-        raise TypeError(f"{init.__qualname__} needs a 'preset' parameter to use presets.")
-    instance_parameter = next(iter(signature.parameters))  # ``self``
-
-    @functools.wraps(init)
-    def wrapper(self: Any, *args: Any, **kwargs: Any) -> None:
-        bound = signature.bind(self, *args, **kwargs)
-        given = {key: value for key, value in bound.arguments.items() if key != instance_parameter}
-        bound.arguments.update(preset_arguments(type(self), signature, given))
-        with _constructing(self, given):
-            init(*bound.args, **bound.kwargs)
-
-    return wrapper  # type: ignore[return-value]
-
-
-def preset_arguments(cls: type, signature: inspect.Signature, given: Mapping[str, Any]) -> dict[str, Any]:
-    """
-    The arguments of ``cls``'s constructor (``signature``) that its preset sets, with the ``given`` ones merged in
-    (:func:`merge_explicit`): what :func:`uses_presets` puts into the call.
-    """
-    preset = given.get("preset", signature.parameters["preset"].default)
-    trainer_parameter = signature.parameters.get("model_trainer")
-    model_trainer = given.get("model_trainer", trainer_parameter.default if trainer_parameter else None)
-    settings = preset_settings(cls.presets, preset, model_trainer, getattr(cls, "trainer_presets", None))  # type: ignore[attr-defined]
-    settings = {key: value for key, value in settings.items() if key in signature.parameters}
-    explicit = {key: value for key, value in given.items() if key in settings}
-    return merge_explicit(settings, explicit)
+    given = {key: value for key, value in arguments.items() if value is not FROM_PRESET}
+    settings = {key: None for key in PRESET_ARGUMENTS} | preset_settings(presets, preset, model_trainer)
+    return PresetArguments(**merge_explicit({key: settings[key] for key in arguments}, given), given=given)
 
 
 def resolved_arguments(cls: type, **given: Any) -> dict[str, Any]:
     """
-    Every constructor argument ``cls(**given)`` runs with: the given ones, the preset's where ``cls`` uses presets,
+    Every constructor argument ``cls(**given)`` runs with: the given ones, the preset's for those left at
+    :data:`FROM_PRESET` (where ``cls`` has presets), the class's ``default_model_trainer`` for ``model_trainer=None``
     and the signature's defaults for the rest (``**kwargs`` under ``"kwargs"``). Builds nothing.
     """
     signature = inspect.signature(cls.__init__)
     bound = signature.bind_partial(None, **given)
-    instance_parameter = next(iter(signature.parameters))
-    if "preset" in signature.parameters and hasattr(cls, "presets"):
-        bound.arguments.update(preset_arguments(cls, signature, {k: v for k, v in given.items() if k in signature.parameters}))
     bound.apply_defaults()
-    return {key: value for key, value in bound.arguments.items() if key != instance_parameter}
+    arguments = {key: value for key, value in bound.arguments.items() if key != next(iter(signature.parameters))}
+    if arguments.get("model_trainer", "") is None and hasattr(cls, "default_model_trainer"):
+        arguments["model_trainer"] = cls.default_model_trainer
+    if hasattr(cls, "presets") and "preset" in arguments:
+        own = {key: arguments[key] for key in PRESET_ARGUMENTS if key in arguments}
+        resolved = apply_preset(cls.presets, arguments["preset"], arguments.get("model_trainer"), **own)
+        arguments.update({key: getattr(resolved, key) for key in own})
+    return arguments

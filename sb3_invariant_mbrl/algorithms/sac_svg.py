@@ -14,8 +14,7 @@ from torch.nn import functional as F
 from sb3_invariant_mbrl.algorithms.cost_estimate import DEFAULT_WARNING_HOURS
 from sb3_invariant_mbrl.algorithms.entropy import TargetEntropySchedule
 from sb3_invariant_mbrl.algorithms.learning import DEFAULT_TOTAL_TIMESTEPS
-from sb3_invariant_mbrl.algorithms.presets import PAPER, SAC_SVG_PRESETS, TRAINER_PRESETS, uses_presets
-from sb3_invariant_mbrl.algorithms.signatures import named_arguments
+from sb3_invariant_mbrl.algorithms.presets import FROM_PRESET, SAC_SVG_PRESETS
 from sb3_invariant_mbrl.algorithms.world_model_mixin import WorldModelMixin
 from sb3_invariant_mbrl.trainers import ModelTrainer
 
@@ -39,6 +38,11 @@ class SACSVG(WorldModelMixin, SAC):
     All networks see observations normalized by running statistics (std clipped to [0.1, 10]); the world
     model works in that normalized space, rewards stay raw and actions are SB3's [-1, 1] actions.
 
+    The arguments a preset sets (``learning_rate``, ``batch_size``, ``ent_coef``, ``policy_kwargs``, the world
+    model's sizes, ``model_gradient_steps``, ``value_expansion_starts``, ``expansion_trust``) default to
+    ``FROM_PRESET``: the value of ``preset``'s table (the paper's, documented below, unless ``preset="cpu"``). Any
+    value given wins, even one equal to the preset's; a dict given is merged into the preset's key by key.
+
     While value expansion is on, TensorBoard gets (means per ``train()`` call): ``train/expansion_trust_weight``
     (the weight on ``J_H``), ``train/expansion_effective_horizon`` (``sum_h w_h h``), ``train/expansion_model_share``
     (the model's reward terms against the critic's term) and ``train/expansion_out_of_range`` (the share of
@@ -52,10 +56,12 @@ class SACSVG(WorldModelMixin, SAC):
         convention; "H-3" is ``horizon=3``): the actor rolls H - 1 model steps and ends on the critic.
         ``horizon=0`` is plain SAC with no world model at all; ``horizon=1`` gives SAC's actor loss while still
         fitting the world model (e.g. to monitor its error).
-    :param model_trainer: How the dynamics model is fit: a name ("mle", "invariant"), a ``ModelTrainer``
-        subclass, or an instance that has not been set up. An instance keeps its own sizes, learning rate,
-        batch size and clip: ``dynamics_kwargs``, ``model_learning_rate``, ``model_batch_size``,
-        ``model_max_grad_norm`` and ``model_trainer_kwargs`` are then refused (None means "not given").
+    :param model_trainer: How the dynamics model is fit: a name ("mle", "invariant", "causal"; the research shelf's
+        work too), a ``ModelTrainer`` subclass, or an instance that has not been set up; None (the default) is the
+        class's ``default_model_trainer``: "mle" here, "invariant" for :class:`InvariantSACSVG`. An instance keeps
+        its own sizes, learning rate, batch size and clip: ``dynamics_kwargs``, ``model_learning_rate``,
+        ``model_batch_size``, ``model_max_grad_norm`` and ``model_trainer_kwargs`` are then refused (None means
+        "not given").
     :param model_trainer_kwargs: Extra keyword arguments of the trainer class (e.g. ``detach_feedback``).
     :param dynamics_kwargs: Sizes of the recurrent dynamics model (``RecurrentDynamics``'s ``encoder_hidden``,
         ``latent_dim``, ``gru_hidden``, ``gru_layers``, ``decoder_hidden``); reference sizes by default.
@@ -106,18 +112,16 @@ class SACSVG(WorldModelMixin, SAC):
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": SACPolicy}
     policy: SACPolicy
     presets: ClassVar[dict[str, dict[str, Any]]] = SAC_SVG_PRESETS
-    trainer_presets: ClassVar[dict[str, dict[str, dict[str, Any]]]] = TRAINER_PRESETS
     base_name: ClassVar[str] = "SAC"
 
-    @uses_presets
     def __init__(
         self,
         policy: str | type[SACPolicy] = "MlpPolicy",
         env: GymEnv | str | None = None,
-        learning_rate: float | Schedule = PAPER["learning_rate"],
+        learning_rate: float | Schedule = FROM_PRESET,
         buffer_size: int = 1_000_000,
         learning_starts: int = 1000,
-        batch_size: int = PAPER["batch_size"],
+        batch_size: int = FROM_PRESET,
         tau: float = 0.005,
         gamma: float = 0.99,
         train_freq: int | tuple[int, str] = 1,
@@ -126,22 +130,22 @@ class SACSVG(WorldModelMixin, SAC):
         replay_buffer_class: type[ReplayBuffer] | None = None,
         replay_buffer_kwargs: dict[str, Any] | None = None,
         optimize_memory_usage: bool = False,
-        ent_coef: str | float = PAPER["ent_coef"],
+        ent_coef: str | float = FROM_PRESET,
         target_update_interval: int = 1,
         target_entropy: str | float | TargetEntropySchedule | tuple | dict = "auto",
         horizon: int = 3,
-        model_trainer: str | type[ModelTrainer] | ModelTrainer = "mle",
-        model_trainer_kwargs: dict[str, Any] | None = None,
-        dynamics_kwargs: dict[str, Any] | None = None,
-        reward_net_arch: list[int] | tuple[int, ...] = PAPER["reward_net_arch"],
-        termination_net_arch: list[int] | tuple[int, ...] = PAPER["termination_net_arch"],
+        model_trainer: str | type[ModelTrainer] | ModelTrainer | None = None,
+        model_trainer_kwargs: dict[str, Any] | None = FROM_PRESET,
+        dynamics_kwargs: dict[str, Any] | None = FROM_PRESET,
+        reward_net_arch: list[int] | tuple[int, ...] = FROM_PRESET,
+        termination_net_arch: list[int] | tuple[int, ...] = FROM_PRESET,
         model_learning_rate: float | None = None,
-        model_batch_size: int | None = None,
-        model_gradient_steps: int = PAPER["model_gradient_steps"],
+        model_batch_size: int | None = FROM_PRESET,
+        model_gradient_steps: int = FROM_PRESET,
         model_horizon: int | None = None,
         model_max_grad_norm: float | None = None,
-        value_expansion_starts: int = PAPER["value_expansion_starts"],
-        expansion_trust: str | None = PAPER["expansion_trust"],
+        value_expansion_starts: int = FROM_PRESET,
+        expansion_trust: str | None = FROM_PRESET,
         expansion_trust_kwargs: dict[str, Any] | None = None,
         obs_std_bounds: tuple[float, float] = (0.1, 10.0),
         preset: str = "paper",
@@ -152,15 +156,61 @@ class SACSVG(WorldModelMixin, SAC):
         use_sde_at_warmup: bool = False,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
-        policy_kwargs: dict[str, Any] | None = None,
+        policy_kwargs: dict[str, Any] | None = FROM_PRESET,
         verbose: int = 0,
         seed: int | None = None,
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
         **kwargs: Any,
     ):
-        # every argument above goes on unchanged, by name, to WorldModelMixin (then to SAC)
-        super().__init__(**named_arguments(locals()), **kwargs)
+        super().__init__(
+            policy=policy,
+            env=env,
+            learning_rate=learning_rate,
+            buffer_size=buffer_size,
+            learning_starts=learning_starts,
+            batch_size=batch_size,
+            tau=tau,
+            gamma=gamma,
+            train_freq=train_freq,
+            gradient_steps=gradient_steps,
+            action_noise=action_noise,
+            replay_buffer_class=replay_buffer_class,
+            replay_buffer_kwargs=replay_buffer_kwargs,
+            optimize_memory_usage=optimize_memory_usage,
+            ent_coef=ent_coef,
+            target_update_interval=target_update_interval,
+            target_entropy=target_entropy,
+            horizon=horizon,
+            model_trainer=model_trainer,
+            model_trainer_kwargs=model_trainer_kwargs,
+            dynamics_kwargs=dynamics_kwargs,
+            reward_net_arch=reward_net_arch,
+            termination_net_arch=termination_net_arch,
+            model_learning_rate=model_learning_rate,
+            model_batch_size=model_batch_size,
+            model_gradient_steps=model_gradient_steps,
+            model_horizon=model_horizon,
+            model_max_grad_norm=model_max_grad_norm,
+            value_expansion_starts=value_expansion_starts,
+            expansion_trust=expansion_trust,
+            expansion_trust_kwargs=expansion_trust_kwargs,
+            obs_std_bounds=obs_std_bounds,
+            preset=preset,
+            cost_warning_hours=cost_warning_hours,
+            compile_model=compile_model,
+            use_sde=use_sde,
+            sde_sample_freq=sde_sample_freq,
+            use_sde_at_warmup=use_sde_at_warmup,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            policy_kwargs=policy_kwargs,
+            verbose=verbose,
+            seed=seed,
+            device=device,
+            _init_setup_model=_init_setup_model,
+            **kwargs,
+        )
 
     def _critic_loss(self, replay_data: Any, ent_coef: th.Tensor) -> th.Tensor:
         """SAC's double-Q loss on real transitions, exactly as SB3 computes it."""

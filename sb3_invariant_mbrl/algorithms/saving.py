@@ -45,12 +45,12 @@ def with_trainer_hint(error: Exception, data: dict[str, Any] | None, overrides: 
 
 def warn_about_another_trainer(cls: type, model: Any) -> None:
     """
-    Warn where a variant that only sets the default trainer (``InvariantSACSVG``, ``InvariantTQCSVG``:
-    ``with_default_model_trainer``) loaded a file whose trainer is not of that kind: the model keeps the saved trainer.
+    Warn where a variant whose default trainer is not MLE (``InvariantSACSVG``, ``InvariantTQCSVG``: their
+    ``default_model_trainer``) loaded a file whose trainer is not of that kind: the model keeps the saved trainer.
     """
-    default = getattr(cls.__init__, "default_model_trainer", None)
+    default = getattr(cls, "default_model_trainer", "mle")
     trainer = model.model_trainer
-    if default is None or trainer is None or isinstance(trainer, TRAINERS[default]):
+    if default == "mle" or trainer is None or isinstance(trainer, TRAINERS[default]):
         return
     warnings.warn(
         f"{cls.__name__}.load: this file's world model is fit by {type(trainer).__name__}, not the {default!r} trainer "

@@ -15,8 +15,7 @@ from stable_baselines3.common.type_aliases import GymEnv, Schedule
 from sb3_invariant_mbrl.algorithms.arguments import is_integer
 from sb3_invariant_mbrl.algorithms.cost_estimate import DEFAULT_WARNING_HOURS
 from sb3_invariant_mbrl.algorithms.entropy import TargetEntropySchedule
-from sb3_invariant_mbrl.algorithms.presets import PAPER, TQC_SVG_PRESETS, TRAINER_PRESETS, uses_presets
-from sb3_invariant_mbrl.algorithms.signatures import named_arguments, with_default_model_trainer
+from sb3_invariant_mbrl.algorithms.presets import FROM_PRESET, TQC_SVG_PRESETS
 from sb3_invariant_mbrl.algorithms.world_model_mixin import WorldModelMixin
 from sb3_invariant_mbrl.trainers import ModelTrainer
 
@@ -79,8 +78,10 @@ class TQCSVG(WorldModelMixin, TQC):
     :param horizon: H, the number of actions in the actor's value expansion ("H-3" is ``horizon=3``): the actor
         rolls H - 1 model steps and ends on the critics' mean quantile. ``horizon=0`` is plain TQC with no world
         model; ``horizon=1`` gives TQC's actor loss while still fitting the world model.
-    :param model_trainer: How the dynamics model is fit: a name ("mle", "invariant"), a ``ModelTrainer`` subclass,
-        or an instance that has not been set up (it keeps its own sizes, learning rate, batch size and clip, so
+    :param model_trainer: How the dynamics model is fit: a name ("mle", "invariant", "causal"), a ``ModelTrainer``
+        subclass, or an instance that has not been set up; None (the default) is the class's ``default_model_trainer``
+        ("mle"; "invariant" for :class:`InvariantTQCSVG`). An instance keeps its own sizes, learning rate, batch size
+        and clip (so
         ``dynamics_kwargs``, ``model_learning_rate``, ``model_batch_size``, ``model_max_grad_norm`` and
         ``model_trainer_kwargs`` are then refused).
     :param model_trainer_kwargs: Extra keyword arguments of the trainer class (e.g. ``detach_feedback``).
@@ -103,8 +104,8 @@ class TQCSVG(WorldModelMixin, TQC):
         ``docs/expansion_trust.md``).
     :param expansion_trust_kwargs: Options of the rule, as SACSVG's.
     :param obs_std_bounds: ``(min, max)`` clip of the running observation std.
-    :param preset: The set of defaults for every argument the call does not give: ``"paper"`` or ``"cpu"`` (see
-        above). Explicit arguments win; dict arguments are merged key by key.
+    :param preset: The set of defaults for every argument left at ``FROM_PRESET`` (the arguments a preset sets):
+        ``"paper"`` or ``"cpu"`` (see above). Explicit arguments win; dict arguments are merged key by key.
     :param cost_warning_hours: On a CPU, with a preset sized for a GPU, ``learn()`` times its first training steps
         and warns once (``RunCostWarning``) when the projected time exceeds this many hours; None silences it.
     :param compile_model: Compile the model update, the value expansion and the critic loss with ``torch.compile``
@@ -128,18 +129,16 @@ class TQCSVG(WorldModelMixin, TQC):
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": TQCPolicy}
     policy: TQCPolicy
     presets: ClassVar[dict[str, dict[str, Any]]] = TQC_SVG_PRESETS
-    trainer_presets: ClassVar[dict[str, dict[str, dict[str, Any]]]] = TRAINER_PRESETS
     base_name: ClassVar[str] = "TQC"
 
-    @uses_presets
     def __init__(
         self,
         policy: str | type[TQCPolicy] = "MlpPolicy",
         env: GymEnv | str | None = None,
-        learning_rate: float | Schedule = PAPER["learning_rate"],
+        learning_rate: float | Schedule = FROM_PRESET,
         buffer_size: int = 1_000_000,
         learning_starts: int = 1000,
-        batch_size: int = PAPER["batch_size"],
+        batch_size: int = FROM_PRESET,
         tau: float = 0.005,
         gamma: float = 0.99,
         train_freq: int | tuple[int, str] = 1,
@@ -148,23 +147,23 @@ class TQCSVG(WorldModelMixin, TQC):
         replay_buffer_class: type[ReplayBuffer] | None = None,
         replay_buffer_kwargs: dict[str, Any] | None = None,
         optimize_memory_usage: bool = False,
-        ent_coef: str | float = PAPER["ent_coef"],
+        ent_coef: str | float = FROM_PRESET,
         target_update_interval: int = 1,
         target_entropy: str | float | TargetEntropySchedule | tuple | dict = "auto",
         top_quantiles_to_drop_per_net: int = 2,
         horizon: int = 3,
-        model_trainer: str | type[ModelTrainer] | ModelTrainer = "mle",
-        model_trainer_kwargs: dict[str, Any] | None = None,
-        dynamics_kwargs: dict[str, Any] | None = None,
-        reward_net_arch: list[int] | tuple[int, ...] = PAPER["reward_net_arch"],
-        termination_net_arch: list[int] | tuple[int, ...] = PAPER["termination_net_arch"],
+        model_trainer: str | type[ModelTrainer] | ModelTrainer | None = None,
+        model_trainer_kwargs: dict[str, Any] | None = FROM_PRESET,
+        dynamics_kwargs: dict[str, Any] | None = FROM_PRESET,
+        reward_net_arch: list[int] | tuple[int, ...] = FROM_PRESET,
+        termination_net_arch: list[int] | tuple[int, ...] = FROM_PRESET,
         model_learning_rate: float | None = None,
-        model_batch_size: int | None = None,
-        model_gradient_steps: int = PAPER["model_gradient_steps"],
+        model_batch_size: int | None = FROM_PRESET,
+        model_gradient_steps: int = FROM_PRESET,
         model_horizon: int | None = None,
         model_max_grad_norm: float | None = None,
-        value_expansion_starts: int = PAPER["value_expansion_starts"],
-        expansion_trust: str | None = PAPER["expansion_trust"],
+        value_expansion_starts: int = FROM_PRESET,
+        expansion_trust: str | None = FROM_PRESET,
         expansion_trust_kwargs: dict[str, Any] | None = None,
         obs_std_bounds: tuple[float, float] = (0.1, 10.0),
         preset: str = "paper",
@@ -175,16 +174,63 @@ class TQCSVG(WorldModelMixin, TQC):
         use_sde_at_warmup: bool = False,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
-        policy_kwargs: dict[str, Any] | None = None,
+        policy_kwargs: dict[str, Any] | None = FROM_PRESET,
         verbose: int = 0,
         seed: int | None = None,
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
         **kwargs: Any,
     ):
-        check_quantile_critics(top_quantiles_to_drop_per_net, policy_kwargs or {})
-        # every argument above goes on unchanged, by name, to WorldModelMixin (then to TQC)
-        super().__init__(**named_arguments(locals()), **kwargs)
+        check_quantile_critics(top_quantiles_to_drop_per_net, {} if policy_kwargs is FROM_PRESET else policy_kwargs or {})
+        super().__init__(
+            policy=policy,
+            env=env,
+            learning_rate=learning_rate,
+            buffer_size=buffer_size,
+            learning_starts=learning_starts,
+            batch_size=batch_size,
+            tau=tau,
+            gamma=gamma,
+            train_freq=train_freq,
+            gradient_steps=gradient_steps,
+            action_noise=action_noise,
+            replay_buffer_class=replay_buffer_class,
+            replay_buffer_kwargs=replay_buffer_kwargs,
+            optimize_memory_usage=optimize_memory_usage,
+            ent_coef=ent_coef,
+            target_update_interval=target_update_interval,
+            target_entropy=target_entropy,
+            top_quantiles_to_drop_per_net=top_quantiles_to_drop_per_net,
+            horizon=horizon,
+            model_trainer=model_trainer,
+            model_trainer_kwargs=model_trainer_kwargs,
+            dynamics_kwargs=dynamics_kwargs,
+            reward_net_arch=reward_net_arch,
+            termination_net_arch=termination_net_arch,
+            model_learning_rate=model_learning_rate,
+            model_batch_size=model_batch_size,
+            model_gradient_steps=model_gradient_steps,
+            model_horizon=model_horizon,
+            model_max_grad_norm=model_max_grad_norm,
+            value_expansion_starts=value_expansion_starts,
+            expansion_trust=expansion_trust,
+            expansion_trust_kwargs=expansion_trust_kwargs,
+            obs_std_bounds=obs_std_bounds,
+            preset=preset,
+            cost_warning_hours=cost_warning_hours,
+            compile_model=compile_model,
+            use_sde=use_sde,
+            sde_sample_freq=sde_sample_freq,
+            use_sde_at_warmup=use_sde_at_warmup,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            policy_kwargs=policy_kwargs,
+            verbose=verbose,
+            seed=seed,
+            device=device,
+            _init_setup_model=_init_setup_model,
+            **kwargs,
+        )
 
     def _setup_model(self) -> None:
         super()._setup_model()
@@ -245,8 +291,10 @@ class InvariantTQCSVG(TQCSVG):
     Invariant-TQC-SVG: :class:`TQCSVG` whose dynamics models are fit by the model-invariant trainer (Tomar et
     al., 2021), i.e. ``model_trainer="invariant"`` by default, as :class:`InvariantSACSVG` is to SACSVG.
 
-    Its constructor is :class:`TQCSVG`'s, with ``model_trainer="invariant"`` as the default; options of the
-    trainer go in ``model_trainer_kwargs`` (e.g. ``dict(invariance_weight=1.0)``).
+    Its constructor is :class:`TQCSVG`'s, with ``model_trainer="invariant"`` as the default (``model_trainer=None``
+    stands for :attr:`default_model_trainer`); options of the trainer go in ``model_trainer_kwargs`` (e.g.
+    ``dict(invariance_weight=1.0)``). What the trainer costs, and what is known of what it buys:
+    :class:`~sb3_invariant_mbrl.trainers.InvariantModelTrainer`.
     """
 
-    __init__ = with_default_model_trainer(TQCSVG.__init__, "invariant")
+    default_model_trainer = "invariant"

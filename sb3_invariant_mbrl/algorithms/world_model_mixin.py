@@ -7,7 +7,8 @@ owns the constructor's checks and world-model arguments, builds the one
 the ``train()`` phases through it, the VecNormalize refusal and ``set_env``. Its bases add the rest of the SB3 side:
 ``learn()``'s defaults, cost estimate and episode-break marks (:class:`~sb3_invariant_mbrl.algorithms.learning.LearnMixin`),
 ``load`` and the saved state (:class:`~sb3_invariant_mbrl.algorithms.saving.SaveLoadMixin`). The algorithm supplies
-its explicit constructor signature (decorated with ``uses_presets``) and four things:
+its explicit constructor signature (SB3's style: every argument by name, documented; those a preset sets default to
+``FROM_PRESET``), which hands every argument on to :meth:`WorldModelMixin.__init__`, and four things:
 
 - ``_critic_loss(replay_data, ent_coef)``: its critic loss on a real batch, exactly as its SB3 class computes it;
 - ``_critic_member_values(observations, actions)``: the value of each member of its critic ensemble, ``(batch, k)``
@@ -41,7 +42,7 @@ from sb3_invariant_mbrl.algorithms.environment import check_horizon_and_replay_o
 from sb3_invariant_mbrl.algorithms.expansion_trust import make_expansion_trust
 from sb3_invariant_mbrl.algorithms.learning import LearnMixin
 from sb3_invariant_mbrl.algorithms.policies import NormalizedFlattenExtractor
-from sb3_invariant_mbrl.algorithms.presets import explicit_arguments
+from sb3_invariant_mbrl.algorithms.presets import apply_preset
 from sb3_invariant_mbrl.algorithms.saving import SaveLoadMixin
 from sb3_invariant_mbrl.algorithms.value_expansion import DIAGNOSTICS, sac_actor_loss, value_expansion
 from sb3_invariant_mbrl.buffers import (
@@ -62,102 +63,135 @@ from sb3_invariant_mbrl.world_model.normalizer import ObservationStatistics, Run
 class WorldModelMixin(SaveLoadMixin, LearnMixin):
     """
     Everything of SAC-SVG(H) that is not the critic: see the module docstring. The constructor takes the
-    world-model arguments by keyword, from the algorithm's own ``__init__`` (whose signature and docstring, as
-    :class:`SACSVG`'s, give their defaults and meaning); ``kwargs`` are the base algorithm's own arguments
-    (``learning_rate``, ..., TQC's ``top_quantiles_to_drop_per_net``), passed to it unchanged.
+    world-model arguments and those a preset sets by keyword, from the algorithm's own ``__init__`` (whose signature
+    and docstring, as :class:`SACSVG`'s, give their defaults and meaning), and runs, in order: the policy and env, the
+    preset (:func:`~sb3_invariant_mbrl.algorithms.presets.apply_preset`), the checks, SB3's constructor, the
+    world-model attributes, the model. ``kwargs`` are the base algorithm's other arguments (``buffer_size``, ...,
+    TQC's ``top_quantiles_to_drop_per_net``), passed to it unchanged.
     """
 
     #: The SB3 algorithm that ``horizon=0`` is, for messages.
     base_name: ClassVar[str] = "SAC"
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]]
+    #: The algorithm's preset tables, by name (``preset=``).
     presets: ClassVar[dict[str, dict[str, Any]]]
-    trainer_presets: ClassVar[dict[str, dict[str, dict[str, Any]]]]
+    #: The trainer a ``model_trainer=None`` (the constructors' default) stands for; the invariant variants set theirs.
+    default_model_trainer: ClassVar[str] = "mle"
 
     def __init__(
         self,
         policy: str | type[BasePolicy],
         env: GymEnv | str | None,
         *,
+        preset: str,
+        model_trainer: str | type[ModelTrainer] | ModelTrainer | None,
+        learning_rate: Any,
+        batch_size: Any,
+        ent_coef: Any,
+        policy_kwargs: Any,
         horizon: int,
-        model_trainer: str | type[ModelTrainer] | ModelTrainer,
-        model_trainer_kwargs: dict[str, Any] | None,
-        dynamics_kwargs: dict[str, Any] | None,
-        reward_net_arch: list[int] | tuple[int, ...],
-        termination_net_arch: list[int] | tuple[int, ...],
+        model_trainer_kwargs: Any,
+        dynamics_kwargs: Any,
+        reward_net_arch: Any,
+        termination_net_arch: Any,
         model_learning_rate: float | None,
-        model_batch_size: int | None,
-        model_gradient_steps: int,
+        model_batch_size: Any,
+        model_gradient_steps: Any,
         model_horizon: int | None,
         model_max_grad_norm: float | None,
-        value_expansion_starts: int,
-        expansion_trust: str | None,
+        value_expansion_starts: Any,
+        expansion_trust: Any,
         expansion_trust_kwargs: dict[str, Any] | None,
         obs_std_bounds: tuple[float, float],
-        preset: str,
         cost_warning_hours: float | None,
         compile_model: bool,
         target_entropy: str | float | TargetEntropySchedule | tuple | dict,
         optimize_memory_usage: bool,
-        policy_kwargs: dict[str, Any] | None,
         verbose: int,
         _init_setup_model: bool,
         **kwargs: Any,
     ):
+        # 1. the policy and the env (a lone env id is the env)
         policy, env = resolve_policy_and_env(type(self).__name__, self.policy_aliases, policy, env, verbose)
         if env is None and _init_setup_model:
             raise ValueError(
                 f"{type(self).__name__} needs an environment: pass env=... (an id such as 'Pendulum-v1' or an env)."
             )
+        # 2. the preset fills every argument left at FROM_PRESET; `chosen.given` is what the caller passed itself
+        if model_trainer is None:
+            model_trainer = self.default_model_trainer
+        chosen = apply_preset(
+            self.presets,
+            preset,
+            model_trainer,
+            learning_rate=learning_rate,
+            batch_size=batch_size,
+            ent_coef=ent_coef,
+            policy_kwargs=policy_kwargs,
+            model_batch_size=model_batch_size,
+            model_gradient_steps=model_gradient_steps,
+            value_expansion_starts=value_expansion_starts,
+            dynamics_kwargs=dynamics_kwargs,
+            reward_net_arch=reward_net_arch,
+            termination_net_arch=termination_net_arch,
+            expansion_trust=expansion_trust,
+            model_trainer_kwargs=model_trainer_kwargs,
+        )
+        # 3. the checks, before anything is built; their warnings name only what the caller passed
         check_horizon_and_replay_options(horizon, optimize_memory_usage, kwargs.get("n_steps", 1), self.base_name)
-        given = explicit_arguments(self)  # what the caller passed, before the preset filled the rest
         trainer_settings = check_world_model_arguments(
             horizon,
             model_trainer,
-            model_trainer_kwargs,
-            model_gradient_steps,
+            chosen.model_trainer_kwargs,
+            chosen.model_gradient_steps,
             model_horizon,
             base_name=self.base_name,
-            passed_trainer_kwargs=(given or {}).get("model_trainer_kwargs") or {},
-            passed_dynamics_kwargs=(given or {}).get("dynamics_kwargs") or {},
-            dynamics_kwargs=dynamics_kwargs,
+            passed_trainer_kwargs=chosen.given.get("model_trainer_kwargs") or {},
+            passed_dynamics_kwargs=chosen.given.get("dynamics_kwargs") or {},
+            dynamics_kwargs=chosen.dynamics_kwargs,
             model_learning_rate=model_learning_rate,
-            model_batch_size=model_batch_size,
+            model_batch_size=chosen.model_batch_size,
             model_max_grad_norm=model_max_grad_norm,
         )
-        passed = given is None or "expansion_trust" in given or "expansion_trust_kwargs" in given
-        check_expansion_trust(expansion_trust, expansion_trust_kwargs, horizon, passed=passed)
+        passed = "expansion_trust" in chosen.given or expansion_trust_kwargs is not None
+        check_expansion_trust(chosen.expansion_trust, expansion_trust_kwargs, horizon, passed=passed)
+        # 4. SB3's algorithm, its model built later (step 6), once the world-model attributes are set
         self._target_entropy_spec = target_entropy
-        policy_kwargs = {"features_extractor_class": NormalizedFlattenExtractor, **(policy_kwargs or {})}
         super().__init__(
             policy,
             env,  # type: ignore[arg-type]
+            learning_rate=chosen.learning_rate,
+            batch_size=chosen.batch_size,
+            ent_coef=chosen.ent_coef,
             optimize_memory_usage=optimize_memory_usage,
             target_entropy="auto",
-            policy_kwargs=policy_kwargs,
+            policy_kwargs={"features_extractor_class": NormalizedFlattenExtractor, **(chosen.policy_kwargs or {})},
             verbose=verbose,
             _init_setup_model=False,
             **kwargs,
         )
+        # 5. the world-model attributes (what a save keeps, and load() may override)
         self.horizon = int(horizon)
         self.model_trainer_spec = copy.deepcopy(model_trainer) if isinstance(model_trainer, ModelTrainer) else model_trainer
-        self.model_trainer_kwargs = dict(model_trainer_kwargs or {})
+        self.model_trainer_kwargs = dict(chosen.model_trainer_kwargs or {})
         self.dynamics_kwargs = trainer_settings.dynamics_kwargs
-        self.reward_net_arch = list(reward_net_arch)
-        self.termination_net_arch = list(termination_net_arch)
+        self.reward_net_arch = list(chosen.reward_net_arch)
+        self.termination_net_arch = list(chosen.termination_net_arch)
         self.model_learning_rate = trainer_settings.learning_rate
         self.model_batch_size = trainer_settings.batch_size
-        self.model_gradient_steps = model_gradient_steps
+        self.model_gradient_steps = chosen.model_gradient_steps
         self.model_horizon = model_horizon
         self.model_max_grad_norm = trainer_settings.max_grad_norm
         #: Critic, actor, temperature and reward/termination steps skipped because of a non-finite loss.
         self.skipped_updates = dict.fromkeys(("critic", "actor", "temperature", "reward_termination"), 0)
-        self.value_expansion_starts = value_expansion_starts
-        self.expansion_trust = expansion_trust
+        self.value_expansion_starts = chosen.value_expansion_starts
+        self.expansion_trust = chosen.expansion_trust
         self.expansion_trust_kwargs = dict(expansion_trust_kwargs or {})
         self.obs_std_bounds = tuple(obs_std_bounds)
         self.preset = preset
         self.cost_warning_hours = cost_warning_hours
         self.compile_model = compile_model
+        # 6. the model: SB3's networks and the world model (not on load(), which sets the saved attributes first)
         if _init_setup_model:  # not on load(), which may ask for a tiny buffer only to predict (rl-zoo3's enjoy)
             if self.horizon > 0:
                 check_buffer_holds_a_window(

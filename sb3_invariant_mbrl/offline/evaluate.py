@@ -84,9 +84,7 @@ def resolve_trainer(name: str) -> str | type[ModelTrainer]:
             )
     if ":" not in name:
         if name not in TRAINERS:
-            raise OfflineInputError(
-                f"Unknown trainer {name!r}: use one of {sorted(TRAINERS)} or 'module:Class' for your own ModelTrainer."
-            )
+            raise OfflineInputError(TRAINERS.unknown(name, " or 'module:Class' for your own ModelTrainer", kind="trainer"))
         return name
     module_name, _, class_name = name.partition(":")
     if not module_name or not class_name.isidentifier():

@@ -3,7 +3,7 @@
 import warnings
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterable, Mapping
-from typing import Any
+from typing import Any, ClassVar
 
 import torch as th
 from torch import nn
@@ -39,6 +39,10 @@ class ModelTrainer(ABC):
     :param compile_model: Compile the model loss with ``torch.compile`` (see :mod:`sb3_invariant_mbrl.compilation`;
         falls back to eager with a warning where compilation is unavailable). Off by default.
     """
+
+    #: Per preset name (``SACSVG(preset=...)``), the trainer's own keyword arguments that preset sets (e.g. the
+    #: invariant trainer's critic sizes); an explicit ``model_trainer_kwargs`` key wins.
+    preset_kwargs: ClassVar[dict[str, dict[str, Any]]] = {}
 
     def __init__(
         self,

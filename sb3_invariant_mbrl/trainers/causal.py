@@ -32,10 +32,10 @@ from sb3_invariant_mbrl.option_checks import (
     options_dict,
     options_mapping,
 )
+from sb3_invariant_mbrl.registry import moved_to_research
 from sb3_invariant_mbrl.trainers.base import WindowSampler
 from sb3_invariant_mbrl.trainers.discovery import (
     DISCOVERY_RULES,
-    GatedDiscovery,
     ParentDiscovery,
     check_discovery_options,
     held_out,
@@ -151,12 +151,16 @@ def check_causal_options(options: Mapping[str, Any], dynamics_kwargs: Mapping[st
     check_options(CAUSAL_OPTION_CHECKS, options, "CausalModelTrainer")
     check_factored_sizes(dynamics_kwargs)
     name = options["discovery"]
-    if (options["mask"] is not None) != (name == "oracle"):
-        raise ValueError("discovery='oracle' needs mask= (the parents to use), and mask= is only for discovery='oracle'.")
+    rule = DISCOVERY_RULES[name]
+    if (options["mask"] is not None) != rule.takes_mask:
+        raise ValueError(
+            f"discovery={name!r} needs mask= (the parents to use)"
+            if rule.takes_mask
+            else "mask= (the parents to use) is only for discovery='oracle'."
+        )
     warmup_updates = WARMUP_UPDATES if options["warmup_updates"] is None else options["warmup_updates"]
     check_discovery_options(name, options_dict("discovery_kwargs", options["discovery_kwargs"]), warmup_updates)
-    rule = DISCOVERY_RULES[name]
-    for option, used in (("warmup_updates", rule.has_warmup), ("gate_learning_rate", rule is GatedDiscovery)):
+    for option, used in (("warmup_updates", rule.has_warmup), ("gate_learning_rate", rule.learns_parameters)):
         if options[option] is not None and not used:
             warnings.warn(f"{option}={options[option]!r} has no effect with discovery={name!r}: leave it out.", stacklevel=4)
 
@@ -188,9 +192,9 @@ class CausalModelTrainer(MLEModelTrainer):
     """
     Fits a :class:`~sb3_invariant_mbrl.world_model.factored.FactoredDynamics` model and its parent mask.
 
-    :param discovery: How the parents are found: ``"drop"`` (the drop-one-input test), ``"gated"`` (hard-concrete
-        gates with an L0 price), ``"oracle"`` (the mask given as ``mask``) or ``"dense"`` (every edge). See
-        :data:`~sb3_invariant_mbrl.trainers.discovery.DISCOVERY_RULES`.
+    :param discovery: How the parents are found: ``"drop"`` (the drop-one-input test, the default). The research
+        shelf's rules are found by name too (:mod:`sb3_invariant_mbrl.research.discovery`): ``"oracle"`` (the mask
+        given as ``mask``), ``"dense"`` (every edge), ``"drop_test"`` and ``"gated"``.
     :param mask: The oracle's mask (only with ``discovery="oracle"``): a boolean ``(obs_dim, obs_dim + action_dim)``
         array in the layout of the testbed's ``parents()`` (True/False or 0/1 entries; anything else is refused, and
         a mask without an edge warns), or the id of an env with ``parents()`` (e.g. ``"SpuriousCorrelation-v0"``).
@@ -374,13 +378,5 @@ class CausalModelTrainer(MLEModelTrainer):
         return metrics
 
 
-class FactoredModelTrainer(CausalModelTrainer):
-    """
-    The factored world model with every edge (``model_trainer="factored"``): one small network per state variable
-    reading the whole ``[state, action]``, fit by multi-step MSE; memoryless, unlike the GRU model of ``"mle"``. It is
-    :class:`CausalModelTrainer` with ``discovery="dense"`` (every option of that trainer is taken). When to use it:
-    ``docs/causal_model.md``.
-    """
-
-    def __init__(self, discovery: str = "dense", **kwargs: Any) -> None:
-        super().__init__(discovery=discovery, **kwargs)
+#: The dense control moved to the research shelf, for old imports and save files.
+__getattr__ = moved_to_research(__name__, {"FactoredModelTrainer": "sb3_invariant_mbrl.research.trainers"})

@@ -2,20 +2,13 @@
 How the invariance critic ``g`` is kept and updated: one small strategy per rule, so the trainer's update
 reads the same whatever the rule.
 
-The paper's pseudocode steps ``g`` on the same KL it measures (``"literal"``). Measured on this project, that
-collapses: a ``g`` that maps every prediction to one direction makes the cosine matrix constant, hence the
-KL zero, and the invariance gradient on the model falls to about 1e-6 of the MLE gradient within a few
-hundred updates (``docs/invariant_trainer.md``). The other rules keep ``g`` informative:
-
-- ``"relic"``: ReLIC (Mitrovic et al. 2020), whose similarity the paper borrows, trains its critic with an
-  instance-discrimination (InfoNCE) loss besides the KL; here that loss, across the two models' predictions
-  of the same samples (inputs detached), is added to ``g``'s update, which keeps ``g`` discriminative.
-- ``"frozen"``: ``g`` stays at its random initialization (random projections do not collapse).
-- ``"ema"``: the KL is measured through a slowly moving average of ``g`` (a target network, as in BYOL or
-  MoCo), while ``g`` itself takes the literal update; the average only slows the collapse down.
+The paper's pseudocode steps ``g`` on the same KL it measures (``"literal"``, the one core rule). Measured on this
+project, that collapses: a ``g`` that maps every prediction to one direction makes the cosine matrix constant, hence
+the KL zero, and the invariance gradient on the model falls to about 1e-6 of the MLE gradient within a few hundred
+updates. The rules that keep ``g`` informative (``"relic"``, ``"frozen"``, ``"ema"``) are on the research shelf,
+:mod:`sb3_invariant_mbrl.research.critics`, and their names work here too (:data:`CRITIC_UPDATES`).
 """
 
-import copy
 from abc import ABC
 from collections.abc import Callable
 from typing import ClassVar
@@ -23,7 +16,7 @@ from typing import ClassVar
 import torch as th
 from torch import nn
 
-from sb3_invariant_mbrl.trainers.losses import contrastive_loss, invariance_loss
+from sb3_invariant_mbrl.registry import Registry, moved_to_research
 
 #: A critic network, or a stand-in that applies per-model copies of it (``StackedMLP``): inputs to vectors.
 CriticNetwork = Callable[[th.Tensor], th.Tensor]
@@ -41,6 +34,8 @@ class InvarianceCritic(ABC):  # noqa: B024 (abstract by intent: a rule subclasse
     trains_network: ClassVar[bool] = True
     #: Whether :meth:`critic_loss` backpropagates through ``other_measured`` (else it is computed without a graph).
     uses_other_graph: ClassVar[bool] = False
+    #: Whether the rule takes the trainer's ``critic_momentum`` (as ``momentum``).
+    takes_momentum: ClassVar[bool] = False
 
     def __init__(self, network: nn.Module, temperature: float = 1.0) -> None:
         self.network = network
@@ -90,77 +85,12 @@ class LiteralCritic(InvarianceCritic):
     """The paper's pseudocode: ``g`` is stepped by the invariance KL alone (``update(f, h, g)``). Collapses."""
 
 
-class ReLICCritic(InvarianceCritic):
-    """``g`` also minimizes the InfoNCE loss of the two models' predictions of the same samples (ReLIC)."""
+#: Names accepted by ``InvariantModelTrainer(critic_update=...)``: the paper's; the research shelf's are found too.
+CRITIC_UPDATES: Registry[type[InvarianceCritic]] = Registry(
+    "critic_update", {"literal": LiteralCritic}, research=("relic", "frozen", "ema")
+)
 
-    uses_other_graph = True
-
-    def critic_loss(
-        self,
-        chosen_inputs: th.Tensor,
-        other_inputs: th.Tensor,
-        other_measured: th.Tensor,
-        network: CriticNetwork | None = None,
-        per_first_axis: bool = False,
-    ) -> th.Tensor:
-        network = self.network if network is None else network
-        return contrastive_loss(
-            network(chosen_inputs.detach()), other_measured, self.temperature, per_first_axis=per_first_axis
-        )
-
-
-class FrozenCritic(InvarianceCritic):
-    """``g`` keeps its random initialization: a fixed random projection of the predictions."""
-
-    trains_network = False
-
-    def __init__(self, network: nn.Module, temperature: float = 1.0) -> None:
-        super().__init__(network, temperature)
-        network.requires_grad_(False)
-
-
-class EMACritic(InvarianceCritic):
-    """
-    The KL is measured through an exponential moving average of ``g``; ``g`` itself is stepped by the KL
-    through itself (inputs detached), as in the pseudocode.
-
-    :param momentum: Weight of the old average in each update of the target, ``target <- m target + (1 - m) g``.
-    """
-
-    def __init__(self, network: nn.Module, temperature: float = 1.0, momentum: float = 0.99) -> None:
-        super().__init__(network, temperature)
-        self.momentum = momentum
-        self.target = copy.deepcopy(network).requires_grad_(False)
-
-    def measure(self, inputs: th.Tensor, network: CriticNetwork | None = None) -> th.Tensor:
-        return self.target(inputs)  # the average is never stepped: no per-model copies needed
-
-    def critic_loss(
-        self,
-        chosen_inputs: th.Tensor,
-        other_inputs: th.Tensor,
-        other_measured: th.Tensor,
-        network: CriticNetwork | None = None,
-        per_first_axis: bool = False,
-    ) -> th.Tensor:
-        network = self.network if network is None else network
-        return invariance_loss(
-            network(chosen_inputs.detach()), network(other_inputs.detach()), self.temperature, per_first_axis=per_first_axis
-        )
-
-    @th.no_grad()
-    def after_step(self) -> None:
-        for target, online in zip(self.target.parameters(), self.network.parameters()):
-            target.lerp_(online, 1.0 - self.momentum)
-
-    def modules(self) -> dict[str, nn.Module]:
-        return {"critic": self.network, "critic_target": self.target}
-
-
-#: Names accepted by ``InvariantModelTrainer(critic_update=...)``.
-CRITIC_UPDATES: dict[str, type[InvarianceCritic]] = {
-    "literal": LiteralCritic,
-    "relic": ReLICCritic,
-    "frozen": FrozenCritic,
-    "ema": EMACritic,
-}
+#: The rules that moved to the research shelf, for old imports.
+__getattr__ = moved_to_research(
+    __name__, dict.fromkeys(("ReLICCritic", "FrozenCritic", "EMACritic"), "sb3_invariant_mbrl.research.critics")
+)

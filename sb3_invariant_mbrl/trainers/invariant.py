@@ -8,8 +8,9 @@ import torch as th
 from torch import nn
 
 from sb3_invariant_mbrl.buffers import TransitionWindows
+from sb3_invariant_mbrl.registry import moved_to_research
 from sb3_invariant_mbrl.trainers.base import ModelTrainer, WindowSampler
-from sb3_invariant_mbrl.trainers.critics import CRITIC_UPDATES, EMACritic, InvarianceCritic
+from sb3_invariant_mbrl.trainers.critics import CRITIC_UPDATES, InvarianceCritic
 from sb3_invariant_mbrl.trainers.fused_invariant import FusedModelSteps
 from sb3_invariant_mbrl.trainers.invariance_strength import WEIGHT_RANGE_MEASUREMENTS, InvarianceStrength
 from sb3_invariant_mbrl.trainers.losses import (
@@ -26,22 +27,6 @@ INVARIANCE_STEPS = ("all", "last", "first")
 VARIABLE_CHOICES = ("random", "all")
 MODEL_SCHEDULES = ("random", "both")
 
-#: The appendix pseudocode, option by option: what ``"invariant_literal"`` fixes, to reproduce the paper.
-LITERAL_OPTIONS: dict[str, Any] = dict(
-    critic_update="literal",
-    temperature=1.0,
-    target_grad_ratio=None,
-    invariance_weight=1.0,
-    warmup_updates=0,
-    variables="random",
-    update_models="random",
-)
-
-
-#: What ``"invariant_living"`` fixes: a fixed random critic, temperature 0.1, the weight chosen so that the term's
-#: gradient equals the MLE gradient, 4 variables per step (how it was chosen and what it does: docs/invariant_trainer.md).
-LIVING_OPTIONS: dict[str, Any] = dict(critic_update="frozen", temperature=0.1, target_grad_ratio=1.0, variables=4)
-
 
 class InvariantModelTrainer(FusedModelSteps, InvarianceStrength, ModelTrainer):
     """
@@ -52,10 +37,17 @@ class InvariantModelTrainer(FusedModelSteps, InvarianceStrength, ModelTrainer):
 
     **The defaults are the pseudocode's term**, with one change: both models are stepped every update
     (``update_models="both"``), so the actor's model gets as many updates as an MLE trainer's.
-    ``model_trainer="invariant_literal"`` is the pseudocode in full (:data:`LITERAL_OPTIONS`);
-    ``critic_update``, ``temperature`` and ``target_grad_ratio`` change how the critic is trained and how the
-    term is weighted (:data:`LIVING_OPTIONS`, ``model_trainer="invariant_living"``). Why these defaults, and what
-    each option did in the measurements: ``docs/invariant_trainer.md``.
+
+    **What it costs, and what it buys.** Two models and a critic cost 2.8x MLE's time per model update at the paper's
+    sizes, and InvariantSACSVG-H3 2.5x SACSVG-H3's time per env step with the CPU preset on HalfCheetah-v4
+    (``benchmarks/results/timing.md``); with the pseudocode's critic the invariance term was measured inert (the
+    critic collapses; the trainer warns when it sees this). Whether the trainer buys anything in learning is what
+    issue 39's 10-seed evidence decides (``docs/evidence.md``); until it does, ``model_trainer="mle"`` is the cheaper
+    choice.
+
+    The pseudocode in full and the variant with a living critic are on the research shelf
+    (``model_trainer="invariant_literal"`` / ``"invariant_living"``, :mod:`sb3_invariant_mbrl.research.trainers`);
+    ``critic_update``, ``temperature`` and ``target_grad_ratio`` are the options they set.
 
     :param invariance_weight: Weight ``lambda`` of the invariance term (the paper gives none: 1). Ignored when
         ``target_grad_ratio`` is set.
@@ -71,9 +63,10 @@ class InvariantModelTrainer(FusedModelSteps, InvarianceStrength, ModelTrainer):
         two are interchangeable by construction, so ``"f"``.
     :param detach_feedback: As in :class:`MLEModelTrainer` (default True, the reference's choice); applies
         to the MLE and the invariance term alike, both computed on the same rollout of the chosen model.
-    :param critic_update: How ``g`` is trained: ``"literal"`` (the pseudocode: by the KL it measures),
-        ``"relic"`` (plus ReLIC's contrastive loss), ``"frozen"`` (random, fixed) or ``"ema"`` (the KL measured
-        through a moving average of ``g``). See :data:`~sb3_invariant_mbrl.trainers.critics.CRITIC_UPDATES`.
+    :param critic_update: How ``g`` is trained: ``"literal"`` (the pseudocode: by the KL it measures). The research
+        shelf's ``"relic"`` (plus ReLIC's contrastive loss), ``"frozen"`` (random, fixed) and ``"ema"`` (the KL
+        measured through a moving average of ``g``) are found by name too
+        (:data:`~sb3_invariant_mbrl.trainers.critics.CRITIC_UPDATES`).
     :param temperature: Divides the cosine similarities before the softmaxes (the pseudocode: none, 1; ReLIC
         uses one).
     :param target_grad_ratio: If set, the weight is chosen at every measurement so that the invariance term's
@@ -114,6 +107,13 @@ class InvariantModelTrainer(FusedModelSteps, InvarianceStrength, ModelTrainer):
     before the step on the update's minibatches.
     """
 
+    #: The critic ``g`` of each preset: Table 3's one hidden layer of 512 for the paper, one of 64 with 32 outputs on a
+    #: CPU (``SACSVG(preset=...)``; the variants on the research shelf inherit them).
+    preset_kwargs = {
+        "paper": dict(critic_hidden=(512,), critic_output_dim=128),
+        "cpu": dict(critic_hidden=(64,), critic_output_dim=32),
+    }
+
     def __init__(
         self,
         invariance_weight: float = 1.0,
@@ -142,11 +142,12 @@ class InvariantModelTrainer(FusedModelSteps, InvarianceStrength, ModelTrainer):
             ("invariance", invariance, INVARIANCE_MODES),
             ("invariance_steps", invariance_steps, INVARIANCE_STEPS),
             ("rollout_model", rollout_model, ("f", "h")),
-            ("critic_update", critic_update, tuple(CRITIC_UPDATES)),
             ("update_models", update_models, MODEL_SCHEDULES),
         ):
             if value not in allowed:
                 raise ValueError(f"{name} must be one of {allowed}, got {value!r}.")
+        if critic_update not in CRITIC_UPDATES:
+            raise ValueError(CRITIC_UPDATES.unknown(critic_update))
         if not (
             variables in VARIABLE_CHOICES
             or (isinstance(variables, int) and not isinstance(variables, bool) and variables >= 1)
@@ -207,7 +208,7 @@ class InvariantModelTrainer(FusedModelSteps, InvarianceStrength, ModelTrainer):
         self.model_h = self.make_dynamics()
         network = build_mlp(self.critic_input_dim, self.critic_hidden, self.critic_output_dim).to(self.device)
         critic_class = CRITIC_UPDATES[self.critic_update]
-        extra = {"momentum": self.critic_momentum} if critic_class is EMACritic else {}
+        extra = {"momentum": self.critic_momentum} if critic_class.takes_momentum else {}
         self.critic = network
         self.critic_rule: InvarianceCritic = critic_class(network, temperature=self.temperature, **extra)
         self.optimizer = self.make_optimizer([*self.model_f.parameters(), *self.model_h.parameters(), *network.parameters()])
@@ -333,23 +334,11 @@ class InvariantModelTrainer(FusedModelSteps, InvarianceStrength, ModelTrainer):
         return metrics
 
 
-class LiteralInvariantModelTrainer(InvariantModelTrainer):
-    """
-    The appendix pseudocode as written (``model_trainer="invariant_literal"``), to reproduce the paper: the
-    options of :data:`LITERAL_OPTIONS` (critic stepped by the KL alone, no temperature, ``lambda = 1``, one random
-    variable and one random model per update). Other options may still be given.
-    """
-
-    def __init__(self, **kwargs: Any) -> None:
-        super().__init__(**{**LITERAL_OPTIONS, **kwargs})
-
-
-class LivingInvariantModelTrainer(InvariantModelTrainer):
-    """
-    The invariant trainer with :data:`LIVING_OPTIONS` (``model_trainer="invariant_living"``: a frozen random
-    critic, temperature 0.1, the weight matched to the MLE gradient, 4 variables per step), so that experiments
-    and yml files can name it. Other options may still be given.
-    """
-
-    def __init__(self, **kwargs: Any) -> None:
-        super().__init__(**{**LIVING_OPTIONS, **kwargs})
+#: The variants that moved to the research shelf, for old imports and save files.
+__getattr__ = moved_to_research(
+    __name__,
+    dict.fromkeys(
+        ("LiteralInvariantModelTrainer", "LivingInvariantModelTrainer", "LITERAL_OPTIONS", "LIVING_OPTIONS"),
+        "sb3_invariant_mbrl.research.trainers",
+    ),
+)

@@ -17,13 +17,13 @@ from typing import Any
 
 import optuna
 
-from sb3_invariant_mbrl.algorithms.expansion_trust import EXPANSION_TRUST
-
 #: Horizons tried: the paper's H-3 / H-4 / H-5 and the shortest expansion, H-2.
 HORIZONS = (2, 3, 4, 5)
 #: ``expansion_trust`` values tried, by their stored name: no rule (``"none"``, stored as a string so every
-#: optuna storage keeps it) and every rule of :data:`~sb3_invariant_mbrl.algorithms.expansion_trust.EXPANSION_TRUST`.
-TRUST_RULES = ("none", *EXPANSION_TRUST)
+#: optuna storage keeps it) and every rule of :data:`~sb3_invariant_mbrl.algorithms.expansion_trust.EXPANSION_TRUST`,
+#: the research shelf's included, in the order the search space always had: optuna refuses to resume a study whose
+#: categorical choices changed.
+TRUST_RULES = ("none", "disagreement", "in_range", "error")
 
 
 def convert_sac_svg_params(params: dict[str, Any]) -> dict[str, Any]:

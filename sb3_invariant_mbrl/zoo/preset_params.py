@@ -14,7 +14,6 @@ the constructor will resolve them; the constructor itself gets the preset's name
 
 import contextlib
 import functools
-import inspect
 import io
 from collections import OrderedDict
 from pprint import pprint
@@ -34,7 +33,7 @@ def preset_hyperparams(algorithm_class: type, hyperparams: dict[str, Any], comma
     ``hyperparams`` (yml entry updated by the command line) without the yml's values of the keys that the
     command line's ``preset`` sets; unchanged when the command line names no preset.
 
-    :param algorithm_class: The algorithm (its ``presets`` and ``trainer_presets`` tables are read).
+    :param algorithm_class: The algorithm (its ``presets`` tables and ``default_model_trainer`` are read).
     :param hyperparams: The hyperparameters as rl-zoo3 read them.
     :param command_line: The ``--hyperparams`` given on the command line.
     """
@@ -59,17 +58,8 @@ def resolved_hyperparams(algorithm_class: type, hyperparams: dict[str, Any]) -> 
 
 def _preset_owned(algorithm_class: type, hyperparams: dict[str, Any]) -> dict[str, Any]:
     """The settings the preset named in ``hyperparams`` fills in, for the trainer in use."""
-    return preset_settings(
-        algorithm_class.presets,
-        hyperparams["preset"],
-        hyperparams.get("model_trainer", default_model_trainer(algorithm_class)),
-        algorithm_class.trainer_presets,
-    )
-
-
-def default_model_trainer(algorithm_class: type) -> Any:
-    """The ``model_trainer`` default of the algorithm's constructor (``"invariant"`` for the invariant variants)."""
-    return inspect.signature(algorithm_class.__init__).parameters["model_trainer"].default
+    model_trainer = hyperparams.get("model_trainer") or algorithm_class.default_model_trainer
+    return preset_settings(algorithm_class.presets, hyperparams["preset"], model_trainer)
 
 
 def _evaluated(key: str, value: Any) -> Any:
