@@ -118,7 +118,9 @@ def test_the_actor_and_the_critic_see_observations_and_the_heads_normalized_stat
         seen["critic"].append(observations.item())
         return 10.0 * observations.sum(-1)
 
-    world_model.reward_model.register_forward_pre_hook(lambda head, inputs: seen["reward"].append(inputs[0].item()))
+    world_model.reward_model.register_forward_pre_hook(
+        lambda head, inputs: seen["reward"].extend(inputs[0].reshape(-1).tolist())
+    )
     loss = toy_loss(
         th.tensor([[7.0]]), horizon=3, gamma=1.0, alpha=0.0, actor=actor, critic_value=critic_value, world_model=world_model
     )

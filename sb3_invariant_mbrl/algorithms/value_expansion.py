@@ -7,8 +7,8 @@ From one imagined rollout of ``H`` actions the expansion has ``H`` candidate obj
 
 for ``h = 1 .. H``, with ``c_t`` the predicted probability of not having terminated before step ``t`` (``c_0 = 1``).
 ``J_1`` is SAC's actor objective, ``J_H`` SAC-SVG's. The actor's loss is ``-mean_b sum_h w_{b,h} J_{b,h} / h`` for
-per-sample weights ``w`` (detached, summing to 1 over ``h``): without a trust rule ``w`` is one-hot at ``H``, computed
-as it always was (one critic evaluation, at the last state); a trust rule
+per-sample weights ``w`` (detached, summing to 1 over ``h``): without a trust rule ``w`` is one-hot at ``H`` and only
+``J_H`` is computed (one critic evaluation, at the last state); a trust rule
 (:mod:`~sb3_invariant_mbrl.algorithms.expansion_trust`) chooses ``w`` from every ``J_h``.
 """
 
@@ -80,6 +80,22 @@ def weighted_loss(objectives: th.Tensor, weights: th.Tensor) -> th.Tensor:
     return -(weights * objectives / horizons).sum(dim=1).mean()
 
 
+def _head_predictions(states: th.Tensor, flat_actions: th.Tensor, world_model: WorldModel) -> tuple[th.Tensor, th.Tensor]:
+    """
+    The reward and the one-step probability of not terminating that the heads predict at the first ``H - 1`` imagined
+    steps, each ``(H - 1, batch)``, from one batch.
+
+    :param states: The imagined states, normalised, ``(H, batch, obs_dim)`` with ``H >= 2``.
+    :param flat_actions: The imagined actions stacked and flattened, ``(H * batch, action_dim)``.
+    :param world_model: The world model whose heads predict.
+    """
+    horizon, batch, obs_dim = states.shape
+    heads_states, heads_actions = states[:-1].reshape(-1, obs_dim), flat_actions[: (horizon - 1) * batch]
+    rewards = world_model.reward(heads_states, heads_actions).reshape(horizon - 1, batch)
+    steps_survived = world_model.continuation(heads_states, heads_actions).reshape(horizon - 1, batch)
+    return rewards, steps_survived
+
+
 def candidate_objectives(
     imagined: Imagination, world_model: WorldModel, critic_ensemble: CriticEnsemble, alpha: th.Tensor, gamma: float
 ) -> CandidateObjectives:
@@ -103,9 +119,7 @@ def candidate_objectives(
     entropy = alpha * log_probs
     zeros = th.zeros_like(value[:1])
     if horizon > 1:
-        heads_states, heads_actions = states[:-1].reshape(-1, obs_dim), flat_actions[: (horizon - 1) * batch]
-        rewards = world_model.reward(heads_states, heads_actions).reshape(horizon - 1, batch)
-        steps_survived = world_model.continuation(heads_states, heads_actions).reshape(horizon - 1, batch)
+        rewards, steps_survived = _head_predictions(states, flat_actions, world_model)
         continuation = th.cat([th.ones_like(zeros), th.cumprod(steps_survived, dim=0)])
         reward_terms = discounts[:-1] * continuation[:-1] * rewards
         prefix = th.cat([zeros, th.cumsum(reward_terms - discounts[:-1] * entropy[:-1], dim=0)])
@@ -173,9 +187,9 @@ def value_expansion(
     SAC's actor loss. (The reference multiplies the first continuation factor in twice; we do not.) The actor and the
     critic see observations, as on real data; the world model keeps its normalised space.
 
-    Without ``trust`` the weights are one-hot at ``H`` and the loss is computed as it always was: ``-mean(J_H) / H``,
-    the critic evaluated once, at the last state. With ``trust``, every ``J_h`` is computed
-    (:func:`candidate_objectives`) and the rule chooses the weights.
+    Without ``trust`` the weights are one-hot at ``H`` and only ``J_H`` is computed: ``-mean(J_H) / H``, the critic
+    evaluated once, at the last state. With ``trust``, every ``J_h`` is computed (:func:`candidate_objectives`) and the
+    rule chooses the weights.
 
     :param actor: ``actor(observations) -> (u, log pi(u|x))``, reparameterized (SB3's ``actor.action_log_prob``).
     :param critic_value: The terminal value of an observation and action (used without ``trust``).
@@ -194,7 +208,7 @@ def value_expansion(
     imagined = world_model.imagine(x0, first_action, first_log_prob, horizon, actor)
     bound = DEFAULT_OUT_OF_RANGE_BOUND if trust is None else trust.out_of_range_bound
     if trust is None:
-        loss, model_terms, critic_terms = _last_state_expansion(imagined, critic_value, world_model, horizon, alpha, gamma)
+        loss, model_terms, critic_terms = _last_state_expansion(imagined, critic_value, world_model, alpha, gamma)
         with th.no_grad():
             trust_weight, effective_horizon = th.ones_like(loss), th.full_like(loss, float(horizon))
     else:
@@ -222,28 +236,29 @@ def value_expansion(
 
 
 def _last_state_expansion(
-    imagined: Imagination, critic_value: CriticValue, world_model: WorldModel, horizon: int, alpha: th.Tensor, gamma: float
+    imagined: Imagination, critic_value: CriticValue, world_model: WorldModel, alpha: th.Tensor, gamma: float
 ) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
     """
-    ``-mean(J_H) / H``, the critic evaluated at the last state only (the computation without a trust rule, unchanged),
-    and, detached, each sample's model terms ``sum_{t<H-1} gamma^t c_t r_t`` and critic term ``gamma^{H-1} c_{H-1} Q``.
+    ``-mean(J_H) / H``, the critic evaluated at the last state only, and, detached, each sample's model terms
+    ``sum_{t<H-1} gamma^t c_t r_t`` and critic term ``gamma^{H-1} c_{H-1} Q``.
     """
+    # J_H as in candidate_objectives, rounded otherwise (gamma**t in double, products and sums step by step): computing
+    # either through the other moves the MLE checksum's digests (docs/expansion_trust.md, "The candidate objectives").
     states, actions, log_probs = imagined.states, imagined.actions, imagined.log_probs
-    first_log_prob = log_probs[0]
-    objective = th.zeros_like(first_log_prob)
-    not_terminated = th.ones_like(first_log_prob)
-    model_terms = th.zeros_like(first_log_prob).detach()
-    for t in range(horizon):
-        if t < horizon - 1:
-            value = world_model.reward(states[t], actions[t])
-        else:
-            value = critic_value(world_model.denormalize(states[t]), actions[t]).reshape(-1)
-        objective = objective + gamma**t * (not_terminated * value - alpha * log_probs[t])
-        if t < horizon - 1:
-            model_terms = model_terms + gamma**t * (not_terminated * value).detach()
-            not_terminated = not_terminated * world_model.continuation(states[t], actions[t])
-    critic_terms = gamma ** (horizon - 1) * (not_terminated * value).detach()
-    return -objective.mean() / horizon, model_terms, critic_terms
+    horizon, batch, _ = states.shape
+    objective = th.zeros_like(log_probs[0])
+    not_terminated = th.ones_like(log_probs[0])
+    model_terms = th.zeros_like(log_probs[0])
+    if horizon > 1:
+        rewards, steps_survived = _head_predictions(states, th.stack(actions).reshape(horizon * batch, -1), world_model)
+        for t in range(horizon - 1):
+            reward = not_terminated * rewards[t]
+            objective = objective + gamma**t * (reward - alpha * log_probs[t])
+            model_terms = model_terms + gamma**t * reward.detach()
+            not_terminated = not_terminated * steps_survived[t]
+    value = not_terminated * critic_value(world_model.denormalize(states[-1]), actions[-1]).reshape(-1)
+    objective = objective + gamma ** (horizon - 1) * (value - alpha * log_probs[-1])
+    return -objective.mean() / horizon, model_terms, gamma ** (horizon - 1) * value.detach()
 
 
 def value_expansion_loss(*args: Any, **kwargs: Any) -> th.Tensor:
