@@ -97,7 +97,7 @@ class WorldModel:
       the reward (MSE) and termination (weighted BCE) heads on a batch of real transitions.
     - *Actor*: :meth:`imagine` rolls the dynamics from real states under a policy that sees observations
       (de-normalised predicted states); :meth:`reward` and :meth:`continuation` are the heads' predictions on it.
-      :func:`~sb3_invariant_mbrl.algorithms.value_expansion.value_expansion_loss` is the actor's objective on them.
+      :func:`~sb3_invariant_mbrl.algorithms.value_expansion.value_expansion` is the actor's objective on them.
     - *Scoring*: :meth:`predict` (``k`` open-loop steps in raw units), :meth:`prediction_error` and
       :meth:`snapshot` (what the callback freezes and scores later).
     - *State*: :meth:`state_dict` / :meth:`load_state_dict` hold every part (tensors only, so SB3 loads them with

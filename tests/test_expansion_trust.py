@@ -23,7 +23,6 @@ from sb3_invariant_mbrl.algorithms.value_expansion import (
     out_of_range_share,
     sac_actor_loss,
     value_expansion,
-    value_expansion_loss,
     weighted_loss,
     with_model_ensemble,
 )
@@ -111,25 +110,25 @@ def test_candidate_objectives_match_the_hand_computation():
     th.testing.assert_close(candidates.critic_terms, th.tensor([[10.0, 0.5 * 0.9 * 15.0, 0.25 * 0.81 * 20.0]]))
 
 
-def test_j1_is_sacs_objective_and_one_hot_at_h_is_todays_loss_gradient_included():
+def test_j1_is_sacs_objective_and_one_hot_at_h_is_the_last_state_loss_gradient_included():
     x0 = th.tensor([[1.0], [2.0], [-0.5]])
     q0 = th.minimum(10.0 * x0, 12.0 * x0).reshape(-1)
     sac = sac_actor_loss(th.full((3,), -1.0), q0, th.tensor(ALPHA))
     candidates = toy_candidates(x0, horizon=3)
     th.testing.assert_close(weighted_loss(candidates.objectives, th.tensor([[1.0, 0.0, 0.0]]).expand(3, 3)), sac)
     th.testing.assert_close(toy_expansion(x0, 3, trust=OneHotAt(1)).loss, sac)
-    # the trust path with all weight on J_H is today's loss (the last-state path), and so is its gradient
+    # the trust path with all weight on J_H is the loss without a rule (the last-state path), and so is its gradient
     starts = [x0.clone().requires_grad_() for _ in range(2)]
     arguments, _ = toy_arguments(starts[0], 3)
-    today = value_expansion_loss(**arguments)
+    last_state = value_expansion(**arguments).loss
     with_rule = toy_expansion(starts[1], 3, trust=OneHotAt()).loss
-    th.testing.assert_close(with_rule, today, rtol=1e-6, atol=0)
-    today.backward()
+    th.testing.assert_close(with_rule, last_state, rtol=1e-6, atol=0)
+    last_state.backward()
     with_rule.backward()
     th.testing.assert_close(starts[1].grad, starts[0].grad, rtol=1e-6, atol=0)
 
 
-def test_one_hot_at_h_is_todays_loss_on_sacsvg_and_tqcsvg():
+def test_one_hot_at_h_is_the_last_state_loss_on_sacsvg_and_tqcsvg():
     for model in (
         SACSVG("Pendulum-v1", **tiny_sac_svg_kwargs(horizon=4)),
         TQCSVG("Pendulum-v1", **tiny_tqc(horizon=4)),

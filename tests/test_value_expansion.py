@@ -3,7 +3,7 @@
 import pytest
 import torch as th
 
-from sb3_invariant_mbrl.algorithms.value_expansion import sac_actor_loss, value_expansion_loss
+from sb3_invariant_mbrl.algorithms.value_expansion import sac_actor_loss, value_expansion
 from sb3_invariant_mbrl.learned_world_model import WorldModel
 from sb3_invariant_mbrl.trainers import ModelTrainer
 from sb3_invariant_mbrl.world_model.dynamics import DynamicsModel
@@ -65,7 +65,7 @@ def constant_policy(observations):
 def toy_loss(x0: th.Tensor, horizon: int, gamma: float = 0.5, alpha: float = 0.1, **kwargs) -> th.Tensor:
     arguments = dict(actor=constant_policy, critic_value=lambda x, u: 10.0 * x.sum(-1), world_model=toy_world_model())
     arguments.update(kwargs)
-    return value_expansion_loss(
+    return value_expansion(
         x0=x0,
         first_action=th.full((x0.shape[0], 1), 0.5),
         first_log_prob=th.full((x0.shape[0],), -1.0),
@@ -73,7 +73,7 @@ def toy_loss(x0: th.Tensor, horizon: int, gamma: float = 0.5, alpha: float = 0.1
         alpha=th.tensor(alpha),
         gamma=gamma,
         **arguments,
-    )
+    ).loss
 
 
 def test_value_expansion_matches_hand_computation_for_horizon_3():

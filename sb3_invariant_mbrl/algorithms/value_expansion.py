@@ -15,7 +15,6 @@ per-sample weights ``w`` (detached, summing to 1 over ``h``): without a trust ru
 import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
 
 import torch as th
 
@@ -259,8 +258,3 @@ def _last_state_expansion(
     value = not_terminated * critic_value(world_model.denormalize(states[-1]), actions[-1]).reshape(-1)
     objective = objective + gamma ** (horizon - 1) * (value - alpha * log_probs[-1])
     return -objective.mean() / horizon, model_terms, gamma ** (horizon - 1) * value.detach()
-
-
-def value_expansion_loss(*args: Any, **kwargs: Any) -> th.Tensor:
-    """:func:`value_expansion`'s loss alone (same arguments): without ``trust``, SAC-SVG's ``-mean(J_H) / H``."""
-    return value_expansion(*args, **kwargs).loss
