@@ -2,7 +2,9 @@
 Every table in benchmarks/results/ whose records are committed is what its report command rebuilds from them, byte
 for byte (or, where the file also holds what no record keeps, every table in it number for number), so that a table
 can never drift from its records. The tables that cannot be rebuilt yet are listed here with the reason, and each
-says so in its own file; the hand-written notes beside the tables (no table generated from records) are listed too.
+says so in its own file; the hand-written notes beside the tables (no table generated from records) are listed too, and
+so are the tables whose command recomputes them without records (the tabular experiment's), with the test that reruns
+them.
 """
 
 import json
@@ -42,6 +44,10 @@ INVARIANCE_NOT_REBUILT: dict[str, str] = {}
 HAND_WRITTEN = {
     "causal/selection_rule.md": "the selection rule written before the runs, quoting the outcome table of causal.md",
 }
+#: Tables that no record holds because their command recomputes them whole, and the test that reruns them.
+RERUN_ELSEWHERE = {
+    "tabular/table.md": "tests/test_tabular.py reruns the default run's rows of 100 and 1000 samples and its MAE at 300000",
+}
 #: Tables rebuilt from their records by the tests below.
 REBUILT = {
     "presets.md",
@@ -65,7 +71,7 @@ REBUILT = {
 
 def test_every_table_is_rebuilt_below_or_listed_with_its_reason():
     tables = {str(path.relative_to(RESULTS)) for path in RESULTS.rglob("*.md")}
-    assert tables == REBUILT | set(NOT_REBUILDABLE) | set(HAND_WRITTEN)
+    assert tables == REBUILT | set(NOT_REBUILDABLE) | set(HAND_WRITTEN) | set(RERUN_ELSEWHERE)
     for name in NOT_REBUILDABLE:
         first_line = (RESULTS / name).read_text().splitlines()[0]
         assert first_line.startswith("Records not committed; rerun with `"), name

@@ -34,6 +34,8 @@ from sb3_invariant_mbrl.tabular.icp import invariance_pvalue
 from sb3_invariant_mbrl.tabular.planning import initial_state_distribution
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
+#: The default run's table, as `python -m sb3_invariant_mbrl.tabular --seeds 10` writes it.
+PUBLISHED_TABLE = REPO_ROOT / "benchmarks" / "results" / "tabular" / "table.md"
 MDP = LinearMDP()
 POLICIES = make_environments(MDP)
 # The transition of Figure 3 (true probability 0.2 * 0.6 * 0.2 = 0.024) and one with a = +1 whose
@@ -404,14 +406,14 @@ def published_table(path: Path) -> tuple[list[str], dict[int, dict[str, float]],
 
 
 def test_the_docs_show_the_published_table():
-    table = (REPO_ROOT / "results" / "tabular" / "table.md").read_text().strip()
+    table = PUBLISHED_TABLE.read_text().strip()
     assert table in (REPO_ROOT / "docs" / "tabular.md").read_text()
 
 
 def test_the_published_table_is_what_the_default_run_measures():
-    # The default run (results/tabular/table.md) restricted to the table rows of 100 and 1000 samples, whose
+    # The default run (benchmarks/results/tabular/table.md) restricted to the table rows of 100 and 1000 samples, whose
     # value gaps are cheap to plan; the MAE at 300000 (the curves' last point) is checked too.
-    header, rows, caption = published_table(REPO_ROOT / "results" / "tabular" / "table.md")
+    header, rows, caption = published_table(PUBLISHED_TABLE)
     assert header == ["samples per env", "MAE MLE", "MAE invariant", "value gap MLE", "value gap invariant"]
     result = run_experiment(ExperimentConfig(table_sizes=(100, 1000)))
     table = result.table().set_index("samples per env")

@@ -85,7 +85,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="sample sizes of the table, each at most --max-samples",
     )
     parser.add_argument("--no-plan", action="store_true", help="skip planning (no value gaps)")
-    parser.add_argument("--output-dir", default="results/tabular", help="where to write the figure, the CSVs and the table")
+    parser.add_argument(
+        "--output-dir", default="benchmarks/results/tabular", help="where to write the figure, the CSVs and the table"
+    )
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     return parser
 

@@ -312,7 +312,7 @@ def save_results(result: ExperimentResult, output_dir: str) -> dict[str, str]:
     """
     os.makedirs(output_dir, exist_ok=True)
     paths = {
-        # The repository ignores results/**/*.png except *_figure.png, hence the suffix.
+        # The repository ignores benchmarks/results/**/*.png except *_figure.png, hence the suffix.
         "figure": os.path.join(output_dir, "estimates_figure.png"),
         "curves": os.path.join(output_dir, "estimates.csv"),
         "gaps": os.path.join(output_dir, "value_gaps.csv"),
