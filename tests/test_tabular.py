@@ -405,9 +405,9 @@ def published_table(path: Path) -> tuple[list[str], dict[int, dict[str, float]],
     return header, rows, lines[-1]
 
 
-def test_the_docs_show_the_published_table():
+def test_the_reproduction_log_shows_the_published_table():
     table = PUBLISHED_TABLE.read_text().strip()
-    assert table in (REPO_ROOT / "docs" / "tabular.md").read_text()
+    assert table in (REPO_ROOT / "research" / "reproduction.md").read_text()
 
 
 def test_the_published_table_is_what_the_default_run_measures():
