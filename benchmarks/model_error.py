@@ -4,11 +4,12 @@ Model test error of the MLE and the invariant trainer on real replay buffers (th
 - ``collect``: SB3's SAC on HalfCheetah-v4 for 50k steps (rl-zoo3's ``learning_starts=10000``: 10k random-action
   steps, then the data of an improving policy), buffer saved under ``benchmarks/data/`` (git-ignored).
 - ``evaluate``: both trainers fit from scratch on the first 5k, 10k, 20k and 40k transitions, 3 seeds each, scored
-  on 1-, 3- and 5-step open-loop error on the last 5k transitions -> ``results/model_error.csv`` and
-  ``results/model_error_figure.png``.
+  on 1-, 3- and 5-step open-loop error on the last 5k transitions -> ``benchmarks/results/model_error.csv``
+  and ``benchmarks/results/model_error_figure.png``.
 - ``mask-collect`` and ``mask``: SAC on Humanoid-v4 for 20k steps (10k of them random), then the spurious-correlation
-  experiment (left knee, three masking schemes, 3 seeds) -> ``results/model_error_mask.csv`` and ``..._figure.png``.
-- ``report``: the tables -> ``results/model_error.md``.
+  experiment (left knee, three masking schemes, 3 seeds) -> ``benchmarks/results/model_error_mask.csv``
+  and ``..._figure.png``.
+- ``report``: the tables -> ``benchmarks/results/model_error.md`` (what they show: ``research/model_error.md``).
 
 Sized for about 60 minutes on one CPU core of a shared 2-core machine (stage times are measured and written to the
 report):

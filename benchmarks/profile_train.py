@@ -6,7 +6,7 @@ reference-size model update of each trainer.
     OMP_NUM_THREADS=1 python -m benchmarks.profile_train --steps 200 --output benchmarks/results/profile.md
 
 Prints, per case, the top operators by self CPU time as markdown tables (the ``before``/``after`` tables of
-``docs/speed.md``), and writes them to ``--output``.
+``research/speed.md``), and writes them to ``--output``.
 """
 
 import argparse

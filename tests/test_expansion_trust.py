@@ -411,7 +411,7 @@ def test_save_and_load_keep_the_rule_and_a_load_may_override_it(tmp_path):
 @pytest.mark.parametrize("cls, tiny", [(SACSVG, tiny_sac_svg_kwargs), (TQCSVG, tiny_tqc)], ids=["SACSVG", "TQCSVG"])
 @pytest.mark.parametrize("preset", ["paper", "cpu"])
 def test_both_presets_default_to_the_chosen_rule_and_none_is_sac_svgs_expansion(cls, tiny, preset):
-    assert DEFAULT_EXPANSION_TRUST == "in_range"  # issue 24's evidence chose it (docs/expansion_trust.md)
+    assert DEFAULT_EXPANSION_TRUST == "in_range"  # issue 24's evidence chose it (research/expansion_trust.md)
     model = cls("Pendulum-v1", preset=preset, **tiny())
     assert model.expansion_trust == "in_range" and isinstance(model.expansion_trust_rule, InRangeTrust)
     literal = cls("Pendulum-v1", preset=preset, **tiny(expansion_trust=None))

@@ -25,7 +25,7 @@ in distribution, reading the actions *beats* that causal floor over several step
 leak points the wrong way at every step.
 
 Measured with the MLE trainer (``python -m benchmarks.testbed_paths``: the invariance benchmark's testbed
-settings, seeds 0-2 each with its own data; the tables are in ``docs/invariant_trainer.md``): on ``-v0`` its
+settings, seeds 0-2 each with its own data; the tables are in ``research/invariant_trainer.md``): on ``-v0`` its
 shifted error on ``x`` is at most 0.008 against 0.3 to 3.1 on ``d`` (``-Large-v0``: at most 0.067 against
 0.29 to 2.65); at N=4000 its in-distribution ``d`` error at ``k=3`` is below the causal floor (0.28 to 0.32
 against 0.44 on ``-v0``, 0.37 to 0.40 against 0.46 to 0.48 on ``-Large-v0``) while its shifted one is 3.6 to
