@@ -41,8 +41,8 @@ REFERENCE_DYNAMICS: dict[str, Any] = {
     if name in ("encoder_hidden", "latent_dim", "gru_hidden", "gru_layers", "decoder_hidden")
 }
 
-#: The trust rule of both presets, chosen by issue 24's evidence (``python -m benchmarks.expansion report``, the rule
-#: fixed before the runs; ``docs/expansion_trust.md``). SAC-SVG's literal expansion is ``expansion_trust=None``.
+#: The trust rule of both presets (the evidence: ``python -m benchmarks.expansion report``,
+#: ``research/expansion_trust.md``). SAC-SVG's literal expansion is ``expansion_trust=None``.
 DEFAULT_EXPANSION_TRUST = "in_range"
 
 #: The paper's configuration, the default: the SAC-SVG reference's and the invariance paper's Table 3 sizes

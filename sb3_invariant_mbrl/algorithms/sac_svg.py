@@ -46,8 +46,8 @@ class SACSVG(WorldModelMixin, SAC):
     While value expansion is on, TensorBoard gets (means per ``train()`` call): ``train/expansion_trust_weight``
     (the weight on ``J_H``), ``train/expansion_effective_horizon`` (``sum_h w_h h``), ``train/expansion_model_share``
     (the model's reward terms against the critic's term) and ``train/expansion_out_of_range`` (the share of
-    predicted states beyond the bound); without a trust rule they are 1, H and the two measurements of today's
-    expansion. See ``docs/expansion_trust.md``.
+    predicted states beyond the bound); without a trust rule they are 1, H and the two measurements of the
+    literal expansion. See ``docs/expansion_trust.md``.
 
     :param policy: The policy model ("MlpPolicy" or a SACPolicy class). ``SACSVG("Pendulum-v1")`` is also
         accepted: a lone environment (id or instance) is taken as ``env`` with "MlpPolicy".
@@ -77,14 +77,13 @@ class SACSVG(WorldModelMixin, SAC):
     :param value_expansion_starts: Environment steps during which the actor uses the plain SAC loss before
         switching to value expansion (reference: 10,000).
     :param expansion_trust: How far the value expansion trusts the model, per sample (both presets' default:
-        ``"in_range"``, chosen by issue 24's evidence): None (SAC-SVG's literal expansion: all weight on the H-action
-        objective ``J_H``), ``"disagreement"`` (STEVE-like: the objectives
-        ``J_1 .. J_H`` weighed by the inverse of their variance across the critic ensemble), ``"in_range"``
-        (M2AC-like: the expansion truncated at the last predicted state within ``bound`` running std of the data)
-        or ``"error"`` (MVE-like: one horizon for all, from the model's measured k-step error on the newest
-        transitions, every ``refresh_every`` steps). The rules are in
-        ``sb3_invariant_mbrl.algorithms.expansion_trust``; the evidence for the default is in
-        ``docs/expansion_trust.md``.
+        ``"in_range"``): ``"in_range"`` (M2AC-like: the expansion truncated at the last predicted state within
+        ``bound`` running std of the data) or None (SAC-SVG's literal expansion: all weight on the H-action objective
+        ``J_H``). The research shelf's ``"disagreement"`` (STEVE-like: the objectives ``J_1 .. J_H`` weighed by the
+        inverse of their variance across the critic ensemble) and ``"error"`` (MVE-like: one horizon for all, from the
+        model's measured k-step error on the newest transitions, every ``refresh_every`` steps) work by name too. The
+        rules are in ``sb3_invariant_mbrl.algorithms.expansion_trust``; the evidence for the default is in
+        ``research/expansion_trust.md``.
     :param expansion_trust_kwargs: Options of the rule: ``eps`` (1e-6) and ``include_models`` (False: the critic
         ensemble alone) of ``"disagreement"``; ``bound`` (5.0, also the bound of ``train/expansion_out_of_range``) of
         ``"in_range"``; ``tolerance`` (0.1), ``refresh_every`` (1000), ``newest`` (1000), ``max_windows`` (256) of

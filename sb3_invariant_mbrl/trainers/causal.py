@@ -5,7 +5,8 @@ whose parent mask is found from the data, then fit by multi-step MSE as the MLE 
 The schedule runs on :meth:`~CausalModelTrainer.update` calls alone (as SACSVG and the offline commands drive a
 trainer): the first ``warmup_updates`` updates are the discovery rule's warm-up
 (:mod:`~sb3_invariant_mbrl.trainers.discovery`), the next update fixes the mask, and every later update fits the
-masked model by multi-step MSE. ``docs/causal_model.md`` describes the options and the measurements.
+masked model by multi-step MSE. ``docs/causal_model.md`` describes the options, ``research/causal_model.md`` the
+measurements.
 """
 
 import dataclasses

@@ -88,7 +88,7 @@ class InvariantModelTrainer(FusedModelSteps, InvarianceStrength, ModelTrainer):
         weights. False takes them one after the other, so ``h``'s step sees ``f`` and ``g`` after ``f``'s step.
         Each model keeps its own minibatch, loss, gradient clip and Adam moments either way, and ``g`` takes one
         step per model step. ``"auto"`` (default): batched on a GPU and with ``compile_model`` (the compiled pass
-        is the batched one), else one after the other (the measurements behind the choice: ``docs/speed.md``).
+        is the batched one), else one after the other (the measurements behind the choice: ``research/speed.md``).
     :param critic_momentum: Momentum of the ``"ema"`` critic's average.
     :param diagnostics_every: Measure the diagnostics every this many updates (each measurement costs two extra
         backward passes; ``target_grad_ratio`` re-chooses the weight there): ``invariance_grad_ratio``

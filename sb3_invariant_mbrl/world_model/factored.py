@@ -18,7 +18,7 @@ from sb3_invariant_mbrl.world_model.mlp import concat_state_action
 
 #: With the parent mask alone (no extra mask), the first layer multiplies only each variable's kept inputs when the
 #: widest row keeps at most this share of them (the same sums as the dense product with masked rows zeroed). Wider, the
-#: gather costs what it saves (docs/causal_model.md, "On wide observations it is not cheap").
+#: gather costs what it saves (research/causal_model.md, "On wide observations it is not cheap").
 SPARSE_FIRST_LAYER_SHARE = 0.1
 
 
@@ -33,7 +33,7 @@ class FactoredDynamics(DynamicsModel):
     :param obs_dim: Size of the observation vector (the number of per-variable networks).
     :param action_dim: Size of the action vector.
     :param hidden: Hidden widths of each variable's MLP. The default ``(32, 32)`` keeps one update of the causal
-        trainer within 2x an MLE update at the CPU preset's size (docs/causal_model.md, "Cost per update").
+        trainer within 2x an MLE update at the CPU preset's size (research/causal_model.md, "Cost per update").
     :param activation: Activation class after every hidden layer.
     :param mask_indicators: Each network also reads its mask bits (through first-layer weights of their own), so
         an input dropped during discovery is told apart from an input whose value is 0. With a fixed mask the bits
