@@ -72,7 +72,7 @@ def probe_record(env_id: str, size: int, seed: int) -> dict[str, Any]:
     from sb3_invariant_mbrl.offline.shift import testbed_data
     from sb3_invariant_mbrl.trainers.causal import edge_agreement
     from sb3_invariant_mbrl.trainers.discovery import first_step_errors
-    from sb3_invariant_mbrl.trainers.parent_tests import benjamini_hochberg, paired_improvement_pvalues
+    from sb3_invariant_mbrl.trainers.parent_tests import significant_edges
 
     th.set_num_threads(1)
     data = testbed_data(env_id, [size], TEST_SIZE, max(HORIZONS), MAX_TEST_WINDOWS, seed=seed)
@@ -101,14 +101,11 @@ def probe_record(env_id: str, size: int, seed: int) -> dict[str, Any]:
             drops = 1.0 - th.eye(n_inputs)
             dropped = th.stack([first_step_errors(model, windows, drops[j]) for j in range(n_inputs)], dim=-1)
         free = rule.free_edges
-        pvalues = paired_improvement_pvalues(full, dropped)
-        rise = (dropped - full.unsqueeze(-1)).mean(0) / full.mean(0).clamp_min(1e-12).unsqueeze(-1)
         ratio = (dropped.mean(0) + 1e-6) / (full.mean(0).unsqueeze(-1) + 1e-6)
         masks = {f"ratio>{DROP_THRESHOLD}": (ratio > DROP_THRESHOLD) | ~free}
         for q in FDRS:
-            significant = benjamini_hochberg(pvalues, q, free)
             for floor in EFFECT_FLOORS:
-                masks[f"fdr{q} floor{floor}"] = (significant & (rise >= floor)) | ~free
+                masks[f"fdr{q} floor{floor}"] = significant_edges(full, dropped, q, floor, free)[0] | ~free
         for name, mask in masks.items():
             key = f"{scoring} {name}"
             learned = mask.cpu().numpy()

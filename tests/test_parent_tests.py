@@ -5,7 +5,12 @@ import pytest
 import torch as th
 from scipy import stats
 
-from sb3_invariant_mbrl.trainers.parent_tests import benjamini_hochberg, paired_improvement_pvalues
+from sb3_invariant_mbrl.trainers.parent_tests import (
+    benjamini_hochberg,
+    paired_improvement_pvalues,
+    relative_rise,
+    significant_edges,
+)
 
 
 def test_benjamini_hochberg_is_the_step_up_procedure():
@@ -55,3 +60,19 @@ def test_inputs_without_effect_are_rarely_kept_and_constant_differences_are_deci
     assert int(benjamini_hochberg(paired_improvement_pvalues(full, null), 0.05).sum()) <= 1
     same = paired_improvement_pvalues(full[:, :1], full[:, :1].unsqueeze(-1).repeat(1, 1, 2) + th.tensor([0.0, 0.5]))
     assert same.tolist() == [[0.5, 0.0]]
+
+
+def test_significant_edges_needs_significance_and_the_rise_floor():
+    rng = np.random.default_rng(3)
+    full = th.as_tensor(rng.uniform(0.5, 1.5, size=(400, 2)))
+    # input 0: +50% everywhere (significant, large); input 1: +1% (significant at n=400, below a 5% floor);
+    # input 2: +-0.1 in turn, a mean change of exactly 0 (not significant)
+    no_change = th.where(th.arange(400) % 2 == 0, 0.1, -0.1).to(full.dtype).unsqueeze(-1)
+    dropped = th.stack([full * 1.5, full * 1.01, full + no_change], dim=-1)
+    assert th.allclose(relative_rise(full, dropped)[:, :2], th.tensor([[0.5, 0.01], [0.5, 0.01]], dtype=full.dtype))
+    kept, pvalues = significant_edges(full, dropped, fdr=0.05, min_rise=0.0)
+    assert kept[:, :2].all() and not kept[:, 2].any() and pvalues.shape == (2, 3)
+    kept, _ = significant_edges(full, dropped, fdr=0.05, min_rise=0.05)
+    assert kept[:, 0].all() and not kept[:, 1:].any()
+    untested = th.zeros(2, 3, dtype=th.bool)
+    assert not significant_edges(full, dropped, 0.05, 0.0, untested)[0].any()

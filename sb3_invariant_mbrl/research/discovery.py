@@ -30,12 +30,12 @@ from sb3_invariant_mbrl.buffers import TransitionWindows
 from sb3_invariant_mbrl.option_checks import finite_number, integer_at_least, number_above, number_between, optional
 from sb3_invariant_mbrl.trainers.discovery import (
     DISCOVERY_RULES,
-    DropDiscovery,
+    InputDropWarmup,
     ParentDiscovery,
     first_step_errors,
     held_out,
 )
-from sb3_invariant_mbrl.trainers.parent_tests import benjamini_hochberg, paired_improvement_pvalues
+from sb3_invariant_mbrl.trainers.parent_tests import significant_edges
 from sb3_invariant_mbrl.world_model.factored import FactoredDynamics
 
 #: Hard-concrete stretch interval and temperature (Louizos et al., 2018).
@@ -72,7 +72,7 @@ class OracleDiscovery(ParentDiscovery):
         return self.given_mask.clone()  # exactly as given: keep_self_edges does not apply
 
 
-class TestedDropDiscovery(DropDiscovery):
+class TestedDropDiscovery(InputDropWarmup):
     """
     The drop-one-input warm-up with a statistical parent test on held-out transitions, and retests as the data grow
     (see the module docstring).
@@ -92,7 +92,7 @@ class TestedDropDiscovery(DropDiscovery):
     """
 
     option_checks = {
-        "keep_probability": DropDiscovery.option_checks["keep_probability"],
+        **InputDropWarmup.option_checks,
         "fdr": number_between(0.0, 1.0),
         "min_rise": number_above(0.0, inclusive=True, meaning="a relative rise of the error"),
         "held_out_share": number_between(0.0, 1.0),
@@ -176,11 +176,9 @@ class TestedDropDiscovery(DropDiscovery):
         n_inputs = self.obs_dim + self.action_dim
         drops = 1.0 - th.eye(n_inputs, device=full.device, dtype=full.dtype)
         dropped = th.stack([first_step_errors(model, windows, drops[j]) for j in range(n_inputs)], dim=-1)
-        pvalues = paired_improvement_pvalues(full, dropped)
-        rise = (dropped - full.unsqueeze(-1)).mean(dim=0) / full.mean(dim=0).clamp_min(1e-12).unsqueeze(-1)
+        kept, pvalues = significant_edges(full, dropped, self.fdr, self.min_rise, self.free_edges)
         self.scores.copy_(pvalues)
         self.tested_at_size.fill_(max(self.data_size or 0, 1))
-        kept = benjamini_hochberg(pvalues, self.fdr, self.free_edges) & (rise >= self.min_rise)
         return kept | ~self.free_edges
 
     def metrics(self, updates_done: int) -> dict[str, float]:

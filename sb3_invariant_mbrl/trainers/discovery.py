@@ -135,19 +135,40 @@ class ParentDiscovery(nn.Module):
         return None
 
 
-class DropDiscovery(ParentDiscovery):
+class InputDropWarmup(ParentDiscovery):
     """
-    The drop-one-input test (see the module docstring).
+    The drop rules' warm-up: each input of each variable is dropped with probability ``1 - keep_probability``, fresh
+    per window and variable, so each network learns to predict without any one input. A subclass scores the drops.
 
     :param keep_probability: Probability that an input is kept in a warm-up window (the notes: 0.8).
+    """
+
+    option_checks = {"keep_probability": number_between(0.0, 1.0)}
+
+    def __init__(self, obs_dim: int, action_dim: int, keep_probability: float = 0.8, **kwargs: Any) -> None:
+        super().__init__(obs_dim, action_dim, **kwargs)
+        self.keep_probability = keep_probability
+
+    def warmup_mask(self, batch_size: int, updates_done: int) -> th.Tensor:
+        device = self.scores.device
+        kept = th.rand(self.obs_dim, batch_size, self.obs_dim + self.action_dim, device=device) < self.keep_probability
+        return (kept | ~self.free_edges.unsqueeze(1)).to(self.scores.dtype)
+
+
+class DropDiscovery(InputDropWarmup):
+    """
+    The drop-one-input test (see the module docstring), after :class:`InputDropWarmup`'s warm-up.
+
     :param drop_threshold: An edge is kept when the one-step MSE ratio (dropped / every input) exceeds this (1.5).
     :param score_windows: Fresh windows the test is scored on.
     :param error_floor: Added to both MSEs of the ratio (normalized units), so a variable fit almost exactly does not
         turn a negligible change into a large ratio.
+    :param keep_probability: As :class:`InputDropWarmup`'s.
+    :param kwargs: :class:`ParentDiscovery`'s.
     """
 
     option_checks = {
-        "keep_probability": number_between(0.0, 1.0),
+        **InputDropWarmup.option_checks,
         # a ratio below 1 would keep an edge whose drop lowers the error; at or below 0 every edge is kept
         "drop_threshold": number_above(1.0, inclusive=True, meaning="a ratio of one-step errors"),
         "score_windows": integer_at_least(1),
@@ -164,14 +185,8 @@ class DropDiscovery(ParentDiscovery):
         error_floor: float = 1e-6,
         **kwargs: Any,
     ) -> None:
-        super().__init__(obs_dim, action_dim, **kwargs)
-        self.keep_probability, self.drop_threshold = keep_probability, drop_threshold
-        self.score_windows, self.error_floor = score_windows, error_floor
-
-    def warmup_mask(self, batch_size: int, updates_done: int) -> th.Tensor:
-        device = self.scores.device
-        kept = th.rand(self.obs_dim, batch_size, self.obs_dim + self.action_dim, device=device) < self.keep_probability
-        return (kept | ~self.free_edges.unsqueeze(1)).to(self.scores.dtype)
+        super().__init__(obs_dim, action_dim, keep_probability=keep_probability, **kwargs)
+        self.drop_threshold, self.score_windows, self.error_floor = drop_threshold, score_windows, error_floor
 
     @th.no_grad()
     def choose_mask(self, model: FactoredDynamics, sample: Callable[[int], TransitionWindows]) -> th.Tensor:

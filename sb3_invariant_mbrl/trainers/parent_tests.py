@@ -57,3 +57,26 @@ def benjamini_hochberg(pvalues: th.Tensor, fdr: float, tested: th.Tensor | None 
         passed[order[: largest + 1]] = True
     discoveries[tested] = passed
     return discoveries
+
+
+def relative_rise(full_errors: th.Tensor, dropped_errors: th.Tensor) -> th.Tensor:
+    """
+    The mean relative rise of the error when each input is dropped, ``mean(dropped - full) / mean(full)``, per
+    (variable, input), ``(obs_dim, inputs)``; the arguments as :func:`paired_improvement_pvalues`'.
+    """
+    rise = (dropped_errors - full_errors.unsqueeze(-1)).mean(dim=0)
+    return rise / full_errors.mean(dim=0).clamp_min(1e-12).unsqueeze(-1)
+
+
+def significant_edges(
+    full_errors: th.Tensor, dropped_errors: th.Tensor, fdr: float, min_rise: float, tested: th.Tensor | None = None
+) -> tuple[th.Tensor, th.Tensor]:
+    """
+    The edges the test keeps: significant at false discovery rate ``fdr`` (:func:`benjamini_hochberg` over the
+    ``tested`` edges) and with a :func:`relative_rise` of at least ``min_rise``.
+
+    :return: The kept edges (boolean, ``(obs_dim, inputs)``; untested edges are False) and the p-values.
+    """
+    pvalues = paired_improvement_pvalues(full_errors, dropped_errors)
+    kept = benjamini_hochberg(pvalues, fdr, tested) & (relative_rise(full_errors, dropped_errors) >= min_rise)
+    return kept, pvalues
