@@ -43,8 +43,8 @@ WARMUP_UPDATES = 500
 MIN_SCORED, MAX_SCORED = 512, 8192
 
 
-#: How ``discovery="drop_test"``'s floor and rate will be chosen (issue 40), written before the calibration runs; the
-#: stage that runs it is not built yet.
+#: How ``discovery="drop_test"``'s floor and rate will be chosen (issue 40), written before the calibration runs (run by
+#: ``benchmarks.parent_test_calibration``).
 CALIBRATION_RULE = (
     "drop_test's min_rise (0.05, 0.1 or 0.2) and fdr (0.01 or 0.05) are chosen on data the tables never use: the "
     "testbed's selection seeds 100-102 (both variants, N = 1000, 4000 and 16000, the causal benchmark's fit) and a "

@@ -170,12 +170,20 @@ class TestedDropDiscovery(InputDropWarmup):
         return TransitionWindows(**{name: th.cat(parts, dim=1)[:, :count] for name, parts in found.items()})
 
     @th.no_grad()
-    def choose_mask(self, model: FactoredDynamics, sample: Callable[[int], TransitionWindows]) -> th.Tensor:
+    def drop_errors(self, model: FactoredDynamics, sample: Callable[[int], TransitionWindows]) -> tuple[th.Tensor, th.Tensor]:
+        """
+        What the test scores: on :meth:`scored_transitions` held-out transitions, each one's squared one-step error per
+        variable with every input, ``(n, obs_dim)``, and with each input dropped in turn, ``(n, obs_dim, inputs)``.
+        """
         windows = self.held_out_windows(sample, self.scored_transitions())
         full = first_step_errors(model, windows)
         n_inputs = self.obs_dim + self.action_dim
         drops = 1.0 - th.eye(n_inputs, device=full.device, dtype=full.dtype)
-        dropped = th.stack([first_step_errors(model, windows, drops[j]) for j in range(n_inputs)], dim=-1)
+        return full, th.stack([first_step_errors(model, windows, drops[j]) for j in range(n_inputs)], dim=-1)
+
+    @th.no_grad()
+    def choose_mask(self, model: FactoredDynamics, sample: Callable[[int], TransitionWindows]) -> th.Tensor:
+        full, dropped = self.drop_errors(model, sample)
         kept, pvalues = significant_edges(full, dropped, self.fdr, self.min_rise, self.free_edges)
         self.scores.copy_(pvalues)
         self.tested_at_size.fill_(max(self.data_size or 0, 1))

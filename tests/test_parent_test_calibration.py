@@ -1,0 +1,85 @@
+"""Issue 40's calibration of drop_test: the rule written before the runs, applied as written, and the stages' inputs."""
+
+import json
+
+import pytest
+
+from benchmarks import parent_test_calibration as calibration
+from benchmarks.parent_test_calibration import choose, label, settings, walker_ratios
+from sb3_invariant_mbrl.trainers import make_trainer
+
+ENVS = ["SpuriousCorrelation-v0", "SpuriousCorrelation-Large-v0"]
+
+
+def f1_table(values: dict[str, float], small_n: float = 0.5) -> dict:
+    """Every setting's F1: ``values`` at N = 4000 and 16000 (0.99 where not named), ``small_n`` at N = 1000."""
+    return {
+        label(*setting): {env: {1000: small_n, 4000: values.get(label(*setting), 0.99), 16000: 0.99} for env in ENVS}
+        for setting in settings()
+    }
+
+
+def test_the_lowest_walker_ratio_wins_among_the_settings_that_keep_the_graph():
+    ratios = {label(*setting): 1.0 for setting in settings()}
+    ratios[label(0.05, 0.05)] = 0.80  # the best ratio, but its graph fails the bar
+    ratios[label(0.1, 0.01)] = 0.85
+    f1 = f1_table({label(0.05, 0.05): 0.94})
+    assert choose(f1, ratios, ENVS) == label(0.1, 0.01)  # N = 1000's F1 (0.5) does not count
+
+
+def test_ties_within_the_margin_go_to_the_sparser_mask_then_the_smaller_fdr():
+    ratios = {label(*setting): 1.0 for setting in settings()}
+    ratios[label(0.05, 0.01)] = 0.850
+    ratios[label(0.2, 0.05)] = 0.859  # within 0.01: the larger min_rise wins
+    ratios[label(0.2, 0.01)] = 0.859  # ... then the smaller fdr
+    assert choose(f1_table({}), ratios, ENVS) == label(0.2, 0.01)
+    ratios[label(0.2, 0.05)] = ratios[label(0.2, 0.01)] = 0.861  # just outside the margin
+    assert choose(f1_table({}), ratios, ENVS) == label(0.05, 0.01)
+
+
+def test_no_setting_becomes_a_default_when_none_keeps_the_graph_or_none_was_fit():
+    ratios = {label(*setting): 0.5 for setting in settings()}
+    assert choose(f1_table({label(*setting): 0.9 for setting in settings()}), ratios, ENVS) is None
+    assert choose(f1_table({}), {}, ENVS) is None
+    one_variant = {name: {ENVS[0]: by_env[ENVS[0]]} for name, by_env in f1_table({}).items()}
+    assert choose(one_variant, ratios, ENVS) is None  # a variant without records is not a pass
+
+
+def test_walker_ratios_pair_each_fit_with_mle_on_the_same_seed_and_size():
+    rows = [
+        dict(trainer="mle", seed=100, size=5000, test="shifted", horizon=1, error=2.0),
+        dict(trainer="mle", seed=101, size=5000, test="shifted", horizon=1, error=4.0),
+        dict(trainer=label(0.1, 0.05), seed=100, size=5000, test="shifted", horizon=1, error=1.0),
+        dict(trainer=label(0.1, 0.05), seed=101, size=5000, test="shifted", horizon=1, error=4.0),
+        dict(trainer=label(0.1, 0.05), seed=101, size=5000, test="shifted", horizon=3, error=99.0),  # not H = 1
+        dict(trainer=label(0.1, 0.05), seed=101, size=5000, test="in_distribution", horizon=1, error=99.0),
+        dict(trainer=label(0.2, 0.05), seed=102, size=5000, test="shifted", horizon=1, error=1.0),  # no MLE pair
+    ]
+    assert walker_ratios(rows) == {label(0.1, 0.05): pytest.approx(0.75)}
+
+
+def test_the_walker_command_names_every_setting_with_options_the_causal_trainer_takes():
+    command = calibration.walker_command()
+    labels = command[command.index("--trainers") + 1 : command.index("--trainer-kwargs")]
+    assert labels == ["mle", *(f"{label(*setting)}=causal" for setting in settings())]
+    options = json.loads(command[command.index("--trainer-kwargs") + 1])
+    for name, kwargs in options.items():
+        assert name.isidentifier()
+        trainer = make_trainer("causal", **kwargs)  # refused here if an option were wrong
+        assert trainer.discovery_name == "drop_test"
+    assert command[command.index("--sizes") + 1 : command.index("--sizes") + 4] == ["5000", "20000", "80000"]
+    assert "--resume" in command and str(calibration.WALKER_CSV) in command
+
+
+def test_the_report_waits_for_every_run_before_it_applies_the_rule(tmp_path, monkeypatch):
+    record = dict(env=ENVS[0], size=4000, seed=100, scored=400, f1={label(*s): 1.0 for s in settings()}, edges={})
+    text = calibration.table([record], [])
+    assert "Testbed runs recorded: 1 of 18" in text and "Walker2d-v4 fits recorded: 0 of 63" in text
+    assert "Not decided" in text and calibration.CALIBRATION_RULE in text
+
+
+def test_the_walker_stage_needs_its_buffer(monkeypatch, tmp_path):
+    monkeypatch.setattr(calibration, "WALKER_BUFFER", tmp_path / "missing.pkl")
+    monkeypatch.setattr(calibration, "ROOT", tmp_path)
+    with pytest.raises(SystemExit, match="missing.pkl is missing: run --stage collect first"):
+        calibration.main(["--stage", "walker"])
