@@ -30,8 +30,8 @@ if not __package__:  # run by its path: the package from the repository root
 
 import numpy as np
 
-from benchmarks.jobs import Job, run_jobs
-from benchmarks.parent_test_probe import CALIBRATION_RULE, SEEDS, SIZES, WARMUP_UPDATES
+from benchmarks.jobs import run_jobs
+from benchmarks.parent_test_probe import CALIBRATION_RULE, SEEDS, SIZES, WARMUP_UPDATES, selection_runs
 from benchmarks.records import load_records
 from sb3_invariant_mbrl.files import write_atomically
 
@@ -245,15 +245,7 @@ def main(argv: list[str] | None = None) -> None:
         print(report())
         return
     if args.stage == "testbed":
-        from sb3_invariant_mbrl.envs.spurious import TESTBED_ENVS
-
-        jobs: list[Job] = [
-            (run_path(env_id, size, seed), (testbed_record, env_id, size, seed))
-            for seed in SEEDS
-            for env_id in TESTBED_ENVS
-            for size in SIZES
-        ]
-        run_jobs(jobs, "drop_test calibration (testbed)", report)
+        run_jobs(selection_runs(run_path, testbed_record), "drop_test calibration (testbed)", report)
         return
     if args.stage == "collect":
         if WALKER_BUFFER.exists():

@@ -16,6 +16,7 @@ chooses nothing: it says what a rule must add to the test to keep the testbed's 
 
 import argparse
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -53,6 +54,15 @@ CALIBRATION_RULE = (
     "variants, the one with the lowest mean shifted 1-step error over MLE's on Walker2d-v4 wins; within 0.01 of it, "
     "the larger min_rise (the sparser mask), then the smaller fdr. If no setting reaches the F1, none becomes a default."
 )
+
+
+def selection_runs(path: Callable[[str, int, int], Path], record: Callable[..., dict[str, Any]]) -> list[Job]:
+    """One job per testbed variant, N and selection seed, seed-major: ``record(env_id, size, seed)`` into ``path(...)``."""
+    from sb3_invariant_mbrl.envs.spurious import TESTBED_ENVS
+
+    return [
+        (path(env_id, size, seed), (record, env_id, size, seed)) for seed in SEEDS for env_id in TESTBED_ENVS for size in SIZES
+    ]
 
 
 def run_path(env_id: str, size: int, seed: int) -> Path:
@@ -161,15 +171,7 @@ def main(argv: list[str] | None = None) -> None:
     if args.report:
         print(write_table())
         return
-    from sb3_invariant_mbrl.envs.spurious import TESTBED_ENVS
-
-    jobs: list[Job] = [
-        (run_path(env_id, size, seed), (probe_record, env_id, size, seed))
-        for seed in SEEDS
-        for env_id in TESTBED_ENVS
-        for size in SIZES
-    ]
-    run_jobs(jobs, "parent-test probe", write_table)
+    run_jobs(selection_runs(run_path, probe_record), "parent-test probe", write_table)
 
 
 if __name__ == "__main__":
