@@ -160,22 +160,22 @@ def walker_ratios(rows: list[dict[str, Any]]) -> dict[str, float]:
     return ratios
 
 
+def passes_bar(f1: dict[str, dict[str, dict[int, float]]], name: str, envs: list[str]) -> bool:
+    """Whether setting ``name`` has a mean F1 of at least :data:`F1_BAR` at every N >= :data:`F1_FROM` on every variant."""
+    return all(
+        any(size >= F1_FROM for size in f1[name].get(env_id, {}))
+        and all(value >= F1_BAR for size, value in f1[name][env_id].items() if size >= F1_FROM)
+        for env_id in envs
+    )
+
+
 def choose(f1: dict[str, dict[str, dict[int, float]]], ratios: dict[str, float], envs: list[str]) -> str | None:
     """
-    The rule: among the settings with a mean F1 of at least :data:`F1_BAR` at every N >= :data:`F1_FROM` on every
-    testbed variant, the lowest Walker2d-v4 ratio; within :data:`TIE` of it, the larger min_rise, then the smaller fdr.
-    None when no setting passes the bar or none has a Walker2d-v4 ratio.
+    The rule: among the settings that pass the testbed's bar (:func:`passes_bar`), the lowest Walker2d-v4 ratio; within
+    :data:`TIE` of it, the larger min_rise, then the smaller fdr. None when no setting passes the bar or none has a
+    Walker2d-v4 ratio.
     """
-    passing = [
-        (min_rise, fdr)
-        for min_rise, fdr in settings()
-        if all(
-            any(size >= F1_FROM for size in f1[label(min_rise, fdr)].get(env_id, {}))
-            and all(value >= F1_BAR for size, value in f1[label(min_rise, fdr)][env_id].items() if size >= F1_FROM)
-            for env_id in envs
-        )
-        and label(min_rise, fdr) in ratios
-    ]
+    passing = [setting for setting in settings() if passes_bar(f1, label(*setting), envs) and label(*setting) in ratios]
     if not passing:
         return None
     best = min(ratios[label(*setting)] for setting in passing)
@@ -207,22 +207,34 @@ def table(records: list[dict[str, Any]], rows: list[dict[str, Any]]) -> str:
         f"{WALKER} shifted 1-step error / MLE's |",
         "|---|" + "---|" * (len(TESTBED_ENVS) * len(SIZES) + 1),
     ]
-    for name in (label(*setting) for setting in settings()):
+    names = [label(*setting) for setting in settings()]
+    for name in names:
         cells = [
-            f"{f1[name][env_id][size]:.2f}" if size in f1.get(name, {}).get(env_id, {}) else "-"
+            f"{f1[name][env_id][size]:.3f}" if size in f1.get(name, {}).get(env_id, {}) else "-"
             for env_id in TESTBED_ENVS
             for size in SIZES
         ]
         ratio = f"{ratios[name]:.3f}" if name in ratios else "-"
         lines.append(f"| {name} | " + " | ".join(cells) + f" | {ratio} |")
-    complete = len(records) == expected and walker_fits == walker_expected
-    chosen = choose(f1, ratios, list(TESTBED_ENVS)) if f1 else None
-    if not complete:
+    testbed_complete = len(records) == expected
+    passing = [name for name in names if testbed_complete and passes_bar(f1, name, list(TESTBED_ENVS))]
+    if testbed_complete and not passing:
+        worst = {
+            name: min((by_size[size], env_id) for env_id, by_size in f1[name].items() for size in by_size if size >= F1_FROM)
+            for name in names
+        }
+        closest = max(value for value, _ in worst.values())
+        nearest = ", ".join(f"`{name}` ({worst[name][1]})" for name in names if worst[name][0] == closest)
+        verdict = (
+            f"No setting keeps the testbed's graph: none reaches a mean F1 of {F1_BAR} at every N >= {F1_FROM} on both "
+            f"variants (the closest reach {closest:.3f} at worst: {nearest}), so by the rule none becomes a default, "
+            "whatever the Walker2d-v4 fits would give."
+        )
+    elif not testbed_complete or walker_fits < walker_expected:
         verdict = "Not decided: the runs are not all recorded yet (the rule is applied to complete runs only)."
-    elif chosen is None:
-        verdict = "No setting passes the rule: none becomes a default."
     else:
-        verdict = f"The rule chooses `{chosen}`."
+        chosen = choose(f1, ratios, list(TESTBED_ENVS))
+        verdict = f"The rule chooses `{chosen}`." if chosen else "No setting passes the rule: none becomes a default."
     lines += ["", f"**Verdict.** {verdict}"]
     return "\n".join(lines)
 

@@ -83,3 +83,21 @@ def test_the_walker_stage_needs_its_buffer(monkeypatch, tmp_path):
     monkeypatch.setattr(calibration, "ROOT", tmp_path)
     with pytest.raises(SystemExit, match="missing.pkl is missing: run --stage collect first"):
         calibration.main(["--stage", "walker"])
+
+
+def test_a_complete_testbed_that_no_setting_passes_decides_without_the_walker_fits():
+    from sb3_invariant_mbrl.envs.spurious import TESTBED_ENVS
+
+    records = [
+        dict(env=env, size=size, seed=seed, scored=1, f1={label(*s): 0.9 for s in settings()}, edges={})
+        for env in TESTBED_ENVS
+        for size in (1000, 4000, 16000)
+        for seed in (100, 101, 102)
+    ]
+    text = calibration.table(records, [])
+    assert "none becomes a default, whatever the Walker2d-v4 fits would give" in text and "0.900 at worst" in text
+    records[0]["f1"] = {label(*s): 1.0 for s in settings()}  # N = 1000 does not count: still no pass
+    assert "none becomes a default" in calibration.table(records, [])
+    for record in records:
+        record["f1"] = {label(*s): 1.0 for s in settings()}
+    assert "Not decided" in calibration.table(records, [])  # they pass: the Walker2d-v4 fits decide

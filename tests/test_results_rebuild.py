@@ -25,6 +25,7 @@ from benchmarks import (
     invariance,
     observation_scale,
     paper_report,
+    parent_test_calibration,
     parent_test_probe,
     presets_vs_sac,
     step_timing,
@@ -66,6 +67,7 @@ REBUILT = {
     "chaos.md",
     "evidence.md",
     "causal/parent_test_probe.md",
+    "causal/parent_test_calibration.md",
 }
 
 
@@ -208,3 +210,10 @@ def test_parent_test_probe_table_is_rebuilt_from_its_records():
     # `python -m benchmarks.parent_test_probe --report`
     committed = (RESULTS / "causal" / "parent_test_probe.md").read_text()
     assert parent_test_probe.table(load_records(parent_test_probe.RUNS)) + "\n" == committed
+
+
+def test_parent_test_calibration_table_is_rebuilt_from_its_records():
+    # `python -m benchmarks.parent_test_calibration --stage report` (no Walker2d-v4 fits committed: the testbed decided)
+    committed = (RESULTS / "causal" / "parent_test_calibration.md").read_text()
+    rows = read_csv(parent_test_calibration.WALKER_CSV) if parent_test_calibration.WALKER_CSV.exists() else []
+    assert parent_test_calibration.table(load_records(parent_test_calibration.RUNS), rows) + "\n" == committed
