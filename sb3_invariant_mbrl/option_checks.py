@@ -128,3 +128,11 @@ def check_options(checks: Mapping[str, OptionCheck], options: Mapping[str, Any],
         raise ValueError(f"{prefix}{unknown} are not options of {owner} (its options: {sorted(checks)}).")
     for name, value in options.items():
         checks[name](prefix + name, value)
+
+
+def model_options(model_class: type) -> list[str]:
+    """The size options of a dynamics model class: its constructor's parameters after ``obs_dim`` and ``action_dim``."""
+    import inspect
+
+    parameters = inspect.signature(model_class.__init__).parameters
+    return [name for name in parameters if name not in ("self", "obs_dim", "action_dim")]

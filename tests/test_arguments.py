@@ -37,6 +37,15 @@ def instance_kwargs(**overrides) -> dict:
         ({"model_horizon": 0}, "model_horizon must be an integer >= 1"),
         ({"buffer_size": 2, "horizon": 3}, r"buffer_size=2 keeps 2 steps per env .* fewer than the 3 transitions"),
         ({"buffer_size": 10, "model_horizon": 11}, "Use buffer_size >= 11"),
+        # a size of the causal model given to the recurrent one (issue 42's leftover): one line naming the options
+        (
+            {"dynamics_kwargs": dict(TINY_DYNAMICS, hidden=[16])},
+            r"dynamics_kwargs \['hidden'\] are not options of MLEModelTrainer's RecurrentDynamics .* model_trainer='causal'",
+        ),
+        (
+            {"model_trainer": "invariant", "dynamics_kwargs": dict(TINY_DYNAMICS, gru_size=8)},
+            r"dynamics_kwargs \['gru_size'\] are not options of InvariantModelTrainer's RecurrentDynamics \(its options: ",
+        ),
     ],
 )
 def test_bad_world_model_arguments_fail_at_construction(overrides, message):

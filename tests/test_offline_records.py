@@ -270,7 +270,7 @@ def test_resume_reruns_a_run_with_a_non_numeric_cell_and_drops_the_bad_row(tmp_p
     ("kwargs", "message"),
     [
         ('{"invariant": {"nosuch": 1}}', "unexpected keyword argument 'nosuch'"),
-        ('{"invariant": {"critic_update": "sometimes"}}', "critic_update must be one of"),
+        ('{"invariant": {"critic_update": "sometimes"}}', "Unknown critic_update 'sometimes'. Available: ['literal']"),
         ('{"invariant": 3}', "must be a JSON object of options"),
     ],
 )

@@ -10,6 +10,7 @@ from torch import nn
 
 from sb3_invariant_mbrl.buffers import TransitionWindows
 from sb3_invariant_mbrl.compilation import CompiledFunction
+from sb3_invariant_mbrl.option_checks import model_options
 from sb3_invariant_mbrl.world_model.dynamics import DynamicsModel, RecurrentDynamics
 
 #: ``sample(batch_size) -> windows``: normalized windows of real transitions, drawn afresh on every call.
@@ -53,6 +54,7 @@ class ModelTrainer(ABC):
         compile_model: bool = False,
     ) -> None:
         self.dynamics_kwargs = dict(dynamics_kwargs or {})
+        self.check_dynamics_kwargs(self.dynamics_kwargs)
         self.learning_rate = learning_rate
         self.batch_size = batch_size
         self.max_grad_norm = max_grad_norm
@@ -88,6 +90,21 @@ class ModelTrainer(ABC):
             raise ValueError(
                 f"{type(self).__name__}.{what} needs the trainer set up: call setup(obs_dim, action_dim) first (SACSVG, "
                 "WorldModel and the offline commands do)."
+            )
+
+    @classmethod
+    def check_dynamics_kwargs(cls, dynamics_kwargs: Mapping[str, Any]) -> None:
+        """
+        Refuse, in one line, ``dynamics_kwargs`` the trainer's model does not take (here :class:`RecurrentDynamics`'
+        sizes); called when the trainer is constructed, so a wrong key fails before anything is built.
+        """
+        accepted = model_options(RecurrentDynamics)
+        unknown = sorted(set(dynamics_kwargs) - set(accepted))
+        if unknown:
+            hint = " ('hidden' sizes the causal trainer's model: model_trainer='causal')" if "hidden" in unknown else ""
+            raise ValueError(
+                f"dynamics_kwargs {unknown} are not options of {cls.__name__}'s RecurrentDynamics (its options: "
+                f"{accepted}){hint}."
             )
 
     @classmethod

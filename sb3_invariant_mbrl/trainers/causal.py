@@ -10,7 +10,6 @@ measurements.
 """
 
 import dataclasses
-import inspect
 import warnings
 from collections.abc import Mapping, Sequence
 from typing import Any
@@ -27,6 +26,7 @@ from sb3_invariant_mbrl.option_checks import (
     check_options,
     integer_at_least,
     layer_sizes,
+    model_options,
     number_above,
     one_of,
     optional,
@@ -139,18 +139,17 @@ CAUSAL_OPTION_CHECKS: dict[str, OptionCheck] = {
 FACTORED_SIZE_CHECKS: dict[str, OptionCheck] = {"hidden": layer_sizes}
 
 
-def check_causal_options(options: Mapping[str, Any], dynamics_kwargs: Mapping[str, Any]) -> None:
+def check_causal_options(options: Mapping[str, Any]) -> None:
     """
     The one check of the causal trainer's options, called when it is constructed: a one-line ``ValueError`` naming
     the option for a value of the wrong kind or range (the rule's ``discovery_kwargs`` too,
     :func:`~sb3_invariant_mbrl.trainers.discovery.check_discovery_options`), and a warning for an option the chosen
     rule does not use.
 
-    :param options: Every argument of :class:`CausalModelTrainer` but ``kwargs``, as given (None: not given).
-    :param dynamics_kwargs: The model's sizes (``dynamics_kwargs``).
+    :param options: Every argument of :class:`CausalModelTrainer` but ``kwargs``, as given (None: not given). The
+        model's sizes (``dynamics_kwargs``) are checked by :meth:`CausalModelTrainer.check_dynamics_kwargs`.
     """
     check_options(CAUSAL_OPTION_CHECKS, options, "CausalModelTrainer")
-    check_factored_sizes(dynamics_kwargs)
     name = options["discovery"]
     rule = DISCOVERY_RULES[name]
     if (options["mask"] is not None) != rule.takes_mask:
@@ -168,11 +167,7 @@ def check_causal_options(options: Mapping[str, Any], dynamics_kwargs: Mapping[st
 
 def check_factored_sizes(dynamics_kwargs: Mapping[str, Any]) -> None:
     """Refuse ``dynamics_kwargs`` that ``FactoredDynamics`` does not take (the recurrent sizes pass, ignored)."""
-    accepted = [
-        name
-        for name in inspect.signature(FactoredDynamics.__init__).parameters
-        if name not in ("self", "obs_dim", "action_dim")
-    ]
+    accepted = model_options(FactoredDynamics)
     unknown = sorted(set(dynamics_kwargs) - set(accepted) - RECURRENT_SIZE_KEYS)
     if unknown:
         raise ValueError(f"dynamics_kwargs {unknown} are not options of FactoredDynamics (its options: {accepted}).")
@@ -249,7 +244,6 @@ class CausalModelTrainer(MLEModelTrainer):
                 variable_hidden=variable_hidden,
                 detach_feedback=detach_feedback,
             ),
-            self.dynamics_kwargs,
         )
         self.discovery_name, self.mask_spec, self.reference_spec = discovery, mask, reference_mask
         self.warmup_updates = WARMUP_UPDATES if warmup_updates is None else warmup_updates
@@ -259,6 +253,10 @@ class CausalModelTrainer(MLEModelTrainer):
         self.variable_hidden = None if variable_hidden is None else tuple(variable_hidden)
         self.reference: np.ndarray | None = None
         self._mask_cache: np.ndarray | None = None
+
+    @classmethod
+    def check_dynamics_kwargs(cls, dynamics_kwargs: Mapping[str, Any]) -> None:
+        check_factored_sizes(dynamics_kwargs)
 
     @classmethod
     def ignored_dynamics_kwargs(cls, dynamics_kwargs: Mapping[str, Any]) -> list[str]:
