@@ -1,6 +1,7 @@
 """Save/load carries every network, optimizer and normalizer: identical predictions, training continues."""
 
 import zipfile
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -157,6 +158,24 @@ def test_a_file_without_a_world_model_setting_is_refused_naming_it(tmp_path, cau
     _rewrite_data(causal_file, tmp_path / "cut.zip", _without(entry))
     with pytest.raises(SaveFileError, match=rf"cut.zip is a damaged SACSVG file: its 'data' entry lacks \['{entry}'\]"):
         SACSVG.load(tmp_path / "cut.zip")
+
+
+def test_a_file_without_its_world_model_weights_is_refused_in_one_line(tmp_path, causal_file):
+    # issue 42's leftover: SB3's own load() said only "Names of parameters do not match"
+    with zipfile.ZipFile(causal_file) as original, zipfile.ZipFile(tmp_path / "cut.zip", "w") as copy:
+        for name in original.namelist():
+            if name != "world_model.pth":
+                copy.writestr(name, original.read(name))
+    with pytest.raises(SaveFileError, match=r"cut.zip is a damaged SACSVG file: it has no world_model.pth entry") as error:
+        SACSVG.load(tmp_path / "cut.zip")
+    assert "\n" not in str(error.value)
+
+
+def test_plain_sac_at_horizon_0_and_the_legacy_entries_need_no_world_model_entry(tmp_path):
+    SACSVG("Pendulum-v1", **tiny_sac_svg_kwargs(horizon=0)).save(tmp_path / "h0.zip")
+    assert SACSVG.load(tmp_path / "h0.zip").world_model is None
+    legacy = Path(__file__).parent / "data" / "sacsvg_legacy.zip"  # model_trainer.pth, before world_model.pth
+    assert SACSVG.load(legacy).world_model is not None
 
 
 @pytest.mark.parametrize(

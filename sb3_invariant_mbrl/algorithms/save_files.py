@@ -69,10 +69,11 @@ def save_file_kind(data: dict[str, Any]) -> SaveFileKind:
     return SaveFileKind(critic=critic, world_model="horizon" in data, policy_module=policy_module)
 
 
-def read_save_data(path: str | pathlib.Path | io.BufferedIOBase) -> dict[str, Any] | None:
+def read_archive(path: str | pathlib.Path | io.BufferedIOBase) -> tuple[dict[str, Any] | None, list[str]]:
     """
-    The ``data`` entry of a save file as a dict of JSON values; None where the file is not a zip archive or has
-    no ``data`` (SB3's own ``load()`` reports those). A stream is left where it was.
+    The ``data`` entry of a save file as a dict of JSON values, and the names of the file's entries; ``(None, [])``
+    where the file is not a zip archive, None where it has no ``data`` (SB3's own ``load()`` reports those). A stream
+    is left where it was.
 
     :raises SaveFileError: where ``data`` is not valid JSON (a damaged or truncated file).
     """
@@ -81,23 +82,29 @@ def read_save_data(path: str | pathlib.Path | io.BufferedIOBase) -> dict[str, An
     position = file.tell() if stream else 0
     try:
         with zipfile.ZipFile(file) as archive:
-            text = archive.read("data").decode() if "data" in archive.namelist() else None
+            names = archive.namelist()
+            text = archive.read("data").decode() if "data" in names else None
     except zipfile.BadZipFile:
-        return None
+        return None, []
     finally:
         if stream:
             file.seek(position)
         else:
             file.close()
     if text is None:
-        return None
+        return None, names
     try:
-        return json.loads(text)
+        return json.loads(text), names
     except json.JSONDecodeError as error:
         raise SaveFileError(
             f"{getattr(file, 'name', path)} is not a readable save file: its 'data' entry is not valid JSON ({error}); "
             "the file is damaged or truncated, so save the model again or use an intact copy."
         ) from None
+
+
+def read_save_data(path: str | pathlib.Path | io.BufferedIOBase) -> dict[str, Any] | None:
+    """The ``data`` entry of a save file (:func:`read_archive`'s first part)."""
+    return read_archive(path)[0]
 
 
 #: The world-model settings every SACSVG / TQCSVG file's ``data`` holds (the files before ``expansion_trust`` too):
@@ -113,6 +120,10 @@ WORLD_MODEL_SETTINGS = (
     "model_horizon",
 )
 
+#: The archive entry that holds the world model's weights (``horizon > 0``), and its name in files saved before the
+#: world model was one object (``model_trainer.pth`` beside the heads'; ``upgrade_legacy_parameters`` reads them).
+WORLD_MODEL_ENTRIES = ("world_model.pth", "model_trainer.pth")
+
 
 def check_loadable(path: str | pathlib.Path | io.BufferedIOBase, algorithm: type) -> dict[str, Any] | None:
     """
@@ -121,21 +132,25 @@ def check_loadable(path: str | pathlib.Path | io.BufferedIOBase, algorithm: type
 
     :param path: The file (path or stream), as given to ``load()``.
     :param algorithm: The class whose ``load()`` was called; its ``base_name`` is the critic it needs.
-    :raises SaveFileError: for a damaged file (its ``data`` unreadable, or without a :data:`WORLD_MODEL_SETTINGS`
-        entry), or a file of another algorithm.
+    :raises SaveFileError: for a damaged file (its ``data`` unreadable, without a :data:`WORLD_MODEL_SETTINGS`
+        entry, or with a world model but none of :data:`WORLD_MODEL_ENTRIES`), or a file of another algorithm.
     """
-    data = read_save_data(path)
+    data, entries = read_archive(path)
     if data is None:
         return None
     kind = save_file_kind(data)
     if kind.world_model and kind.critic == algorithm.base_name:
         missing = [name for name in WORLD_MODEL_SETTINGS if name not in data]
         if missing:
-            raise SaveFileError(
-                f"{getattr(path, 'name', path)} is a damaged {kind.critic}SVG file: its 'data' entry lacks {missing}, so "
-                "its world model cannot be rebuilt as saved; save the model again or use an intact copy."
-            )
-        return data
+            lacks = f"its 'data' entry lacks {missing}, so its world model cannot be rebuilt as saved"
+        elif data.get("horizon", 0) and not set(WORLD_MODEL_ENTRIES) & set(entries):
+            lacks = f"it has no {WORLD_MODEL_ENTRIES[0]} entry, so its world model's weights are not there"
+        else:
+            return data
+        raise SaveFileError(
+            f"{getattr(path, 'name', path)} is a damaged {kind.critic}SVG file: {lacks}; save the model again or use an "
+            "intact copy."
+        )
     raise SaveFileError(
         f"{getattr(path, 'name', path)} is {kind.describe()}, which {algorithm.__name__}.load cannot read: "
         f"load it with {kind.loader()}."
