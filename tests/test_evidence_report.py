@@ -5,6 +5,7 @@ before the runs, and a cache of bootstrap estimates that cannot hold a number rl
 
 import json
 import zlib
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -122,6 +123,37 @@ def test_the_report_says_every_comparison_and_draws_its_figures(tmp_path):
     for name in ("evidence_curves_figure.png", "evidence_figure.png", "evidence_profile_figure.png"):
         assert (tmp_path / name).stat().st_size > 10_000
     assert (tmp_path / "evidence.md").read_text() == text
+
+
+def test_the_figures_draw_the_reported_estimates(tmp_path, monkeypatch):
+    """What the figures plot, not only that they exist: each agent's curve is its IQM per checkpoint, each interval
+    marker its IQM of the AUC, per env and over envs (the report's numbers)."""
+    from matplotlib.figure import Figure
+
+    from benchmarks.evidence_report import env_estimate
+
+    drawn: dict[str, Figure] = {}
+    monkeypatch.setattr(Figure, "savefig", lambda figure, path, **kwargs: drawn.__setitem__(Path(path).name, figure))
+    data, cache = evidence_of(LEVELS, seeds=4), small_cache()
+    write_report(data, output=tmp_path / "evidence.md", cache=cache, figures=tmp_path, figure_reps=50)
+    assert set(drawn) == {"evidence_curves_figure.png", "evidence_figure.png", "evidence_profile_figure.png"}
+    curves = drawn["evidence_curves_figure.png"].axes
+    assert [axis.get_title() for axis in curves] == list(ENVS)
+    for axis, env_id in zip(curves, ENVS):
+        lines = {line.get_label(): line for line in axis.get_lines()}
+        assert set(lines) == {f"{agent} (4)" for agent in LEVELS}
+        for agent in LEVELS:
+            runs = data.runs[(agent, env_id)]
+            last = np.array([[runs[seed]["returns"][-1]] for seed in sorted(runs)])
+            assert lines[f"{agent} (4)"].get_ydata()[-1] == pytest.approx(cache.iqm(last, reps=50).value)
+    intervals = drawn["evidence_figure.png"].axes
+    assert [axis.get_title() for axis in intervals] == [*ENVS, "all envs, normalised"]
+    for axis, env_id in zip(intervals, ENVS):
+        markers = [line for line in axis.get_lines() if line.get_marker() == "o"]
+        assert len(markers) == len(LEVELS)
+        for row, agent in enumerate(LEVELS):
+            expected = env_estimate(data, cache, agent, env_id, "auc").value
+            assert markers[row].get_xdata()[0] == pytest.approx(expected) and markers[row].get_ydata()[0] == row
 
 
 def test_a_cached_estimate_is_what_rliable_gives_for_its_scores(tmp_path):
