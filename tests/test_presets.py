@@ -377,7 +377,9 @@ def test_every_constructor_argument_reaches_the_model(cls):
     )
     if cls is TQCSVG:
         given["top_quantiles_to_drop_per_net"] = 3
-    model = cls("Pendulum-v1", preset="cpu", device="cpu", **given)
+    given.update(sde_sample_freq=3, use_sde_at_warmup=True, tensorboard_log="runs-not-written")
+    model = cls("Pendulum-v1", preset="cpu", device="cpu", train_freq=2, **given)
+    assert model.train_freq.frequency == 2
     for name, value in given.items():
         built = getattr(model, name) if hasattr(model, name) else getattr(model, f"_{name}")  # SB3 hides a few
         assert (list(built) if isinstance(built, (list, tuple)) else built) == (
