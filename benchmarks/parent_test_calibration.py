@@ -1,27 +1,34 @@
 """
 Issue 40's calibration of ``discovery="drop_test"``: its effect floor ``min_rise`` and false discovery rate ``fdr``,
-chosen by :data:`~benchmarks.parent_test_probe.CALIBRATION_RULE` (written before these runs) on data the tables never
-use. Three stages, each resumable (rerun the same command after a stop):
+chosen by a rule written before each round's runs, on data the tables never use. Two rounds (``--round``):
+
+- ``rise`` (:data:`~benchmarks.parent_test_probe.CALIBRATION_RULE`): the floor as a relative rise of the error;
+- ``share`` (:data:`SHARE_CALIBRATION_RULE`, written after the first round's verdict): the floor as a share of the
+  variable's one-step change variance (``rise_scale="variance"``).
+
+Each round has three stages, each resumable (rerun the same command after a stop):
 
 - ``testbed``: both testbed variants, N = 1000, 4000, 16000, the selection seeds 100-102; one drop_test warm-up per
   run (the causal benchmark's fit), then every setting's mask from the same held-out errors
   (:meth:`~sb3_invariant_mbrl.research.discovery.TestedDropDiscovery.drop_errors`), with its graph F1. One JSON record
-  per run under ``benchmarks/results/causal/calibration/``.
+  per run under the round's directory of ``benchmarks/results/causal/``.
 - ``walker``: the Figure 5 protocol (``offline shift``, paper_experiments' fit) on a Walker2d-v4 buffer of 100k SAC
   steps, N = 5k, 20k, 80k, seeds 100-102: MLE and the causal trainer with each setting, into one CSV (resumed row by
   row). The buffer comes from ``--stage collect`` (``offline collect``, about an hour on one core; not committed).
-- ``report``: the table and the rule's verdict -> ``benchmarks/results/causal/parent_test_calibration.md``.
+- ``report``: the table and the rule's verdict -> ``benchmarks/results/causal/parent_test_calibration*.md``.
 
-    OMP_NUM_THREADS=1 python -m benchmarks.parent_test_calibration --stage testbed
+    OMP_NUM_THREADS=1 python -m benchmarks.parent_test_calibration --round share --stage testbed
     OMP_NUM_THREADS=1 python -m benchmarks.parent_test_calibration --stage collect
-    OMP_NUM_THREADS=1 python -m benchmarks.parent_test_calibration --stage walker
-    python -m benchmarks.parent_test_calibration --stage report
+    OMP_NUM_THREADS=1 python -m benchmarks.parent_test_calibration --round share --stage walker
+    python -m benchmarks.parent_test_calibration --round share --stage report
 """
 
 import argparse
 import json
 import subprocess
 import sys
+from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -37,41 +44,102 @@ from sb3_invariant_mbrl.files import write_atomically
 
 ROOT = Path(__file__).resolve().parent
 RESULTS = ROOT / "results" / "causal"
-RUNS = RESULTS / "calibration"
-OUTPUT = RESULTS / "parent_test_calibration.md"
 WALKER = "Walker2d-v4"
-WALKER_CSV = RESULTS / "calibration_walker2d.csv"
 WALKER_BUFFER = ROOT / "data" / "walker2d_sac_100k.pkl"
 WALKER_SIZES = ("5000", "20000", "80000")
-MIN_RISES = (0.05, 0.1, 0.2)
-FDRS = (0.01, 0.05)
 #: The rule's bar on the testbed, at N >= F1_FROM, and its tie margin on Walker2d's error ratio.
 F1_BAR, F1_FROM, TIE = 0.95, 4000, 0.01
 
-
-def settings() -> list[tuple[float, float]]:
-    """Every (min_rise, fdr) the rule chooses among."""
-    return [(min_rise, fdr) for min_rise in MIN_RISES for fdr in FDRS]
-
-
-def label(min_rise: float, fdr: float) -> str:
-    """A setting's name in the records and the CSV (a plain identifier, as ``offline shift`` labels must be)."""
-    return f"rise{min_rise:g}_fdr{fdr:g}".replace(".", "p")
-
-
-def run_path(env_id: str, size: int, seed: int) -> Path:
-    return RUNS / f"{env_id}_N{size}_s{seed}.json"
+#: The second round's rule, written after the first round's verdict and before its runs.
+SHARE_CALIBRATION_RULE = (
+    "drop_test with rise_scale='variance' (an edge's floor is a share of its variable's one-step change variance on "
+    "the held-out transitions, not of its error): min_rise (0.001, 0.003 or 0.01) and fdr (0.01 or 0.05) are chosen "
+    "on the same data as the first round, by the same bar and order: the testbed's selection seeds 100-102 (both "
+    "variants, N = 1000, 4000 and 16000) and the Walker2d-v4 buffer of 100k SAC steps, fit as the Figure 5 protocol "
+    "at N = 5k, 20k and 80k with seeds 100-102. Among the settings whose mean graph F1 is at least 0.95 at N >= 4000 "
+    "on both testbed variants, the one with the lowest mean shifted 1-step error over MLE's on Walker2d-v4 wins; within "
+    "0.01 of it, the larger min_rise, then the smaller fdr. If no setting reaches the F1, none becomes a default."
+)
 
 
-def testbed_record(env_id: str, size: int, seed: int) -> dict[str, Any]:
-    """One drop_test warm-up on the testbed, then each setting's mask from the same held-out errors, with its F1."""
+@dataclass(frozen=True)
+class CalibrationRound:
+    """
+    One round of the calibration: the scale drop_test's floor is a share of, the grid, the rule written before its
+    runs, and where its records, Walker2d-v4 fits and table go.
+    """
+
+    name: str
+    #: drop_test's ``rise_scale``.
+    rise_scale: str
+    min_rises: tuple[float, ...]
+    fdrs: tuple[float, ...]
+    rule: str
+    title: str
+
+    @property
+    def runs(self) -> Path:
+        """The testbed records' directory."""
+        return RESULTS / ("calibration" if self.name == "rise" else f"calibration_{self.name}")
+
+    @property
+    def walker_csv(self) -> Path:
+        return RESULTS / ("calibration_walker2d.csv" if self.name == "rise" else f"calibration_{self.name}_walker2d.csv")
+
+    @property
+    def output(self) -> Path:
+        return RESULTS / ("parent_test_calibration.md" if self.name == "rise" else f"parent_test_calibration_{self.name}.md")
+
+    def settings(self) -> list[tuple[float, float]]:
+        """Every (min_rise, fdr) the rule chooses among."""
+        return [(min_rise, fdr) for min_rise in self.min_rises for fdr in self.fdrs]
+
+    def label(self, min_rise: float, fdr: float) -> str:
+        """A setting's name in the records and the CSV (a plain identifier, as ``offline shift`` labels must be)."""
+        return f"{self.name}{min_rise:g}_fdr{fdr:g}".replace(".", "p")
+
+    def labels(self) -> list[str]:
+        return [self.label(*setting) for setting in self.settings()]
+
+    def discovery_kwargs(self, min_rise: float, fdr: float) -> dict[str, Any]:
+        """drop_test's options for one setting."""
+        options: dict[str, Any] = dict(min_rise=min_rise, fdr=fdr)
+        if self.rise_scale != "error":  # the first round ran without the option (its default)
+            options["rise_scale"] = self.rise_scale
+        return options
+
+    def run_path(self, env_id: str, size: int, seed: int) -> Path:
+        return self.runs / f"{env_id}_N{size}_s{seed}.json"
+
+
+ROUNDS = {
+    "rise": CalibrationRound(
+        "rise", "error", (0.05, 0.1, 0.2), (0.01, 0.05), CALIBRATION_RULE, "drop_test's min_rise and fdr (issue 40)"
+    ),
+    "share": CalibrationRound(
+        "share",
+        "variance",
+        (0.001, 0.003, 0.01),
+        (0.01, 0.05),
+        SHARE_CALIBRATION_RULE,
+        "drop_test's min_rise as a share of the change's variance, and fdr (issue 40, second round)",
+    ),
+}
+
+
+def testbed_record(calibration: CalibrationRound, env_id: str, size: int, seed: int) -> dict[str, Any]:
+    """
+    One drop_test warm-up on the testbed, then each setting's mask from the same held-out errors, with its F1, and
+    the statistics any other floor could be applied to (per edge the p-value and the mean rise; per variable the error
+    with every input and the change's variance).
+    """
     import torch as th
 
     from benchmarks.causal import CONFIG, HORIZONS, MAX_TEST_WINDOWS, TEST_SIZE
     from sb3_invariant_mbrl.offline.evaluate import fresh_world_model
     from sb3_invariant_mbrl.offline.shift import testbed_data
     from sb3_invariant_mbrl.trainers.causal import edge_agreement
-    from sb3_invariant_mbrl.trainers.parent_tests import significant_edges
+    from sb3_invariant_mbrl.trainers.parent_tests import paired_improvement_pvalues, significant_edges
 
     th.set_num_threads(1)
     data = testbed_data(env_id, [size], TEST_SIZE, max(HORIZONS), MAX_TEST_WINDOWS, seed=seed)
@@ -84,6 +152,7 @@ def testbed_record(env_id: str, size: int, seed: int) -> dict[str, Any]:
         CONFIG,
         max(HORIZONS),
         discovery="drop_test",
+        discovery_kwargs=dict(rise_scale=calibration.rise_scale),
         warmup_updates=WARMUP_UPDATES + 1,
     )
     for _ in range(WARMUP_UPDATES):
@@ -91,23 +160,34 @@ def testbed_record(env_id: str, size: int, seed: int) -> dict[str, Any]:
     trainer = world_model.trainer
     rule = trainer.discovery
     rule.data_size = trainer.data_size  # as the trainer tells the rule when it fixes the mask
-    full, dropped = rule.drop_errors(trainer.model, world_model.sample)
-    record: dict[str, Any] = dict(env=env_id, size=size, seed=seed, scored=int(full.shape[0]), f1={}, edges={})
-    for min_rise, fdr in settings():
-        kept = significant_edges(full, dropped, fdr, min_rise, rule.free_edges)[0] | ~rule.free_edges
+    errors = rule.drop_errors(trainer.model, world_model.sample)
+    scale = rule.rise_scale_of(errors)
+    record: dict[str, Any] = dict(env=env_id, size=size, seed=seed, scored=int(errors.full.shape[0]), f1={}, edges={})
+    for min_rise, fdr in calibration.settings():
+        kept = significant_edges(errors.full, errors.dropped, fdr, min_rise, rule.free_edges, scale)[0] | ~rule.free_edges
         learned = kept.cpu().numpy()
-        record["f1"][label(min_rise, fdr)] = edge_agreement(learned, data.parents)["f1"]
-        record["edges"][label(min_rise, fdr)] = int(learned.sum())
+        record["f1"][calibration.label(min_rise, fdr)] = edge_agreement(learned, data.parents)["f1"]
+        record["edges"][calibration.label(min_rise, fdr)] = int(learned.sum())
+    if calibration.name != "rise":  # the first round's records predate these statistics
+        record["statistics"] = dict(
+            parents=np.asarray(data.parents, dtype=int).tolist(),
+            pvalues=paired_improvement_pvalues(errors.full, errors.dropped).tolist(),
+            mean_rise=(errors.dropped - errors.full.unsqueeze(-1)).mean(dim=0).tolist(),
+            full_error=errors.full.mean(dim=0).tolist(),
+            change_variance=errors.change_variance.tolist(),
+        )
     return record
 
 
-def walker_command(device: str = "cpu") -> list[str]:
-    """The ``offline shift`` command of the walker stage: MLE and every setting, resumed into :data:`WALKER_CSV`."""
+def walker_command(calibration: CalibrationRound, device: str = "cpu") -> list[str]:
+    """The ``offline shift`` command of the walker stage: MLE and every setting, resumed into the round's CSV."""
     from benchmarks.paper_experiments import offline, resumed_into, shift_scoring
 
     causal = {
-        label(min_rise, fdr): dict(discovery="drop_test", discovery_kwargs=dict(min_rise=min_rise, fdr=fdr))
-        for min_rise, fdr in settings()
+        calibration.label(min_rise, fdr): dict(
+            discovery="drop_test", discovery_kwargs=calibration.discovery_kwargs(min_rise, fdr)
+        )
+        for min_rise, fdr in calibration.settings()
     }
     return offline(
         "shift",
@@ -120,7 +200,7 @@ def walker_command(device: str = "cpu") -> list[str]:
         "--sizes",
         *WALKER_SIZES,
         *shift_scoring([str(seed) for seed in SEEDS]),
-        *resumed_into(WALKER_CSV, ["--threads", "1", "--device", device]),
+        *resumed_into(calibration.walker_csv, ["--threads", "1", "--device", device]),
     )
 
 
@@ -134,10 +214,10 @@ def collect_command() -> list[str]:
     )
 
 
-def testbed_f1(records: list[dict[str, Any]]) -> dict[str, dict[str, dict[int, float]]]:
+def testbed_f1(calibration: CalibrationRound, records: list[dict[str, Any]]) -> dict[str, dict[str, dict[int, float]]]:
     """Mean F1 over the seeds: setting -> env -> N."""
     means: dict[str, dict[str, dict[int, float]]] = {}
-    for name in (label(*setting) for setting in settings()):
+    for name in calibration.labels():
         for env_id in sorted({r["env"] for r in records}):
             for size in sorted({r["size"] for r in records if r["env"] == env_id}):
                 runs = [r["f1"][name] for r in records if r["env"] == env_id and r["size"] == size]
@@ -145,11 +225,11 @@ def testbed_f1(records: list[dict[str, Any]]) -> dict[str, dict[str, dict[int, f
     return means
 
 
-def walker_ratios(rows: list[dict[str, Any]]) -> dict[str, float]:
+def walker_ratios(calibration: CalibrationRound, rows: list[dict[str, Any]]) -> dict[str, float]:
     """Per setting, the mean over N and seeds of its shifted 1-step error over MLE's (same N and seed)."""
     shifted = {(r["trainer"], r["seed"], r["size"]): r["error"] for r in rows if r["test"] == "shifted" and r["horizon"] == 1}
     ratios: dict[str, float] = {}
-    for name in (label(*setting) for setting in settings()):
+    for name in calibration.labels():
         pairs = [
             value / shifted[("mle", seed, size)]
             for (trainer, seed, size), value in shifted.items()
@@ -169,13 +249,19 @@ def passes_bar(f1: dict[str, dict[str, dict[int, float]]], name: str, envs: list
     )
 
 
-def choose(f1: dict[str, dict[str, dict[int, float]]], ratios: dict[str, float], envs: list[str]) -> str | None:
+def choose(
+    calibration: CalibrationRound,
+    f1: dict[str, dict[str, dict[int, float]]],
+    ratios: dict[str, float],
+    envs: list[str],
+) -> str | None:
     """
     The rule: among the settings that pass the testbed's bar (:func:`passes_bar`), the lowest Walker2d-v4 ratio; within
     :data:`TIE` of it, the larger min_rise, then the smaller fdr. None when no setting passes the bar or none has a
     Walker2d-v4 ratio.
     """
-    passing = [setting for setting in settings() if passes_bar(f1, label(*setting), envs) and label(*setting) in ratios]
+    label = calibration.label
+    passing = [s for s in calibration.settings() if passes_bar(f1, label(*s), envs) and label(*s) in ratios]
     if not passing:
         return None
     best = min(ratios[label(*setting)] for setting in passing)
@@ -183,23 +269,24 @@ def choose(f1: dict[str, dict[str, dict[int, float]]], ratios: dict[str, float],
     return label(*max(tied, key=lambda setting: (setting[0], -setting[1])))
 
 
-def table(records: list[dict[str, Any]], rows: list[dict[str, Any]]) -> str:
+def table(calibration: CalibrationRound, records: list[dict[str, Any]], rows: list[dict[str, Any]]) -> str:
     """The table and the rule's verdict, from the testbed records and the Walker2d-v4 CSV's rows."""
     from sb3_invariant_mbrl.envs.spurious import TESTBED_ENVS
 
-    f1 = testbed_f1(records)
-    ratios = walker_ratios(rows)
+    f1 = testbed_f1(calibration, records)
+    ratios = walker_ratios(calibration, rows)
     expected = len(TESTBED_ENVS) * len(SIZES) * len(SEEDS)
     walker_fits = len({(r["trainer"], r["seed"], r["size"]) for r in rows})
-    walker_expected = (1 + len(settings())) * len(WALKER_SIZES) * len(SEEDS)
+    walker_expected = (1 + len(calibration.settings())) * len(WALKER_SIZES) * len(SEEDS)
+    command = f"python -m benchmarks.parent_test_calibration --round {calibration.name}"
     lines = [
-        "# Calibrating drop_test's min_rise and fdr (issue 40)",
+        f"# Calibrating {calibration.title}",
         "",
-        "Rebuilt by `python -m benchmarks.parent_test_calibration --stage report` from "
-        "`benchmarks/results/causal/calibration/` and `calibration_walker2d.csv`; the runs by `--stage testbed` and "
-        "`--stage walker` (`OMP_NUM_THREADS=1`). The rule, written before the runs:",
+        f"Rebuilt by `{command} --stage report` from `benchmarks/results/causal/{calibration.runs.name}/` and "
+        f"`{calibration.walker_csv.name}`; the runs by `--stage testbed` and `--stage walker` (`OMP_NUM_THREADS=1`). "
+        "The rule, written before the runs:",
         "",
-        f"> {CALIBRATION_RULE}",
+        f"> {calibration.rule}",
         "",
         f"Testbed runs recorded: {len(records)} of {expected}. Walker2d-v4 fits recorded: {walker_fits} of {walker_expected}.",
         "",
@@ -207,7 +294,7 @@ def table(records: list[dict[str, Any]], rows: list[dict[str, Any]]) -> str:
         f"{WALKER} shifted 1-step error / MLE's |",
         "|---|" + "---|" * (len(TESTBED_ENVS) * len(SIZES) + 1),
     ]
-    names = [label(*setting) for setting in settings()]
+    names = calibration.labels()
     for name in names:
         cells = [
             f"{f1[name][env_id][size]:.3f}" if size in f1.get(name, {}).get(env_id, {}) else "-"
@@ -231,33 +318,41 @@ def table(records: list[dict[str, Any]], rows: list[dict[str, Any]]) -> str:
             "whatever the Walker2d-v4 fits would give."
         )
     elif not testbed_complete or walker_fits < walker_expected:
-        verdict = "Not decided: the runs are not all recorded yet (the rule is applied to complete runs only)."
+        passed = f" Passing the testbed's bar: {', '.join(f'`{name}`' for name in passing)}." if passing else ""
+        verdict = "Not decided: the runs are not all recorded yet (the rule is applied to complete runs only)." + passed
     else:
-        chosen = choose(f1, ratios, list(TESTBED_ENVS))
+        chosen = choose(calibration, f1, ratios, list(TESTBED_ENVS))
         verdict = f"The rule chooses `{chosen}`." if chosen else "No setting passes the rule: none becomes a default."
     lines += ["", f"**Verdict.** {verdict}"]
     return "\n".join(lines)
 
 
-def report() -> str:
-    """Rebuild :data:`OUTPUT` from what is recorded, and return it."""
+def report(calibration: CalibrationRound) -> str:
+    """Rebuild the round's table from what is recorded, and return it."""
     from sb3_invariant_mbrl.offline.report import read_csv
 
-    text = table(load_records(RUNS), read_csv(WALKER_CSV) if WALKER_CSV.exists() else [])
-    write_atomically(OUTPUT, text + "\n")
+    rows = read_csv(calibration.walker_csv) if calibration.walker_csv.exists() else []
+    text = table(calibration, load_records(calibration.runs), rows)
+    write_atomically(calibration.output, text + "\n")
     return text
 
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--stage", choices=["testbed", "collect", "walker", "report"], required=True)
+    parser.add_argument(
+        "--round", choices=sorted(ROUNDS), default="rise", help="rise: the first round's grid; share: the second's"
+    )
     parser.add_argument("--device", default="cpu", help="the walker stage's fits (cpu or cuda)")
     args = parser.parse_args(argv)
+    calibration = ROUNDS[args.round]
     if args.stage == "report":
-        print(report())
+        print(report(calibration))
         return
     if args.stage == "testbed":
-        run_jobs(selection_runs(run_path, testbed_record), "drop_test calibration (testbed)", report)
+        record = partial(testbed_record, calibration)
+        part = f"drop_test calibration (testbed, {calibration.name})"
+        run_jobs(selection_runs(calibration.run_path, record), part, partial(report, calibration))
         return
     if args.stage == "collect":
         if WALKER_BUFFER.exists():
@@ -267,8 +362,8 @@ def main(argv: list[str] | None = None) -> None:
         return
     if not WALKER_BUFFER.exists():
         sys.exit(f"error: {WALKER_BUFFER.relative_to(ROOT.parent)} is missing: run --stage collect first.")
-    subprocess.run(walker_command(args.device), check=True, cwd=ROOT.parent)
-    report()
+    subprocess.run(walker_command(calibration, args.device), check=True, cwd=ROOT.parent)
+    report(calibration)
 
 
 if __name__ == "__main__":

@@ -584,3 +584,34 @@ def test_svg_retests_the_mask_online_and_save_load_keeps_the_schedule(tmp_path):
     assert int(loaded.model_trainer.discovery.retests) == 2
     assert int(loaded.model_trainer.discovery.tested_at_size) == tested_at
     np.testing.assert_array_equal(loaded.model_trainer.parent_mask(), trainer.parent_mask())
+
+
+def test_drop_test_floors_the_rise_by_the_error_or_by_the_change_variance(monkeypatch):
+    from sb3_invariant_mbrl.research.discovery import DropErrors, TestedDropDiscovery
+
+    # x0' is fit almost exactly (error 0.001), x1' poorly (0.5); dropping the action raises x0's error by 50% (0.05%
+    # of its change's variance of 1) and x1's by 10% (5% of that variance); no other drop changes anything
+    full = th.full((1000, 2), 0.001, dtype=th.float64) * th.tensor([1.0, 500.0], dtype=th.float64)
+    full = full * th.as_tensor(np.random.default_rng(0).uniform(0.5, 1.5, size=(1000, 2)))
+    dropped = full.unsqueeze(-1).repeat(1, 1, 3)
+    dropped[:, :, 2] = full * th.tensor([1.5, 1.1], dtype=th.float64)
+    errors = DropErrors(full, dropped, th.ones(2, dtype=th.float64))
+    masks = {}
+    for scale, floor in (("error", 0.2), ("variance", 0.01)):
+        rule = TestedDropDiscovery(2, 1, min_rise=floor, rise_scale=scale)
+        monkeypatch.setattr(rule, "drop_errors", lambda model, sample: errors)
+        masks[scale] = rule.choose_mask(None, None).tolist()  # type: ignore[arg-type]
+    assert masks["error"] == [[True, False, True], [False, True, False]]
+    assert masks["variance"] == [[True, False, False], [False, True, True]]
+    with pytest.raises(ValueError, match="rise_scale"):
+        make_trainer("causal", discovery="drop_test", discovery_kwargs=dict(rise_scale="errors"))
+
+
+def test_drop_test_measures_the_change_variance_on_its_held_out_transitions():
+    from sb3_invariant_mbrl.research.discovery import TestedDropDiscovery
+
+    rule = TestedDropDiscovery(2, 1, score_windows=4000, max_score_windows=4000)
+    errors = rule.drop_errors(FactoredDynamics(2, 1, hidden=(8,)), toy_sampler({"second": False}, np.random.default_rng(1)))
+    assert errors.full.shape == (4000, 2) and errors.dropped.shape == (4000, 2, 3)
+    # x0 changes by 0.5 x1 (variance 0.25) and x1 by the noise alone (variance 1e-4)
+    np.testing.assert_allclose(errors.change_variance.numpy(), [0.25, 1e-4], rtol=0.1)

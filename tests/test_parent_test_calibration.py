@@ -5,10 +5,16 @@ import json
 import pytest
 
 from benchmarks import parent_test_calibration as calibration
-from benchmarks.parent_test_calibration import choose, label, settings, walker_ratios
+from benchmarks.parent_test_calibration import ROUNDS, walker_ratios
 from sb3_invariant_mbrl.trainers import make_trainer
 
 ENVS = ["SpuriousCorrelation-v0", "SpuriousCorrelation-Large-v0"]
+RISE = ROUNDS["rise"]
+label, settings = RISE.label, RISE.settings
+
+
+def choose(f1, ratios, envs):
+    return calibration.choose(RISE, f1, ratios, envs)
 
 
 def f1_table(values: dict[str, float], small_n: float = 0.5) -> dict:
@@ -55,27 +61,44 @@ def test_walker_ratios_pair_each_fit_with_mle_on_the_same_seed_and_size():
         dict(trainer=label(0.1, 0.05), seed=101, size=5000, test="in_distribution", horizon=1, error=99.0),
         dict(trainer=label(0.2, 0.05), seed=102, size=5000, test="shifted", horizon=1, error=1.0),  # no MLE pair
     ]
-    assert walker_ratios(rows) == {label(0.1, 0.05): pytest.approx(0.75)}
+    assert walker_ratios(RISE, rows) == {label(0.1, 0.05): pytest.approx(0.75)}
 
 
-def test_the_walker_command_names_every_setting_with_options_the_causal_trainer_takes():
-    command = calibration.walker_command()
+@pytest.mark.parametrize("name", sorted(ROUNDS))
+def test_the_walker_command_names_every_setting_with_options_the_causal_trainer_takes(name):
+    calibration_round = ROUNDS[name]
+    command = calibration.walker_command(calibration_round)
     labels = command[command.index("--trainers") + 1 : command.index("--trainer-kwargs")]
-    assert labels == ["mle", *(f"{label(*setting)}=causal" for setting in settings())]
+    assert labels == ["mle", *(f"{calibration_round.label(*setting)}=causal" for setting in calibration_round.settings())]
     options = json.loads(command[command.index("--trainer-kwargs") + 1])
-    for name, kwargs in options.items():
-        assert name.isidentifier()
+    assert len(options) == len(calibration_round.settings()) == 6
+    for option_name, kwargs in options.items():
+        assert option_name.isidentifier()
         trainer = make_trainer("causal", **kwargs)  # refused here if an option were wrong
         assert trainer.discovery_name == "drop_test"
+        rule = trainer.discovery_kwargs
+        assert option_name == calibration_round.label(rule["min_rise"], rule["fdr"])
+        assert rule.get("rise_scale", "error") == calibration_round.rise_scale
     assert command[command.index("--sizes") + 1 : command.index("--sizes") + 4] == ["5000", "20000", "80000"]
-    assert "--resume" in command and str(calibration.WALKER_CSV) in command
+    assert "--resume" in command and str(calibration_round.walker_csv) in command
+
+
+def test_the_rounds_keep_their_records_apart():
+    share = ROUNDS["share"]
+    assert share.runs != RISE.runs and share.walker_csv != RISE.walker_csv and share.output != RISE.output
+    assert set(share.labels()).isdisjoint(RISE.labels())
+    assert RISE.runs.name == "calibration"  # the first round's committed records stay where they are
 
 
 def test_the_report_waits_for_every_run_before_it_applies_the_rule(tmp_path, monkeypatch):
     record = dict(env=ENVS[0], size=4000, seed=100, scored=400, f1={label(*s): 1.0 for s in settings()}, edges={})
-    text = calibration.table([record], [])
+    text = calibration.table(RISE, [record], [])
     assert "Testbed runs recorded: 1 of 18" in text and "Walker2d-v4 fits recorded: 0 of 63" in text
     assert "Not decided" in text and calibration.CALIBRATION_RULE in text
+    share = ROUNDS["share"]
+    share_record = dict(record, f1={name: 1.0 for name in share.labels()})
+    text = calibration.table(share, [share_record], [])
+    assert calibration.SHARE_CALIBRATION_RULE in text and "Not decided" in text and "--round share" in text
 
 
 def test_the_walker_stage_needs_its_buffer(monkeypatch, tmp_path):
@@ -94,10 +117,10 @@ def test_a_complete_testbed_that_no_setting_passes_decides_without_the_walker_fi
         for size in (1000, 4000, 16000)
         for seed in (100, 101, 102)
     ]
-    text = calibration.table(records, [])
+    text = calibration.table(RISE, records, [])
     assert "none becomes a default, whatever the Walker2d-v4 fits would give" in text and "0.900 at worst" in text
     records[0]["f1"] = {label(*s): 1.0 for s in settings()}  # N = 1000 does not count: still no pass
-    assert "none becomes a default" in calibration.table(records, [])
+    assert "none becomes a default" in calibration.table(RISE, records, [])
     for record in records:
         record["f1"] = {label(*s): 1.0 for s in settings()}
-    assert "Not decided" in calibration.table(records, [])  # they pass: the Walker2d-v4 fits decide
+    assert "Not decided" in calibration.table(RISE, records, [])  # they pass: the Walker2d-v4 fits decide

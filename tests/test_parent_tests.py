@@ -7,6 +7,7 @@ from scipy import stats
 
 from sb3_invariant_mbrl.trainers.parent_tests import (
     benjamini_hochberg,
+    change_variance,
     paired_improvement_pvalues,
     relative_rise,
     significant_edges,
@@ -76,3 +77,19 @@ def test_significant_edges_needs_significance_and_the_rise_floor():
     assert kept[:, 0].all() and not kept[:, 1:].any()
     untested = th.zeros(2, 3, dtype=th.bool)
     assert not significant_edges(full, dropped, 0.05, 0.0, untested)[0].any()
+
+
+def test_a_variance_scale_judges_the_rise_against_the_change_not_the_error():
+    # variable 0 is fit almost exactly (error 0.001 of a change variance of 1): a +50% rise of its error is 0.05% of
+    # the change's variance; variable 1 is fit poorly (error 0.5): +10% of its error is 5% of that variance
+    rng = np.random.default_rng(4)
+    full = th.as_tensor(rng.uniform(0.5, 1.5, size=(1000, 2))) * th.tensor([0.001, 0.5], dtype=th.float64)
+    dropped = th.stack([full * th.tensor([1.5, 1.1], dtype=th.float64)], dim=-1)
+    observations = th.as_tensor(rng.normal(size=(1000, 2)))
+    changes = th.as_tensor(rng.normal(size=(1000, 2)))
+    variance = change_variance(observations, observations + changes)
+    assert th.allclose(variance, changes.var(dim=0))
+    by_error, _ = significant_edges(full, dropped, fdr=0.05, min_rise=0.2)
+    assert by_error[:, 0].tolist() == [True, False]  # the relative rise keeps the exactly fit variable's edge
+    by_variance, _ = significant_edges(full, dropped, fdr=0.05, min_rise=0.01, scale=variance)
+    assert by_variance[:, 0].tolist() == [False, True]  # the variance share keeps the edge that explains 5%

@@ -68,6 +68,7 @@ REBUILT = {
     "evidence.md",
     "causal/parent_test_probe.md",
     "causal/parent_test_calibration.md",
+    "causal/parent_test_calibration_share.md",
 }
 
 
@@ -212,8 +213,10 @@ def test_parent_test_probe_table_is_rebuilt_from_its_records():
     assert parent_test_probe.table(load_records(parent_test_probe.RUNS)) + "\n" == committed
 
 
-def test_parent_test_calibration_table_is_rebuilt_from_its_records():
-    # `python -m benchmarks.parent_test_calibration --stage report` (no Walker2d-v4 fits committed: the testbed decided)
-    committed = (RESULTS / "causal" / "parent_test_calibration.md").read_text()
-    rows = read_csv(parent_test_calibration.WALKER_CSV) if parent_test_calibration.WALKER_CSV.exists() else []
-    assert parent_test_calibration.table(load_records(parent_test_calibration.RUNS), rows) + "\n" == committed
+@pytest.mark.parametrize("name", sorted(parent_test_calibration.ROUNDS))
+def test_parent_test_calibration_tables_are_rebuilt_from_their_records(name):
+    # `python -m benchmarks.parent_test_calibration --round <name> --stage report`
+    calibration = parent_test_calibration.ROUNDS[name]
+    committed = calibration.output.read_text()
+    rows = read_csv(calibration.walker_csv) if calibration.walker_csv.exists() else []
+    assert parent_test_calibration.table(calibration, load_records(calibration.runs), rows) + "\n" == committed

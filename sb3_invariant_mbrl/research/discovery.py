@@ -10,7 +10,8 @@ in ``research/``.
   :mod:`~sb3_invariant_mbrl.trainers.parent_tests`): a share of the transitions is held out of every fit (chosen by
   a hash of each transition's action and reward, so the same ones always), and on as many held-out transitions as the
   data allow an edge stays when dropping its input raises the error significantly (Benjamini-Hochberg over the
-  edges) and by at least ``min_rise``. Told the data size (online), the mask is tested again each time the data have
+  edges) and by at least ``min_rise`` (a share of the variable's held-out error, or with ``rise_scale="variance"`` of
+  its one-step change's variance). Told the data size (online), the mask is tested again each time the data have
   grown by ``retest_growth``: a short warm-up with every edge back, then the test, so edges can come back and go.
 - ``"gated"``: a learnable logit per edge drives a hard-concrete gate (Louizos et al., 2018), sampled per window
   and variable, with an L0 price per open edge; after ``dense_updates`` updates without gates (a dense warm-up),
@@ -21,13 +22,20 @@ in ``research/``.
 import dataclasses
 import math
 from collections.abc import Callable, Mapping
-from typing import Any
+from typing import Any, NamedTuple
 
 import torch as th
 from torch import nn
 
 from sb3_invariant_mbrl.buffers import TransitionWindows
-from sb3_invariant_mbrl.option_checks import finite_number, integer_at_least, number_above, number_between, optional
+from sb3_invariant_mbrl.option_checks import (
+    finite_number,
+    integer_at_least,
+    number_above,
+    number_between,
+    one_of,
+    optional,
+)
 from sb3_invariant_mbrl.trainers.discovery import (
     DISCOVERY_RULES,
     InputDropWarmup,
@@ -35,7 +43,7 @@ from sb3_invariant_mbrl.trainers.discovery import (
     first_step_errors,
     held_out,
 )
-from sb3_invariant_mbrl.trainers.parent_tests import significant_edges
+from sb3_invariant_mbrl.trainers.parent_tests import change_variance, significant_edges
 from sb3_invariant_mbrl.world_model.factored import FactoredDynamics
 
 #: Hard-concrete stretch interval and temperature (Louizos et al., 2018).
@@ -72,13 +80,33 @@ class OracleDiscovery(ParentDiscovery):
         return self.given_mask.clone()  # exactly as given: keep_self_edges does not apply
 
 
+#: What drop_test's ``min_rise`` can be a share of (``rise_scale``).
+RISE_SCALES = ("error", "variance")
+
+
+class DropErrors(NamedTuple):
+    """What drop_test scores on its held-out transitions."""
+
+    #: Each transition's squared one-step error per variable with every input, ``(n, obs_dim)``.
+    full: th.Tensor
+    #: The same with each input dropped in turn, ``(n, obs_dim, inputs)``.
+    dropped: th.Tensor
+    #: Per variable, the variance of its one-step change over those transitions, ``(obs_dim,)``.
+    change_variance: th.Tensor
+
+
 class TestedDropDiscovery(InputDropWarmup):
     """
     The drop-one-input warm-up with a statistical parent test on held-out transitions, and retests as the data grow
     (see the module docstring).
 
     :param fdr: The false discovery rate over the edges tested (Benjamini-Hochberg).
-    :param min_rise: An edge also needs dropping its input to raise the held-out error by at least this share.
+    :param min_rise: An edge also needs dropping its input to raise the held-out error by at least this share of the
+        ``rise_scale``.
+    :param rise_scale: What ``min_rise`` is a share of, per variable: ``"error"``, its held-out error with every
+        input (the relative rise); ``"variance"``, the variance of its one-step change on the held-out transitions
+        (the share of it the input explains; it stays small where a variable is fit almost exactly, where a relative
+        rise does not).
     :param held_out_share: The share of transitions held out of every fit and scored by the test.
     :param score_windows: Held-out transitions the test scores; None: as many as the data allow, half the held-out
         transitions (windows are drawn with replacement), between ``min_score_windows`` and ``max_score_windows``, and
@@ -94,7 +122,8 @@ class TestedDropDiscovery(InputDropWarmup):
     option_checks = {
         **InputDropWarmup.option_checks,
         "fdr": number_between(0.0, 1.0),
-        "min_rise": number_above(0.0, inclusive=True, meaning="a relative rise of the error"),
+        "min_rise": number_above(0.0, inclusive=True, meaning="a share of the rise_scale"),
+        "rise_scale": one_of(RISE_SCALES),
         "held_out_share": number_between(0.0, 1.0),
         "score_windows": optional(integer_at_least(2)),
         "min_score_windows": integer_at_least(2),
@@ -112,6 +141,7 @@ class TestedDropDiscovery(InputDropWarmup):
         keep_probability: float = 0.8,
         fdr: float = 0.05,
         min_rise: float = 0.2,
+        rise_scale: str = "error",
         held_out_share: float = 0.1,
         score_windows: int | None = None,
         min_score_windows: int = 512,
@@ -121,7 +151,7 @@ class TestedDropDiscovery(InputDropWarmup):
         **kwargs: Any,
     ) -> None:
         super().__init__(obs_dim, action_dim, keep_probability=keep_probability, **kwargs)
-        self.fdr, self.min_rise, self.held_out_share = fdr, min_rise, held_out_share
+        self.fdr, self.min_rise, self.rise_scale, self.held_out_share = fdr, min_rise, rise_scale, held_out_share
         self.score_windows = score_windows
         self.min_score_windows, self.max_score_windows = min_score_windows, max_score_windows
         self.retest_growth, self.retest_updates = retest_growth, retest_updates
@@ -170,21 +200,25 @@ class TestedDropDiscovery(InputDropWarmup):
         return TransitionWindows(**{name: th.cat(parts, dim=1)[:, :count] for name, parts in found.items()})
 
     @th.no_grad()
-    def drop_errors(self, model: FactoredDynamics, sample: Callable[[int], TransitionWindows]) -> tuple[th.Tensor, th.Tensor]:
-        """
-        What the test scores: on :meth:`scored_transitions` held-out transitions, each one's squared one-step error per
-        variable with every input, ``(n, obs_dim)``, and with each input dropped in turn, ``(n, obs_dim, inputs)``.
-        """
+    def drop_errors(self, model: FactoredDynamics, sample: Callable[[int], TransitionWindows]) -> "DropErrors":
+        """What the test scores, on :meth:`scored_transitions` held-out transitions (see :class:`DropErrors`)."""
         windows = self.held_out_windows(sample, self.scored_transitions())
         full = first_step_errors(model, windows)
         n_inputs = self.obs_dim + self.action_dim
         drops = 1.0 - th.eye(n_inputs, device=full.device, dtype=full.dtype)
-        return full, th.stack([first_step_errors(model, windows, drops[j]) for j in range(n_inputs)], dim=-1)
+        dropped = th.stack([first_step_errors(model, windows, drops[j]) for j in range(n_inputs)], dim=-1)
+        return DropErrors(full, dropped, change_variance(windows.observations[0], windows.observations[1]))
+
+    def rise_scale_of(self, errors: "DropErrors") -> th.Tensor | None:
+        """The per-variable scale of ``min_rise`` (None: the error with every input, the relative rise)."""
+        return errors.change_variance if self.rise_scale == "variance" else None
 
     @th.no_grad()
     def choose_mask(self, model: FactoredDynamics, sample: Callable[[int], TransitionWindows]) -> th.Tensor:
-        full, dropped = self.drop_errors(model, sample)
-        kept, pvalues = significant_edges(full, dropped, self.fdr, self.min_rise, self.free_edges)
+        errors = self.drop_errors(model, sample)
+        kept, pvalues = significant_edges(
+            errors.full, errors.dropped, self.fdr, self.min_rise, self.free_edges, self.rise_scale_of(errors)
+        )
         self.scores.copy_(pvalues)
         self.tested_at_size.fill_(max(self.data_size or 0, 1))
         return kept | ~self.free_edges

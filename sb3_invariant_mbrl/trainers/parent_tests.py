@@ -9,6 +9,11 @@ approximation of the t statistic (hundreds of transitions or more), and Benjamin
 keeps the edges whose p-values pass at level ``fdr``. With more data the same real effect gives a larger statistic,
 so the mask grows denser where the dynamics need it; an input with no effect has ``E[d] = 0`` whatever ``N``, so at
 most a share ``fdr`` of the kept edges are such inputs in expectation.
+
+A floor on the effect keeps out edges that are significant but negligible (a fitted network's small reliance on a
+proxy). The effect is the mean rise ``mean(d)`` over a per-variable scale: the variable's error with every input (the
+relative rise, :func:`relative_rise`), or the variance of its one-step change (the share of that variance the input
+explains, :func:`change_variance`), which does not grow large where a variable is fit almost exactly.
 """
 
 import torch as th
@@ -64,19 +69,40 @@ def relative_rise(full_errors: th.Tensor, dropped_errors: th.Tensor) -> th.Tenso
     The mean relative rise of the error when each input is dropped, ``mean(dropped - full) / mean(full)``, per
     (variable, input), ``(obs_dim, inputs)``; the arguments as :func:`paired_improvement_pvalues`'.
     """
+    return scaled_rise(full_errors, dropped_errors, full_errors.mean(dim=0))
+
+
+def scaled_rise(full_errors: th.Tensor, dropped_errors: th.Tensor, scale: th.Tensor) -> th.Tensor:
+    """
+    The mean rise of the error when each input is dropped over a per-variable ``scale`` (``(obs_dim,)``),
+    ``mean(dropped - full) / scale``, ``(obs_dim, inputs)``; the errors as :func:`paired_improvement_pvalues`'.
+    """
     rise = (dropped_errors - full_errors.unsqueeze(-1)).mean(dim=0)
-    return rise / full_errors.mean(dim=0).clamp_min(1e-12).unsqueeze(-1)
+    return rise / scale.clamp_min(1e-12).unsqueeze(-1)
+
+
+def change_variance(observations: th.Tensor, next_observations: th.Tensor) -> th.Tensor:
+    """Per state variable, the variance of its one-step change ``next - current`` over the transitions, ``(obs_dim,)``."""
+    return (next_observations - observations).var(dim=0, unbiased=True)
 
 
 def significant_edges(
-    full_errors: th.Tensor, dropped_errors: th.Tensor, fdr: float, min_rise: float, tested: th.Tensor | None = None
+    full_errors: th.Tensor,
+    dropped_errors: th.Tensor,
+    fdr: float,
+    min_rise: float,
+    tested: th.Tensor | None = None,
+    scale: th.Tensor | None = None,
 ) -> tuple[th.Tensor, th.Tensor]:
     """
     The edges the test keeps: significant at false discovery rate ``fdr`` (:func:`benjamini_hochberg` over the
-    ``tested`` edges) and with a :func:`relative_rise` of at least ``min_rise``.
+    ``tested`` edges) and with a rise of at least ``min_rise`` over ``scale``.
 
+    :param scale: Per variable, what the rise is measured against (:func:`scaled_rise`); None: the variable's error
+        with every input, the :func:`relative_rise`.
     :return: The kept edges (boolean, ``(obs_dim, inputs)``; untested edges are False) and the p-values.
     """
     pvalues = paired_improvement_pvalues(full_errors, dropped_errors)
-    kept = benjamini_hochberg(pvalues, fdr, tested) & (relative_rise(full_errors, dropped_errors) >= min_rise)
+    scale = full_errors.mean(dim=0) if scale is None else scale
+    kept = benjamini_hochberg(pvalues, fdr, tested) & (scaled_rise(full_errors, dropped_errors, scale) >= min_rise)
     return kept, pvalues
