@@ -269,6 +269,42 @@ def choose(
     return label(*max(tied, key=lambda setting: (setting[0], -setting[1])))
 
 
+def separation(records: list[dict[str, Any]]) -> list[str]:
+    """
+    From the records that keep their statistics: per run, the smallest rise of a true (non-self) edge and the largest
+    of a non-edge, as a share of the change's variance and relative to the error, so that one can see which floors
+    would separate the two (a Markdown table; no lines without such records).
+    """
+    rows = []
+    for record in sorted(records, key=lambda r: (r["env"], r["size"], r["seed"])):
+        if "statistics" not in record:
+            continue
+        statistics = record["statistics"]
+        parents = np.asarray(statistics["parents"], dtype=bool)
+        free = ~np.eye(*parents.shape, dtype=bool)
+        rise = np.asarray(statistics["mean_rise"])
+        share = rise / np.maximum(np.asarray(statistics["change_variance"]), 1e-12)[:, None]
+        relative = rise / np.maximum(np.asarray(statistics["full_error"]), 1e-12)[:, None]
+        edges, others = parents & free, ~parents & free
+        rows.append(
+            f"| {record['env']} | {record['size']} | {record['seed']} | {share[edges].min():.4f} | {share[others].max():.4f} "
+            f"| {relative[edges].min():.2f} | {relative[others].max():.2f} |"
+        )
+    if not rows:
+        return []
+    return [
+        "",
+        "Which floors would separate the graph (from the records' statistics): per run, the smallest rise of a true edge "
+        "and the largest of a non-edge (self-edges are always kept), as a share of the change's variance and relative "
+        "to the error with every input.",
+        "",
+        "| env | N | seed | true edge, least share | non-edge, largest share | true edge, least relative rise "
+        "| non-edge, largest relative rise |",
+        "|---|---|---|---|---|---|---|",
+        *rows,
+    ]
+
+
 def table(calibration: CalibrationRound, records: list[dict[str, Any]], rows: list[dict[str, Any]]) -> str:
     """The table and the rule's verdict, from the testbed records and the Walker2d-v4 CSV's rows."""
     from sb3_invariant_mbrl.envs.spurious import TESTBED_ENVS
@@ -323,7 +359,7 @@ def table(calibration: CalibrationRound, records: list[dict[str, Any]], rows: li
     else:
         chosen = choose(calibration, f1, ratios, list(TESTBED_ENVS))
         verdict = f"The rule chooses `{chosen}`." if chosen else "No setting passes the rule: none becomes a default."
-    lines += ["", f"**Verdict.** {verdict}"]
+    lines += ["", f"**Verdict.** {verdict}", *separation(records)]
     return "\n".join(lines)
 
 

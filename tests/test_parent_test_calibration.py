@@ -124,3 +124,20 @@ def test_a_complete_testbed_that_no_setting_passes_decides_without_the_walker_fi
     for record in records:
         record["f1"] = {label(*s): 1.0 for s in settings()}
     assert "Not decided" in calibration.table(RISE, records, [])  # they pass: the Walker2d-v4 fits decide
+
+
+def test_the_separation_table_reads_the_least_true_edge_and_the_largest_non_edge():
+    statistics = dict(
+        parents=[[1, 1, 0], [0, 1, 1]],
+        mean_rise=[[9.0, 0.2, 0.05], [0.01, 9.0, 0.5]],  # the self-edges' 9.0 never count
+        full_error=[0.1, 1.0],
+        change_variance=[1.0, 2.0],
+    )
+    record = dict(env=ENVS[0], size=4000, seed=100, scored=1, f1={}, edges={}, statistics=statistics)
+    rows = calibration.separation([record])
+    # true edges: 0.2 (share 0.2, relative 2.0) and 0.5 (share 0.25, relative 0.5); non-edges: 0.05 (0.05, 0.5),
+    # 0.01 (0.005, 0.01)
+    assert rows[-1] == f"| {ENVS[0]} | 4000 | 100 | 0.2000 | 0.0500 | 0.50 | 0.50 |"
+    assert calibration.separation([]) == []
+    first_round = {key: value for key, value in record.items() if key != "statistics"}
+    assert calibration.separation([first_round]) == []
