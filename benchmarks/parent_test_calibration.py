@@ -5,6 +5,9 @@ chosen by a rule written before each round's runs, on data the tables never use.
 - ``rise`` (:data:`~benchmarks.parent_test_probe.CALIBRATION_RULE`): the floor as a relative rise of the error;
 - ``share`` (:data:`SHARE_CALIBRATION_RULE`, written after the first round's verdict): the floor as a share of the
   variable's one-step change variance (``rise_scale="variance"``).
+- ``band`` (:data:`BAND_CALIBRATION_RULE`, written after the second round's testbed records): floors of both kinds
+  inside the bands that separated the testbed's graph there, with the drop rule fit beside them on Walker2d-v4 (the
+  winner replaces it as the causal trainer's default only if it beats it).
 
 Each round has three stages, each resumable (rerun the same command after a stop):
 
@@ -17,10 +20,10 @@ Each round has three stages, each resumable (rerun the same command after a stop
   row). The buffer comes from ``--stage collect`` (``offline collect``, about an hour on one core; not committed).
 - ``report``: the table and the rule's verdict -> ``benchmarks/results/causal/parent_test_calibration*.md``.
 
-    OMP_NUM_THREADS=1 python -m benchmarks.parent_test_calibration --round share --stage testbed
+    OMP_NUM_THREADS=1 python -m benchmarks.parent_test_calibration --round band --stage testbed
     OMP_NUM_THREADS=1 python -m benchmarks.parent_test_calibration --stage collect
-    OMP_NUM_THREADS=1 python -m benchmarks.parent_test_calibration --round share --stage walker
-    python -m benchmarks.parent_test_calibration --round share --stage report
+    OMP_NUM_THREADS=1 python -m benchmarks.parent_test_calibration --round band --stage walker
+    python -m benchmarks.parent_test_calibration --round band --stage report
 """
 
 import argparse
@@ -30,7 +33,7 @@ import sys
 from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 if not __package__:  # run by its path: the package from the repository root
     sys.path[0] = str(Path(__file__).resolve().parents[1])
@@ -62,20 +65,50 @@ SHARE_CALIBRATION_RULE = (
 )
 
 
+#: The third round's rule, written after the second round's testbed records and before any of its runs.
+BAND_CALIBRATION_RULE = (
+    "Third round, written after the second round's testbed records and before any Walker2d-v4 fit. Its floors lie "
+    "in the bands that separated the testbed's graph at N >= 4000 in the second round's records (selection seeds "
+    "100-102: a non-edge's share of the change's variance at most 0.0375 and a true edge's at least 0.0925; relative "
+    "rises at most 0.54 and at least 1.32), so its testbed stage is in-sample and only checks the bar again: drop_test "
+    "at fdr 0.01 with rise_scale='variance' and min_rise 0.04, 0.06 or 0.08, or with rise_scale='error' and min_rise "
+    "0.6, 0.9 or 1.2. On the Walker2d-v4 buffer of 100k SAC steps, fit as the Figure 5 protocol at N = 5k, 20k and "
+    "80k with seeds 100-102, beside MLE and the drop rule: among the settings whose mean graph F1 is at least 0.95 at "
+    "N >= 4000 on both testbed variants, the one with the lowest mean shifted 1-step error over MLE's wins; within "
+    "0.01 of it, a variance share before a relative rise, then the larger min_rise. The winner becomes the causal "
+    "trainer's default discovery only if its ratio is also below the drop rule's on the same fits; otherwise the "
+    "default stays 'drop'."
+)
+#: A setting's label prefix, by drop_test's ``rise_scale``.
+SCALE_PREFIX = {"error": "rise", "variance": "share"}
+
+
+class Setting(NamedTuple):
+    """One drop_test setting a round chooses among."""
+
+    rise_scale: str
+    min_rise: float
+    fdr: float
+
+
+def grid(rise_scale: str, min_rises: tuple[float, ...], fdrs: tuple[float, ...]) -> tuple[Setting, ...]:
+    """Every (min_rise, fdr) of one scale, min_rise first."""
+    return tuple(Setting(rise_scale, min_rise, fdr) for min_rise in min_rises for fdr in fdrs)
+
+
 @dataclass(frozen=True)
 class CalibrationRound:
     """
-    One round of the calibration: the scale drop_test's floor is a share of, the grid, the rule written before its
-    runs, and where its records, Walker2d-v4 fits and table go.
+    One round of the calibration: the drop_test settings it chooses among, the rule written before its runs, the
+    rules fit beside them on Walker2d-v4, and where its records, Walker2d-v4 fits and table go.
     """
 
     name: str
-    #: drop_test's ``rise_scale``.
-    rise_scale: str
-    min_rises: tuple[float, ...]
-    fdrs: tuple[float, ...]
+    grid: tuple[Setting, ...]
     rule: str
     title: str
+    #: Causal trainers fit beside MLE and the settings on Walker2d-v4 (label -> the causal trainer's options).
+    comparators: tuple[tuple[str, dict[str, Any]], ...] = ()
 
     @property
     def runs(self) -> Path:
@@ -90,22 +123,24 @@ class CalibrationRound:
     def output(self) -> Path:
         return RESULTS / ("parent_test_calibration.md" if self.name == "rise" else f"parent_test_calibration_{self.name}.md")
 
-    def settings(self) -> list[tuple[float, float]]:
-        """Every (min_rise, fdr) the rule chooses among."""
-        return [(min_rise, fdr) for min_rise in self.min_rises for fdr in self.fdrs]
+    def settings(self) -> list[Setting]:
+        """Every setting the rule chooses among."""
+        return list(self.grid)
 
-    def label(self, min_rise: float, fdr: float) -> str:
+    @staticmethod
+    def label(setting: Setting) -> str:
         """A setting's name in the records and the CSV (a plain identifier, as ``offline shift`` labels must be)."""
-        return f"{self.name}{min_rise:g}_fdr{fdr:g}".replace(".", "p")
+        return f"{SCALE_PREFIX[setting.rise_scale]}{setting.min_rise:g}_fdr{setting.fdr:g}".replace(".", "p")
 
     def labels(self) -> list[str]:
-        return [self.label(*setting) for setting in self.settings()]
+        return [self.label(setting) for setting in self.settings()]
 
-    def discovery_kwargs(self, min_rise: float, fdr: float) -> dict[str, Any]:
+    @staticmethod
+    def discovery_kwargs(setting: Setting) -> dict[str, Any]:
         """drop_test's options for one setting."""
-        options: dict[str, Any] = dict(min_rise=min_rise, fdr=fdr)
-        if self.rise_scale != "error":  # the first round ran without the option (its default)
-            options["rise_scale"] = self.rise_scale
+        options: dict[str, Any] = dict(min_rise=setting.min_rise, fdr=setting.fdr)
+        if setting.rise_scale != "error":  # the first round ran without the option (its default)
+            options["rise_scale"] = setting.rise_scale
         return options
 
     def run_path(self, env_id: str, size: int, seed: int) -> Path:
@@ -114,15 +149,20 @@ class CalibrationRound:
 
 ROUNDS = {
     "rise": CalibrationRound(
-        "rise", "error", (0.05, 0.1, 0.2), (0.01, 0.05), CALIBRATION_RULE, "drop_test's min_rise and fdr (issue 40)"
+        "rise", grid("error", (0.05, 0.1, 0.2), (0.01, 0.05)), CALIBRATION_RULE, "drop_test's min_rise and fdr (issue 40)"
     ),
     "share": CalibrationRound(
         "share",
-        "variance",
-        (0.001, 0.003, 0.01),
-        (0.01, 0.05),
+        grid("variance", (0.001, 0.003, 0.01), (0.01, 0.05)),
         SHARE_CALIBRATION_RULE,
         "drop_test's min_rise as a share of the change's variance, and fdr (issue 40, second round)",
+    ),
+    "band": CalibrationRound(
+        "band",
+        grid("variance", (0.04, 0.06, 0.08), (0.01,)) + grid("error", (0.6, 0.9, 1.2), (0.01,)),
+        BAND_CALIBRATION_RULE,
+        "drop_test's floor inside the bands that separated the testbed (issue 40, third round)",
+        comparators=(("drop", dict(discovery="drop")),),
     ),
 }
 
@@ -151,8 +191,7 @@ def testbed_record(calibration: CalibrationRound, env_id: str, size: int, seed: 
         seed,
         CONFIG,
         max(HORIZONS),
-        discovery="drop_test",
-        discovery_kwargs=dict(rise_scale=calibration.rise_scale),
+        discovery="drop_test",  # its warm-up is the same whatever the floor's scale
         warmup_updates=WARMUP_UPDATES + 1,
     )
     for _ in range(WARMUP_UPDATES):
@@ -161,13 +200,13 @@ def testbed_record(calibration: CalibrationRound, env_id: str, size: int, seed: 
     rule = trainer.discovery
     rule.data_size = trainer.data_size  # as the trainer tells the rule when it fixes the mask
     errors = rule.drop_errors(trainer.model, world_model.sample)
-    scale = rule.rise_scale_of(errors)
     record: dict[str, Any] = dict(env=env_id, size=size, seed=seed, scored=int(errors.full.shape[0]), f1={}, edges={})
-    for min_rise, fdr in calibration.settings():
-        kept = significant_edges(errors.full, errors.dropped, fdr, min_rise, rule.free_edges, scale)[0] | ~rule.free_edges
-        learned = kept.cpu().numpy()
-        record["f1"][calibration.label(min_rise, fdr)] = edge_agreement(learned, data.parents)["f1"]
-        record["edges"][calibration.label(min_rise, fdr)] = int(learned.sum())
+    for setting in calibration.settings():
+        scale = errors.change_variance if setting.rise_scale == "variance" else None
+        kept = significant_edges(errors.full, errors.dropped, setting.fdr, setting.min_rise, rule.free_edges, scale)[0]
+        learned = (kept | ~rule.free_edges).cpu().numpy()
+        record["f1"][calibration.label(setting)] = edge_agreement(learned, data.parents)["f1"]
+        record["edges"][calibration.label(setting)] = int(learned.sum())
     if calibration.name != "rise":  # the first round's records predate these statistics
         record["statistics"] = dict(
             parents=np.asarray(data.parents, dtype=int).tolist(),
@@ -183,12 +222,11 @@ def walker_command(calibration: CalibrationRound, device: str = "cpu") -> list[s
     """The ``offline shift`` command of the walker stage: MLE and every setting, resumed into the round's CSV."""
     from benchmarks.paper_experiments import offline, resumed_into, shift_scoring
 
-    causal = {
-        calibration.label(min_rise, fdr): dict(
-            discovery="drop_test", discovery_kwargs=calibration.discovery_kwargs(min_rise, fdr)
+    causal = dict(calibration.comparators)
+    for setting in calibration.settings():
+        causal[calibration.label(setting)] = dict(
+            discovery="drop_test", discovery_kwargs=calibration.discovery_kwargs(setting)
         )
-        for min_rise, fdr in calibration.settings()
-    }
     return offline(
         "shift",
         str(WALKER_BUFFER),
@@ -229,7 +267,7 @@ def walker_ratios(calibration: CalibrationRound, rows: list[dict[str, Any]]) -> 
     """Per setting, the mean over N and seeds of its shifted 1-step error over MLE's (same N and seed)."""
     shifted = {(r["trainer"], r["seed"], r["size"]): r["error"] for r in rows if r["test"] == "shifted" and r["horizon"] == 1}
     ratios: dict[str, float] = {}
-    for name in calibration.labels():
+    for name in [*calibration.labels(), *(comparator for comparator, _ in calibration.comparators)]:
         pairs = [
             value / shifted[("mle", seed, size)]
             for (trainer, seed, size), value in shifted.items()
@@ -257,16 +295,17 @@ def choose(
 ) -> str | None:
     """
     The rule: among the settings that pass the testbed's bar (:func:`passes_bar`), the lowest Walker2d-v4 ratio; within
-    :data:`TIE` of it, the larger min_rise, then the smaller fdr. None when no setting passes the bar or none has a
-    Walker2d-v4 ratio.
+    :data:`TIE` of it, a variance share before a relative rise, then the larger min_rise, then the smaller fdr. None
+    when no setting passes the bar or none has a Walker2d-v4 ratio.
     """
     label = calibration.label
-    passing = [s for s in calibration.settings() if passes_bar(f1, label(*s), envs) and label(*s) in ratios]
+    passing = [s for s in calibration.settings() if passes_bar(f1, label(s), envs) and label(s) in ratios]
     if not passing:
         return None
-    best = min(ratios[label(*setting)] for setting in passing)
-    tied = [setting for setting in passing if ratios[label(*setting)] <= best + TIE]
-    return label(*max(tied, key=lambda setting: (setting[0], -setting[1])))
+    best = min(ratios[label(setting)] for setting in passing)
+    tied = [setting for setting in passing if ratios[label(setting)] <= best + TIE]
+    # a variance share before a relative rise (one scale per round before the third), then the sparser mask, then fdr
+    return label(max(tied, key=lambda s: (s.rise_scale == "variance", s.min_rise, -s.fdr)))
 
 
 def separation(records: list[dict[str, Any]]) -> list[str]:
@@ -313,7 +352,7 @@ def table(calibration: CalibrationRound, records: list[dict[str, Any]], rows: li
     ratios = walker_ratios(calibration, rows)
     expected = len(TESTBED_ENVS) * len(SIZES) * len(SEEDS)
     walker_fits = len({(r["trainer"], r["seed"], r["size"]) for r in rows})
-    walker_expected = (1 + len(calibration.settings())) * len(WALKER_SIZES) * len(SEEDS)
+    walker_expected = (1 + len(calibration.comparators) + len(calibration.settings())) * len(WALKER_SIZES) * len(SEEDS)
     command = f"python -m benchmarks.parent_test_calibration --round {calibration.name}"
     lines = [
         f"# Calibrating {calibration.title}",
@@ -339,6 +378,11 @@ def table(calibration: CalibrationRound, records: list[dict[str, Any]], rows: li
         ]
         ratio = f"{ratios[name]:.3f}" if name in ratios else "-"
         lines.append(f"| {name} | " + " | ".join(cells) + f" | {ratio} |")
+    for name, _ in calibration.comparators:  # fit on Walker2d-v4 only
+        ratio = f"{ratios[name]:.3f}" if name in ratios else "-"
+        lines.append(
+            f"| {name} (comparator) | " + " | ".join("-" for _ in range(len(TESTBED_ENVS) * len(SIZES))) + f" | {ratio} |"
+        )
     testbed_complete = len(records) == expected
     passing = [name for name in names if testbed_complete and passes_bar(f1, name, list(TESTBED_ENVS))]
     if testbed_complete and not passing:
@@ -359,6 +403,13 @@ def table(calibration: CalibrationRound, records: list[dict[str, Any]], rows: li
     else:
         chosen = choose(calibration, f1, ratios, list(TESTBED_ENVS))
         verdict = f"The rule chooses `{chosen}`." if chosen else "No setting passes the rule: none becomes a default."
+        for name, _ in calibration.comparators if chosen else ():
+            beats = ratios[chosen] < ratios.get(name, float("inf"))
+            verdict += (
+                f" Its ratio {ratios[chosen]:.3f} is {'below' if beats else 'not below'} `{name}`'s "
+                f"{ratios.get(name, float('nan')):.3f}: {'it becomes' if beats else 'it does not become'} the causal "
+                "trainer's default."
+            )
     lines += ["", f"**Verdict.** {verdict}", *separation(records)]
     return "\n".join(lines)
 
@@ -377,7 +428,7 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--stage", choices=["testbed", "collect", "walker", "report"], required=True)
     parser.add_argument(
-        "--round", choices=sorted(ROUNDS), default="rise", help="rise: the first round's grid; share: the second's"
+        "--round", choices=list(ROUNDS), default="rise", help="the calibration round (rise: the first; share; band)"
     )
     parser.add_argument("--device", default="cpu", help="the walker stage's fits (cpu or cuda)")
     args = parser.parse_args(argv)

@@ -5,12 +5,17 @@ import json
 import pytest
 
 from benchmarks import parent_test_calibration as calibration
-from benchmarks.parent_test_calibration import ROUNDS, walker_ratios
+from benchmarks.parent_test_calibration import ROUNDS, Setting, walker_ratios
 from sb3_invariant_mbrl.trainers import make_trainer
 
 ENVS = ["SpuriousCorrelation-v0", "SpuriousCorrelation-Large-v0"]
 RISE = ROUNDS["rise"]
-label, settings = RISE.label, RISE.settings
+settings = RISE.settings
+
+
+def label(min_rise: float, fdr: float) -> str:
+    """A first-round setting's label."""
+    return RISE.label(Setting("error", min_rise, fdr))
 
 
 def choose(f1, ratios, envs):
@@ -20,13 +25,13 @@ def choose(f1, ratios, envs):
 def f1_table(values: dict[str, float], small_n: float = 0.5) -> dict:
     """Every setting's F1: ``values`` at N = 4000 and 16000 (0.99 where not named), ``small_n`` at N = 1000."""
     return {
-        label(*setting): {env: {1000: small_n, 4000: values.get(label(*setting), 0.99), 16000: 0.99} for env in ENVS}
+        RISE.label(setting): {env: {1000: small_n, 4000: values.get(RISE.label(setting), 0.99), 16000: 0.99} for env in ENVS}
         for setting in settings()
     }
 
 
 def test_the_lowest_walker_ratio_wins_among_the_settings_that_keep_the_graph():
-    ratios = {label(*setting): 1.0 for setting in settings()}
+    ratios = {RISE.label(setting): 1.0 for setting in settings()}
     ratios[label(0.05, 0.05)] = 0.80  # the best ratio, but its graph fails the bar
     ratios[label(0.1, 0.01)] = 0.85
     f1 = f1_table({label(0.05, 0.05): 0.94})
@@ -34,7 +39,7 @@ def test_the_lowest_walker_ratio_wins_among_the_settings_that_keep_the_graph():
 
 
 def test_ties_within_the_margin_go_to_the_sparser_mask_then_the_smaller_fdr():
-    ratios = {label(*setting): 1.0 for setting in settings()}
+    ratios = {RISE.label(setting): 1.0 for setting in settings()}
     ratios[label(0.05, 0.01)] = 0.850
     ratios[label(0.2, 0.05)] = 0.859  # within 0.01: the larger min_rise wins
     ratios[label(0.2, 0.01)] = 0.859  # ... then the smaller fdr
@@ -44,8 +49,8 @@ def test_ties_within_the_margin_go_to_the_sparser_mask_then_the_smaller_fdr():
 
 
 def test_no_setting_becomes_a_default_when_none_keeps_the_graph_or_none_was_fit():
-    ratios = {label(*setting): 0.5 for setting in settings()}
-    assert choose(f1_table({label(*setting): 0.9 for setting in settings()}), ratios, ENVS) is None
+    ratios = {RISE.label(setting): 0.5 for setting in settings()}
+    assert choose(f1_table({RISE.label(setting): 0.9 for setting in settings()}), ratios, ENVS) is None
     assert choose(f1_table({}), {}, ENVS) is None
     one_variant = {name: {ENVS[0]: by_env[ENVS[0]]} for name, by_env in f1_table({}).items()}
     assert choose(one_variant, ratios, ENVS) is None  # a variant without records is not a pass
@@ -69,16 +74,19 @@ def test_the_walker_command_names_every_setting_with_options_the_causal_trainer_
     calibration_round = ROUNDS[name]
     command = calibration.walker_command(calibration_round)
     labels = command[command.index("--trainers") + 1 : command.index("--trainer-kwargs")]
-    assert labels == ["mle", *(f"{calibration_round.label(*setting)}=causal" for setting in calibration_round.settings())]
+    comparators = [comparator for comparator, _ in calibration_round.comparators]
+    assert labels == ["mle", *(f"{trainer}=causal" for trainer in [*comparators, *calibration_round.labels()])]
     options = json.loads(command[command.index("--trainer-kwargs") + 1])
-    assert len(options) == len(calibration_round.settings()) == 6
+    assert len(options) == len(comparators) + len(calibration_round.settings()) and len(calibration_round.settings()) == 6
     for option_name, kwargs in options.items():
         assert option_name.isidentifier()
         trainer = make_trainer("causal", **kwargs)  # refused here if an option were wrong
+        if option_name in comparators:
+            continue
         assert trainer.discovery_name == "drop_test"
         rule = trainer.discovery_kwargs
-        assert option_name == calibration_round.label(rule["min_rise"], rule["fdr"])
-        assert rule.get("rise_scale", "error") == calibration_round.rise_scale
+        setting = Setting(rule.get("rise_scale", "error"), rule["min_rise"], rule["fdr"])
+        assert setting in calibration_round.settings() and option_name == calibration_round.label(setting)
     assert command[command.index("--sizes") + 1 : command.index("--sizes") + 4] == ["5000", "20000", "80000"]
     assert "--resume" in command and str(calibration_round.walker_csv) in command
 
@@ -91,7 +99,7 @@ def test_the_rounds_keep_their_records_apart():
 
 
 def test_the_report_waits_for_every_run_before_it_applies_the_rule(tmp_path, monkeypatch):
-    record = dict(env=ENVS[0], size=4000, seed=100, scored=400, f1={label(*s): 1.0 for s in settings()}, edges={})
+    record = dict(env=ENVS[0], size=4000, seed=100, scored=400, f1={RISE.label(s): 1.0 for s in settings()}, edges={})
     text = calibration.table(RISE, [record], [])
     assert "Testbed runs recorded: 1 of 18" in text and "Walker2d-v4 fits recorded: 0 of 63" in text
     assert "Not decided" in text and calibration.CALIBRATION_RULE in text
@@ -112,17 +120,17 @@ def test_a_complete_testbed_that_no_setting_passes_decides_without_the_walker_fi
     from sb3_invariant_mbrl.envs.spurious import TESTBED_ENVS
 
     records = [
-        dict(env=env, size=size, seed=seed, scored=1, f1={label(*s): 0.9 for s in settings()}, edges={})
+        dict(env=env, size=size, seed=seed, scored=1, f1={RISE.label(s): 0.9 for s in settings()}, edges={})
         for env in TESTBED_ENVS
         for size in (1000, 4000, 16000)
         for seed in (100, 101, 102)
     ]
     text = calibration.table(RISE, records, [])
     assert "none becomes a default, whatever the Walker2d-v4 fits would give" in text and "0.900 at worst" in text
-    records[0]["f1"] = {label(*s): 1.0 for s in settings()}  # N = 1000 does not count: still no pass
+    records[0]["f1"] = {RISE.label(s): 1.0 for s in settings()}  # N = 1000 does not count: still no pass
     assert "none becomes a default" in calibration.table(RISE, records, [])
     for record in records:
-        record["f1"] = {label(*s): 1.0 for s in settings()}
+        record["f1"] = {RISE.label(s): 1.0 for s in settings()}
     assert "Not decided" in calibration.table(RISE, records, [])  # they pass: the Walker2d-v4 fits decide
 
 
@@ -141,3 +149,32 @@ def test_the_separation_table_reads_the_least_true_edge_and_the_largest_non_edge
     assert calibration.separation([]) == []
     first_round = {key: value for key, value in record.items() if key != "statistics"}
     assert calibration.separation([first_round]) == []
+
+
+def test_the_third_round_prefers_a_variance_share_on_a_tie_and_replaces_drop_only_if_it_beats_it():
+    from sb3_invariant_mbrl.envs.spurious import TESTBED_ENVS
+
+    band = ROUNDS["band"]
+    records = [
+        dict(env=env, size=size, seed=seed, scored=1, f1=dict.fromkeys(band.labels(), 1.0), edges={})
+        for env in TESTBED_ENVS
+        for size in (1000, 4000, 16000)
+        for seed in (100, 101, 102)
+    ]
+    errors = dict.fromkeys(band.labels(), 0.99) | {"mle": 1.0, "drop": 0.9}
+    errors |= {"rise1p2_fdr0p01": 0.845, "share0p04_fdr0p01": 0.85}  # within 0.01 of the best: the variance share
+
+    def rows() -> list[dict]:
+        return [
+            dict(trainer=trainer, seed=seed, size=size, test="shifted", horizon=1, error=error)
+            for trainer, error in errors.items()
+            for seed in (100, 101, 102)
+            for size in (5000, 20000, 80000)
+        ]
+
+    text = calibration.table(band, records, rows())
+    assert "Walker2d-v4 fits recorded: 72 of 72" in text and "| drop (comparator) |" in text
+    assert "The rule chooses `share0p04_fdr0p01`. Its ratio 0.850 is below `drop`'s 0.900: it becomes" in text
+    errors["drop"] = 0.8
+    text = calibration.table(band, records, rows())
+    assert "Its ratio 0.850 is not below `drop`'s 0.800: it does not become the causal trainer's default." in text

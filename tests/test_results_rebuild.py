@@ -69,6 +69,7 @@ REBUILT = {
     "causal/parent_test_probe.md",
     "causal/parent_test_calibration.md",
     "causal/parent_test_calibration_share.md",
+    "causal/parent_test_calibration_band.md",
 }
 
 
