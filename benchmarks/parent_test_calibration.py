@@ -90,7 +90,7 @@ def testbed_record(env_id: str, size: int, seed: int) -> dict[str, Any]:
         world_model.update()
     trainer = world_model.trainer
     rule = trainer.discovery
-    rule.data_size = trainer.data_size  # as the trainer tells the rule when it fixes the mask
+    rule.set_data_size(trainer.data_size)  # as the trainer tells the rule when it fixes the mask
     full, dropped = rule.drop_errors(trainer.model, world_model.sample)
     record: dict[str, Any] = dict(env=env_id, size=size, seed=seed, scored=int(full.shape[0]), f1={}, edges={})
     for min_rise, fdr in settings():

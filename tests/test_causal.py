@@ -484,10 +484,23 @@ def test_the_scored_transitions_grow_with_the_data_but_never_past_the_held_out_o
     assert rule.scored_transitions() == 100  # the data size unknown: the fewest
     sizes = []
     for data_size in (500, 4000, 15_000, 100_000):
-        rule.data_size = data_size
+        rule.set_data_size(data_size)
         sizes.append(rule.scored_transitions())
     assert sizes == [50, 200, 750, 1000]  # 10% held out, half of them scored, at least 100 where they exist
     assert TestedDropDiscovery(2, 1, score_windows=64).scored_transitions() == 64
+
+
+def test_the_trainer_tells_the_rule_its_data_size_through_the_hook_before_the_test():
+    trainer = make_trainer("causal", discovery="drop_test", warmup_updates=1, dynamics_kwargs=dict(hidden=(8,)))
+    trainer.setup(2, 1)
+    sample = toy_sampler({"second": False}, np.random.default_rng(0))
+    trainer.set_data_size(3000)
+    assert trainer.discovery.data_size is None  # told when the mask is chosen, not before
+    trainer.fix_mask(sample)
+    rule = trainer.discovery
+    assert rule.data_size == 3000 and int(rule.tested_at_size) == 3000
+    full, _ = rule.drop_errors(trainer.model, sample)
+    assert full.shape[0] == 300  # every one of the 300 held-out transitions (10%), not the 512 of an unknown size
 
 
 def test_held_out_transitions_are_always_the_same_and_never_fitted():

@@ -125,12 +125,16 @@ class TestedDropDiscovery(InputDropWarmup):
         self.score_windows = score_windows
         self.min_score_windows, self.max_score_windows = min_score_windows, max_score_windows
         self.retest_growth, self.retest_updates = retest_growth, retest_updates
-        #: The data size the trainer told last (None until it does).
+        #: The data size the trainer told last (:meth:`set_data_size`; None until it does).
         self.data_size: int | None = None
         #: The data size at the last test (0: none yet), the update at which the current warm-up ends, the retests.
         self.register_buffer("tested_at_size", th.zeros((), dtype=th.long))
         self.register_buffer("warmup_end", th.full((), self.warmup_updates, dtype=th.long))
         self.register_buffer("retests", th.zeros((), dtype=th.long))
+
+    def set_data_size(self, data_size: int | None) -> None:
+        """Keep the data size: :meth:`scored_transitions` follows it, and a test records it (``tested_at_size``)."""
+        self.data_size = data_size
 
     def scored_transitions(self) -> int:
         """How many held-out transitions the test scores now (see ``score_windows``)."""

@@ -329,8 +329,7 @@ class CausalModelTrainer(MLEModelTrainer):
         )
 
     def _fix_mask(self, sample: WindowSampler) -> None:
-        if hasattr(self.discovery, "data_size"):  # a rule whose test grows with the data
-            self.discovery.data_size = self.data_size
+        self.discovery.set_data_size(self.data_size)
         self.model.set_parent_mask(self.discovery.choose_mask(self.model, sample))
         self.discovery.mask_fixed.fill_(True)
         self._mask_cache = None

@@ -105,6 +105,13 @@ class ParentDiscovery(nn.Module):
         """Whether the warm-up (or a retest's) has run its updates, so that the mask is chosen now."""
         return updates_done >= self.warmup_updates
 
+    def set_data_size(self, data_size: int | None) -> None:
+        """
+        Tell the rule how many real transitions the windows come from (None: unknown); the trainer does before it
+        chooses the mask. A no-op here: a rule whose test grows with the data overrides it.
+        """
+        return None
+
     def retest_due(self, data_size: int | None) -> bool:
         """Whether the fixed mask is to be tested again, on ``data_size`` transitions (None: unknown); never here."""
         return False
