@@ -218,6 +218,22 @@ def test_bad_options_say_what_to_do():
     assert TRAINERS["causal"] is CausalModelTrainer
 
 
+def test_a_mask_given_to_a_rule_that_finds_its_parents_names_the_rules_that_take_one(monkeypatch):
+    from sb3_invariant_mbrl.research.discovery import OracleDiscovery
+    from sb3_invariant_mbrl.trainers.discovery import DISCOVERY_RULES
+
+    with pytest.raises(ValueError, match=r"^mask= \(the parents to use\) is only for discovery='oracle'\.$"):
+        CausalModelTrainer(discovery="drop", mask=SMALL)  # 'oracle' is the research shelf's: found there
+
+    class GivenParents(OracleDiscovery):
+        """A user's own rule given the parents."""
+
+    monkeypatch.setattr(DISCOVERY_RULES, "_core", dict(DISCOVERY_RULES._core))  # the registration is undone after
+    DISCOVERY_RULES.register("given", GivenParents)
+    with pytest.raises(ValueError, match=r"is only for discovery='given' or 'oracle'\.$"):
+        CausalModelTrainer(discovery="drop", mask=SMALL)
+
+
 @pytest.mark.parametrize("algorithm", [SACSVG, TQCSVG])
 def test_svg_learns_with_the_causal_trainer_and_save_load_keeps_the_mask(tmp_path, algorithm):
     kwargs = tiny_sac_svg_kwargs(model_trainer_kwargs=dict(warmup_updates=40, reference_mask=SMALL))

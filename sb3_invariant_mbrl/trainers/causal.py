@@ -139,6 +139,11 @@ CAUSAL_OPTION_CHECKS: dict[str, OptionCheck] = {
 FACTORED_SIZE_CHECKS: dict[str, OptionCheck] = {"hidden": layer_sizes}
 
 
+def rules_given_a_mask() -> list[str]:
+    """The names of the discovery rules given the parents (``takes_mask``), sorted; the research shelf's included."""
+    return [name for name in DISCOVERY_RULES.all_names() if DISCOVERY_RULES[name].takes_mask]
+
+
 def check_causal_options(options: Mapping[str, Any]) -> None:
     """
     The one check of the causal trainer's options, called when it is constructed: a one-line ``ValueError`` naming
@@ -156,7 +161,7 @@ def check_causal_options(options: Mapping[str, Any]) -> None:
         raise ValueError(
             f"discovery={name!r} needs mask= (the parents to use)"
             if rule.takes_mask
-            else "mask= (the parents to use) is only for discovery='oracle'."
+            else f"mask= (the parents to use) is only for discovery={' or '.join(map(repr, rules_given_a_mask()))}."
         )
     warmup_updates = WARMUP_UPDATES if options["warmup_updates"] is None else options["warmup_updates"]
     check_discovery_options(name, options_dict("discovery_kwargs", options["discovery_kwargs"]), warmup_updates)
