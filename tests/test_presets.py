@@ -7,10 +7,13 @@ import pickle
 import warnings
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch as th
 import yaml
+from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.noise import NormalActionNoise
 from torch import nn
 
 from sb3_invariant_mbrl import SACSVG, TQCSVG, InvariantSACSVG
@@ -346,6 +349,10 @@ def test_a_trainer_instance_keeps_its_sizes_under_any_preset():
         assert model.model_trainer.batch_size == 16 and model.model_trainer.rollout_model.gru_hidden == 8
 
 
+class TaggedReplayBuffer(ReplayBuffer):
+    """SB3's buffer under another class, to see that ``replay_buffer_class`` builds the buffer."""
+
+
 @pytest.mark.parametrize("cls", [SACSVG, TQCSVG])
 def test_every_constructor_argument_reaches_the_model(cls):
     """The explicit pass-through of SACSVG's and TQCSVG's ``__init__``: an argument left out would keep SB3's default."""
@@ -378,8 +385,20 @@ def test_every_constructor_argument_reaches_the_model(cls):
     if cls is TQCSVG:
         given["top_quantiles_to_drop_per_net"] = 3
     given.update(sde_sample_freq=3, use_sde_at_warmup=True, tensorboard_log="runs-not-written")
-    model = cls("Pendulum-v1", preset="cpu", device="cpu", train_freq=2, **given)
+    noise = NormalActionNoise(mean=np.zeros(1), sigma=np.full(1, 0.1))
+    model = cls(
+        "Pendulum-v1",
+        preset="cpu",
+        device="cpu",
+        train_freq=2,
+        action_noise=noise,
+        replay_buffer_class=TaggedReplayBuffer,
+        replay_buffer_kwargs=dict(handle_timeout_termination=False),  # SB3's default is True
+        **given,
+    )
     assert model.train_freq.frequency == 2
+    assert model.action_noise is noise
+    assert type(model.replay_buffer) is TaggedReplayBuffer and not model.replay_buffer.handle_timeout_termination
     for name, value in given.items():
         built = getattr(model, name) if hasattr(model, name) else getattr(model, f"_{name}")  # SB3 hides a few
         assert (list(built) if isinstance(built, (list, tuple)) else built) == (
