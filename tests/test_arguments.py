@@ -40,7 +40,8 @@ def instance_kwargs(**overrides) -> dict:
         # a size of the causal model given to the recurrent one (issue 42's leftover): one line naming the options
         (
             {"dynamics_kwargs": dict(TINY_DYNAMICS, hidden=[16])},
-            r"dynamics_kwargs \['hidden'\] are not options of MLEModelTrainer's RecurrentDynamics .* model_trainer='causal'",
+            r"dynamics_kwargs \['hidden'\] are not options of MLEModelTrainer's RecurrentDynamics .* "
+            r"model_trainer='causal' or 'factored'\)",
         ),
         (
             {"model_trainer": "invariant", "dynamics_kwargs": dict(TINY_DYNAMICS, gru_size=8)},

@@ -455,14 +455,17 @@ def test_a_trainer_not_set_up_says_so(use):
         use(make_trainer("causal"))
 
 
-def test_recurrent_sizes_given_to_the_causal_trainer_warn_in_the_algorithm():
+@pytest.mark.parametrize("trainer", ["causal", "factored"])
+def test_recurrent_sizes_given_to_the_factored_trainers_warn_in_the_algorithm(trainer):
     kwargs = tiny_sac_svg_kwargs(buffer_size=200, learning_starts=10)
     with pytest.warns(UserWarning, match="dynamics_kwargs \\['encoder_hidden', 'gru_hidden', 'gru_layers', 'latent_dim'\\]"):
-        SACSVG("Pendulum-v1", model_trainer="causal", **kwargs)
+        SACSVG("Pendulum-v1", model_trainer=trainer, **kwargs)
     kwargs["dynamics_kwargs"] = dict(hidden=(8,))
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        SACSVG("Pendulum-v1", model_trainer="causal", **kwargs)
+        model = SACSVG("Pendulum-v1", model_trainer=trainer, **kwargs)
+        SACSVG("Pendulum-v1", preset="cpu", model_trainer=trainer)  # the preset's recurrent sizes are not reported
+    assert model.model_trainer.rollout_model.weights[0].shape[-1] == 8  # the size given, in the factored model
 
 
 # ---------------------------------------------------------------- issue 40
@@ -477,8 +480,11 @@ def test_the_offline_fit_and_svg_tell_the_trainer_its_data_size(small_data):
 
 
 def test_the_factored_trainer_is_the_causal_model_with_every_edge():
+    from sb3_invariant_mbrl.trainers import FactoredModelTrainer
+
     trainer = make_trainer("factored")
     trainer.setup(3, 1)
+    assert TRAINERS["factored"] is FactoredModelTrainer and not TRAINERS.is_research("factored")
     assert isinstance(trainer, CausalModelTrainer) and trainer.discovery_name == "dense"
     assert trainer.parent_mask().all() and trainer.mask_fixed
     with pytest.raises(ValueError, match="discovery"):

@@ -21,15 +21,15 @@ from tests.conftest import tiny_sac_svg_kwargs
 REGISTRIES = {"model_trainer": TRAINERS, "expansion_trust": EXPANSION_TRUST, "discovery": DISCOVERY_RULES}
 REGISTRIES["critic_update"] = CRITIC_UPDATES
 CORE = {
-    "model_trainer": ["causal", "invariant", "mle"],
+    "model_trainer": ["causal", "factored", "invariant", "mle"],
     "expansion_trust": ["in_range"],
-    "discovery": ["drop"],
+    "discovery": ["dense", "drop"],
     "critic_update": ["literal"],
 }
 RESEARCH = {
-    "model_trainer": ["factored", "invariant_literal", "invariant_living"],
+    "model_trainer": ["invariant_literal", "invariant_living"],
     "expansion_trust": ["disagreement", "error"],
-    "discovery": ["dense", "drop_test", "gated", "oracle"],
+    "discovery": ["drop_test", "gated", "oracle"],
     "critic_update": ["ema", "frozen", "relic"],
 }
 
@@ -91,9 +91,15 @@ def test_research_options_run_under_their_old_names():
 @pytest.mark.parametrize(
     "make, message",
     [
-        (lambda: make_trainer("nosuch"), r"Unknown model_trainer 'nosuch'. Available: \['causal', 'invariant', 'mle'\]"),
+        (
+            lambda: make_trainer("nosuch"),
+            r"Unknown model_trainer 'nosuch'. Available: \['causal', 'factored', 'invariant', 'mle'\]",
+        ),
         (lambda: SACSVG("Pendulum-v1", expansion_trust="steve"), r"Available: \['in_range'\] or None"),
-        (lambda: make_trainer("causal", discovery="nosuch"), r"use one of \['drop'\] \(research options \['dense'"),
+        (
+            lambda: make_trainer("causal", discovery="nosuch"),
+            r"use one of \['dense', 'drop'\] \(research options \['drop_test'",
+        ),
         (lambda: make_trainer("invariant", critic_update="nosuch"), r"Unknown critic_update 'nosuch'. Available: \['lit"),
     ],
 )
@@ -103,18 +109,46 @@ def test_an_unknown_name_lists_the_core_and_says_where_the_research_options_live
     assert "sb3_invariant_mbrl.research" in str(error.value) and "\n" not in str(error.value)
 
 
+FRESH_CORE_IMPORT = """
+import json, sys
+import sb3_invariant_mbrl
+from sb3_invariant_mbrl.trainers import TRAINERS, make_trainer
+from sb3_invariant_mbrl.trainers.discovery import DISCOVERY_RULES
+trainer = make_trainer("factored")
+trainer.setup(3, 1)
+print(json.dumps(dict(trainers=sorted(TRAINERS), rules=sorted(DISCOVERY_RULES), module=type(trainer).__module__,
+                      rule=type(trainer.discovery).__module__, all_edges=bool(trainer.parent_mask().all()),
+                      research=[name for name in sys.modules if ".research" in name])))
+"""
+
+
+def test_the_dense_factored_model_is_a_core_trainer_that_never_loads_the_shelf():
+    result = subprocess.run([sys.executable, "-c", FRESH_CORE_IMPORT], capture_output=True, text=True, check=True)
+    seen = json.loads(result.stdout.strip().splitlines()[-1])
+    assert "factored" in seen["trainers"] and "dense" in seen["rules"]  # listed with the core
+    assert seen["module"] == "sb3_invariant_mbrl.trainers.causal" and seen["all_edges"]
+    assert seen["rule"] == "sb3_invariant_mbrl.trainers.discovery"
+    assert seen["research"] == []  # building and setting it up imported nothing of the shelf
+
+
 def test_old_import_paths_and_pickled_classes_still_find_the_moved_names():
     from sb3_invariant_mbrl.research import critics, discovery, expansion_trust, trainers
-    from sb3_invariant_mbrl.trainers import LivingInvariantModelTrainer
-    from sb3_invariant_mbrl.trainers.discovery import GatedDiscovery
+    from sb3_invariant_mbrl.trainers import FactoredModelTrainer, LivingInvariantModelTrainer
+    from sb3_invariant_mbrl.trainers.discovery import DenseDiscovery, GatedDiscovery
     from sb3_invariant_mbrl.trainers.invariant import LITERAL_OPTIONS
 
     assert LivingInvariantModelTrainer is trainers.LivingInvariantModelTrainer
     assert GatedDiscovery is discovery.GatedDiscovery and LITERAL_OPTIONS is trainers.LITERAL_OPTIONS
+    # the dense factored model went to the shelf and came back to the core: its shelf paths still find it
+    assert trainers.FactoredModelTrainer is FactoredModelTrainer and discovery.DenseDiscovery is DenseDiscovery
+    assert FactoredModelTrainer.__module__ == "sb3_invariant_mbrl.trainers.causal"
     # a save file whose model_trainer was a class names it at its old path: pickle's GLOBAL opcode, as written then
     for module, name, new in [
         ("sb3_invariant_mbrl.trainers.invariant", "LiteralInvariantModelTrainer", trainers.LiteralInvariantModelTrainer),
-        ("sb3_invariant_mbrl.trainers.causal", "FactoredModelTrainer", trainers.FactoredModelTrainer),
+        ("sb3_invariant_mbrl.trainers.causal", "FactoredModelTrainer", FactoredModelTrainer),
+        ("sb3_invariant_mbrl.trainers", "FactoredModelTrainer", FactoredModelTrainer),
+        ("sb3_invariant_mbrl.research.trainers", "FactoredModelTrainer", FactoredModelTrainer),
+        ("sb3_invariant_mbrl.research.discovery", "DenseDiscovery", DenseDiscovery),
         ("sb3_invariant_mbrl.trainers.critics", "EMACritic", critics.EMACritic),
         ("sb3_invariant_mbrl.algorithms.expansion_trust", "ModelErrorTrust", expansion_trust.ModelErrorTrust),
     ]:

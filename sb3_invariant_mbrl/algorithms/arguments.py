@@ -98,7 +98,7 @@ def check_world_model_arguments(
 
 
 def warn_about_ignored_dynamics_kwargs(trainer: type[ModelTrainer], dynamics_kwargs: dict[str, Any]) -> None:
-    """Warn where the caller's ``dynamics_kwargs`` size parts the ``trainer`` class's model does not have (causal)."""
+    """Warn where the caller's ``dynamics_kwargs`` size parts the ``trainer`` class's model does not have (factored)."""
     ignored = trainer.ignored_dynamics_kwargs(dynamics_kwargs)
     if ignored:
         warnings.warn(

@@ -56,7 +56,7 @@ class SACSVG(WorldModelMixin, SAC):
         convention; "H-3" is ``horizon=3``): the actor rolls H - 1 model steps and ends on the critic.
         ``horizon=0`` is plain SAC with no world model at all; ``horizon=1`` gives SAC's actor loss while still
         fitting the world model (e.g. to monitor its error).
-    :param model_trainer: How the dynamics model is fit: a name ("mle", "invariant", "causal"; the research shelf's
+    :param model_trainer: How the dynamics model is fit: a name ("mle", "invariant", "causal", "factored"; the research shelf's
         work too), a ``ModelTrainer`` subclass, or an instance that has not been set up; None (the default) is the
         class's ``default_model_trainer``: "mle" here, "invariant" for :class:`InvariantSACSVG`. An instance keeps
         its own sizes, learning rate, batch size and clip: ``dynamics_kwargs``, ``model_learning_rate``,

@@ -78,7 +78,7 @@ class TQCSVG(WorldModelMixin, TQC):
     :param horizon: H, the number of actions in the actor's value expansion ("H-3" is ``horizon=3``): the actor
         rolls H - 1 model steps and ends on the critics' mean quantile. ``horizon=0`` is plain TQC with no world
         model; ``horizon=1`` gives TQC's actor loss while still fitting the world model.
-    :param model_trainer: How the dynamics model is fit: a name ("mle", "invariant", "causal"), a ``ModelTrainer``
+    :param model_trainer: How the dynamics model is fit: a name ("mle", "invariant", "causal", "factored"), a ``ModelTrainer``
         subclass, or an instance that has not been set up; None (the default) is the class's ``default_model_trainer``
         ("mle"; "invariant" for :class:`InvariantTQCSVG`). An instance keeps its own sizes, learning rate, batch size
         and clip (so

@@ -1,10 +1,10 @@
 """
-The causal trainer's research rules (``CausalModelTrainer(discovery=...)``): the controls and the rules that did not
-win, kept runnable under their names (registered into
+The causal trainer's research rules (``CausalModelTrainer(discovery=...)``): the oracle control and the rules that did
+not win, kept runnable under their names (registered into
 :data:`~sb3_invariant_mbrl.trainers.discovery.DISCOVERY_RULES` on import). The measurements behind each verdict are
-in ``research/``.
+in ``research/``. The dense rule (every edge) moved to the core, :mod:`sb3_invariant_mbrl.trainers.discovery`; its old
+path here still works.
 
-- ``"dense"``: every edge (the architecture control; ``model_trainer="factored"``).
 - ``"oracle"``: a mask given by the user (e.g. the testbed's ``parents()``; the upper bound).
 - ``"drop_test"``: the drop rule's warm-up with a statistical test in place of the fixed ratio (issue 40,
   :mod:`~sb3_invariant_mbrl.trainers.parent_tests`): a share of the transitions is held out of every fit (chosen by
@@ -35,6 +35,7 @@ from sb3_invariant_mbrl.trainers.discovery import (
     first_step_errors,
     held_out,
 )
+from sb3_invariant_mbrl.trainers.discovery import DenseDiscovery as DenseDiscovery  # moved to the core: the old path
 from sb3_invariant_mbrl.trainers.parent_tests import significant_edges
 from sb3_invariant_mbrl.world_model.factored import FactoredDynamics
 
@@ -43,15 +44,6 @@ GATE_STRETCH = (-0.1, 1.1)
 GATE_TEMPERATURE = 2.0 / 3.0
 #: The gated rule's dense warm-up before its gates learn (its ``dense_updates`` default).
 DENSE_UPDATES = 100
-
-
-class DenseDiscovery(ParentDiscovery):
-    """Every edge: the factored architecture with nothing masked."""
-
-    has_warmup = False
-
-    def choose_mask(self, model: FactoredDynamics, sample: Callable[[int], TransitionWindows]) -> th.Tensor:
-        return th.ones_like(self.scores, dtype=th.bool)
 
 
 class OracleDiscovery(ParentDiscovery):
@@ -273,7 +265,6 @@ class GatedDiscovery(ParentDiscovery):
 
 
 for _name, _rule in (
-    ("dense", DenseDiscovery),
     ("oracle", OracleDiscovery),
     ("drop_test", TestedDropDiscovery),
     ("gated", GatedDiscovery),

@@ -1,22 +1,21 @@
 """
 The research shelf's trainers (``model_trainer=``), registered into :data:`~sb3_invariant_mbrl.trainers.TRAINERS`
 on import: the invariant trainer's variants that lost in the measurements, kept to reproduce the paper's pseudocode and
-the experiments that name them, and the causal trainer's dense control.
+the experiments that name them.
 
 - ``"invariant_literal"``: the appendix pseudocode in full (:data:`LITERAL_OPTIONS`); its term is inert (the critic
   collapses).
 - ``"invariant_living"``: a critic that stays informative and a term weighted to the MLE gradient
   (:data:`LIVING_OPTIONS`); worse than MLE at every data size measured.
-- ``"factored"``: the causal trainer's factored model with every edge (``discovery="dense"``), the control that tells
-  the mask's effect from the architecture's.
 
-The measurements behind each verdict: ``research/``.
+The measurements behind each verdict: ``research/``. The dense factored model, ``"factored"``, was here and is a core
+trainer now (:class:`~sb3_invariant_mbrl.trainers.causal.FactoredModelTrainer`); its old path here still works.
 """
 
 from typing import Any
 
 from sb3_invariant_mbrl.trainers import TRAINERS
-from sb3_invariant_mbrl.trainers.causal import CausalModelTrainer
+from sb3_invariant_mbrl.trainers.causal import FactoredModelTrainer as FactoredModelTrainer  # moved to the core: the old path
 from sb3_invariant_mbrl.trainers.invariant import InvariantModelTrainer
 
 #: The appendix pseudocode, option by option: what ``"invariant_literal"`` fixes, to reproduce the paper.
@@ -58,21 +57,8 @@ class LivingInvariantModelTrainer(InvariantModelTrainer):
         super().__init__(**{**LIVING_OPTIONS, **kwargs})
 
 
-class FactoredModelTrainer(CausalModelTrainer):
-    """
-    The factored world model with every edge (``model_trainer="factored"``): one small network per state variable
-    reading the whole ``[state, action]``, fit by multi-step MSE; memoryless, unlike the GRU model of ``"mle"``. It is
-    :class:`CausalModelTrainer` with ``discovery="dense"`` (every option of that trainer is taken). The control of the
-    causal trainer's measurements (``docs/causal_model.md``).
-    """
-
-    def __init__(self, discovery: str = "dense", **kwargs: Any) -> None:
-        super().__init__(discovery=discovery, **kwargs)
-
-
 for _name, _trainer in (
     ("invariant_literal", LiteralInvariantModelTrainer),
     ("invariant_living", LivingInvariantModelTrainer),
-    ("factored", FactoredModelTrainer),
 ):
     TRAINERS.register_research(_name, _trainer)

@@ -4,26 +4,28 @@ from typing import Any
 
 from sb3_invariant_mbrl.registry import Registry, moved_to_research
 from sb3_invariant_mbrl.trainers.base import ModelTrainer, WindowSampler
-from sb3_invariant_mbrl.trainers.causal import CausalModelTrainer
+from sb3_invariant_mbrl.trainers.causal import CausalModelTrainer, FactoredModelTrainer
 from sb3_invariant_mbrl.trainers.invariant import InvariantModelTrainer
 from sb3_invariant_mbrl.trainers.mle import MLEModelTrainer
 
 #: Trainer names accepted by ``model_trainer=``: ``"mle"`` (SACSVG's default), ``"invariant"`` (the paper's trainer,
-#: InvariantSACSVG's default) and ``"causal"`` (a factored model with learned parents). The research shelf's
-#: (``"invariant_literal"``, ``"invariant_living"``, ``"factored"``) are found by name too.
+#: InvariantSACSVG's default), ``"causal"`` (a factored model with learned parents) and ``"factored"`` (the factored
+#: model with every edge). The research shelf's (``"invariant_literal"``, ``"invariant_living"``) are found by name too.
 TRAINERS: Registry[type[ModelTrainer]] = Registry(
     "model_trainer",
-    {"mle": MLEModelTrainer, "invariant": InvariantModelTrainer, "causal": CausalModelTrainer},
-    research=("invariant_literal", "invariant_living", "factored"),
+    {
+        "mle": MLEModelTrainer,
+        "invariant": InvariantModelTrainer,
+        "causal": CausalModelTrainer,
+        "factored": FactoredModelTrainer,
+    },
+    research=("invariant_literal", "invariant_living"),
 )
 
 #: The trainers that moved to the research shelf, for old imports and save files.
 __getattr__ = moved_to_research(
     __name__,
-    dict.fromkeys(
-        ("LiteralInvariantModelTrainer", "LivingInvariantModelTrainer", "FactoredModelTrainer"),
-        "sb3_invariant_mbrl.research.trainers",
-    ),
+    dict.fromkeys(("LiteralInvariantModelTrainer", "LivingInvariantModelTrainer"), "sb3_invariant_mbrl.research.trainers"),
 )
 
 
@@ -69,6 +71,7 @@ def make_trainer(spec: str | type[ModelTrainer] | ModelTrainer, **kwargs: Any) -
 __all__ = [
     "TRAINERS",
     "CausalModelTrainer",
+    "FactoredModelTrainer",
     "InvariantModelTrainer",
     "MLEModelTrainer",
     "ModelTrainer",

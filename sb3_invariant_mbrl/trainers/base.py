@@ -101,7 +101,7 @@ class ModelTrainer(ABC):
         accepted = model_options(RecurrentDynamics)
         unknown = sorted(set(dynamics_kwargs) - set(accepted))
         if unknown:
-            hint = " ('hidden' sizes the causal trainer's model: model_trainer='causal')" if "hidden" in unknown else ""
+            hint = " ('hidden' sizes the factored models: model_trainer='causal' or 'factored')" if "hidden" in unknown else ""
             raise ValueError(
                 f"dynamics_kwargs {unknown} are not options of {cls.__name__}'s RecurrentDynamics (its options: "
                 f"{accepted}){hint}."

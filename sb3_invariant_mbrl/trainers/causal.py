@@ -33,7 +33,6 @@ from sb3_invariant_mbrl.option_checks import (
     options_dict,
     options_mapping,
 )
-from sb3_invariant_mbrl.registry import moved_to_research
 from sb3_invariant_mbrl.trainers.base import WindowSampler
 from sb3_invariant_mbrl.trainers.discovery import (
     DISCOVERY_RULES,
@@ -381,5 +380,16 @@ class CausalModelTrainer(MLEModelTrainer):
         return metrics
 
 
-#: The dense control moved to the research shelf, for old imports and save files.
-__getattr__ = moved_to_research(__name__, {"FactoredModelTrainer": "sb3_invariant_mbrl.research.trainers"})
+class FactoredModelTrainer(CausalModelTrainer):
+    """
+    The factored world model with every edge (``model_trainer="factored"``): one small network per state variable
+    reading the whole ``[state, action]``, fit by multi-step MSE from the first update; memoryless, unlike the GRU
+    model of ``"mle"``. It is :class:`CausalModelTrainer` with ``discovery="dense"`` (every option of that trainer is
+    taken). When to use it: ``docs/causal_model.md``.
+
+    :param discovery: As :class:`CausalModelTrainer`'s; ``"dense"`` (every edge) by default.
+    :param kwargs: :class:`CausalModelTrainer`'s other options.
+    """
+
+    def __init__(self, discovery: str = "dense", **kwargs: Any) -> None:
+        super().__init__(discovery=discovery, **kwargs)

@@ -14,7 +14,9 @@ A rule has a warm-up of ``warmup_updates`` updates, during which the trainer fit
   ``drop_threshold``. With a Gaussian likelihood of variance equal to the MSE, the CDL conditional mutual
   information is ``0.5 log(ratio)``, so the ratio threshold 1.5 is a CMI threshold of 0.20 nats.
 
-The controls (``"dense"``, ``"oracle"``) and the other rules (``"drop_test"``, ``"gated"``) are on the research shelf,
+- ``"dense"``: every edge, no warm-up: the factored model with nothing masked (``model_trainer="factored"``).
+
+The control ``"oracle"`` and the other rules (``"drop_test"``, ``"gated"``) are on the research shelf,
 :mod:`sb3_invariant_mbrl.research.discovery`; their names work here too (:data:`DISCOVERY_RULES`).
 
 Self-edges (``x_i -> x_i'``): the model predicts deltas, so it carries ``x_i`` into ``x_i'`` whatever its mask, and
@@ -209,6 +211,15 @@ class DropDiscovery(InputDropWarmup):
         return (self.scores > self.drop_threshold) | ~self.free_edges
 
 
+class DenseDiscovery(ParentDiscovery):
+    """Every edge: the factored architecture with nothing masked."""
+
+    has_warmup = False
+
+    def choose_mask(self, model: FactoredDynamics, sample: Callable[[int], TransitionWindows]) -> th.Tensor:
+        return th.ones_like(self.scores, dtype=th.bool)
+
+
 def held_out(windows: TransitionWindows, share: float) -> th.Tensor:
     """
     Boolean ``(batch,)``: the windows whose first transition is held out, a share ``share`` of all transitions chosen
@@ -230,14 +241,14 @@ def first_step_errors(model: FactoredDynamics, windows: TransitionWindows, input
 
 #: Names accepted by ``CausalModelTrainer(discovery=...)``: the core's; the research shelf's are found too.
 DISCOVERY_RULES: Registry[type[ParentDiscovery]] = Registry(
-    "discovery", {"drop": DropDiscovery}, research=("dense", "oracle", "drop_test", "gated")
+    "discovery", {"drop": DropDiscovery, "dense": DenseDiscovery}, research=("oracle", "drop_test", "gated")
 )
 
 #: The rules that moved to the research shelf, for old imports.
 __getattr__ = moved_to_research(
     __name__,
     dict.fromkeys(
-        ("DenseDiscovery", "OracleDiscovery", "TestedDropDiscovery", "GatedDiscovery", "DENSE_UPDATES"),
+        ("OracleDiscovery", "TestedDropDiscovery", "GatedDiscovery", "DENSE_UPDATES"),
         "sb3_invariant_mbrl.research.discovery",
     ),
 )
