@@ -218,6 +218,22 @@ def test_bad_options_say_what_to_do():
     assert TRAINERS["causal"] is CausalModelTrainer
 
 
+def test_a_mask_given_to_a_rule_that_finds_its_parents_names_the_rules_that_take_one(monkeypatch):
+    from sb3_invariant_mbrl.research.discovery import OracleDiscovery
+    from sb3_invariant_mbrl.trainers.discovery import DISCOVERY_RULES
+
+    with pytest.raises(ValueError, match=r"^mask= \(the parents to use\) is only for discovery='oracle'\.$"):
+        CausalModelTrainer(discovery="drop", mask=SMALL)  # 'oracle' is the research shelf's: found there
+
+    class GivenParents(OracleDiscovery):
+        """A user's own rule given the parents."""
+
+    monkeypatch.setattr(DISCOVERY_RULES, "_core", dict(DISCOVERY_RULES._core))  # the registration is undone after
+    DISCOVERY_RULES.register("given", GivenParents)
+    with pytest.raises(ValueError, match=r"is only for discovery='given' or 'oracle'\.$"):
+        CausalModelTrainer(discovery="drop", mask=SMALL)
+
+
 @pytest.mark.parametrize("algorithm", [SACSVG, TQCSVG])
 def test_svg_learns_with_the_causal_trainer_and_save_load_keeps_the_mask(tmp_path, algorithm):
     kwargs = tiny_sac_svg_kwargs(model_trainer_kwargs=dict(warmup_updates=40, reference_mask=SMALL))
@@ -439,14 +455,17 @@ def test_a_trainer_not_set_up_says_so(use):
         use(make_trainer("causal"))
 
 
-def test_recurrent_sizes_given_to_the_causal_trainer_warn_in_the_algorithm():
+@pytest.mark.parametrize("trainer", ["causal", "factored"])
+def test_recurrent_sizes_given_to_the_factored_trainers_warn_in_the_algorithm(trainer):
     kwargs = tiny_sac_svg_kwargs(buffer_size=200, learning_starts=10)
     with pytest.warns(UserWarning, match="dynamics_kwargs \\['encoder_hidden', 'gru_hidden', 'gru_layers', 'latent_dim'\\]"):
-        SACSVG("Pendulum-v1", model_trainer="causal", **kwargs)
+        SACSVG("Pendulum-v1", model_trainer=trainer, **kwargs)
     kwargs["dynamics_kwargs"] = dict(hidden=(8,))
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        SACSVG("Pendulum-v1", model_trainer="causal", **kwargs)
+        model = SACSVG("Pendulum-v1", model_trainer=trainer, **kwargs)
+        SACSVG("Pendulum-v1", preset="cpu", model_trainer=trainer)  # the preset's recurrent sizes are not reported
+    assert model.model_trainer.rollout_model.weights[0].shape[-1] == 8  # the size given, in the factored model
 
 
 # ---------------------------------------------------------------- issue 40
@@ -461,8 +480,11 @@ def test_the_offline_fit_and_svg_tell_the_trainer_its_data_size(small_data):
 
 
 def test_the_factored_trainer_is_the_causal_model_with_every_edge():
+    from sb3_invariant_mbrl.trainers import FactoredModelTrainer
+
     trainer = make_trainer("factored")
     trainer.setup(3, 1)
+    assert TRAINERS["factored"] is FactoredModelTrainer and not TRAINERS.is_research("factored")
     assert isinstance(trainer, CausalModelTrainer) and trainer.discovery_name == "dense"
     assert trainer.parent_mask().all() and trainer.mask_fixed
     with pytest.raises(ValueError, match="discovery"):
@@ -484,10 +506,22 @@ def test_the_scored_transitions_grow_with_the_data_but_never_past_the_held_out_o
     assert rule.scored_transitions() == 100  # the data size unknown: the fewest
     sizes = []
     for data_size in (500, 4000, 15_000, 100_000):
-        rule.data_size = data_size
+        rule.set_data_size(data_size)
         sizes.append(rule.scored_transitions())
     assert sizes == [50, 200, 750, 1000]  # 10% held out, half of them scored, at least 100 where they exist
     assert TestedDropDiscovery(2, 1, score_windows=64).scored_transitions() == 64
+
+
+def test_the_trainer_tells_the_rule_its_data_size_through_the_hook_before_the_test():
+    trainer = make_trainer("causal", discovery="drop_test", warmup_updates=1, dynamics_kwargs=dict(hidden=(8,)))
+    trainer.setup(2, 1)
+    sample = toy_sampler({"second": False}, np.random.default_rng(0))
+    trainer.set_data_size(3000)
+    assert trainer.discovery.data_size is None  # told when the mask is chosen, not before
+    trainer.fix_mask(sample)
+    rule = trainer.discovery
+    assert rule.data_size == 3000 and int(rule.tested_at_size) == 3000
+    assert rule.drop_errors(trainer.model, sample).full.shape[0] == 300  # every one of the 300 held-out transitions (10%), not the 512 of an unknown size
 
 
 def test_held_out_transitions_are_always_the_same_and_never_fitted():

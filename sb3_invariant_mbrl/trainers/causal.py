@@ -33,7 +33,6 @@ from sb3_invariant_mbrl.option_checks import (
     options_dict,
     options_mapping,
 )
-from sb3_invariant_mbrl.registry import moved_to_research
 from sb3_invariant_mbrl.trainers.base import WindowSampler
 from sb3_invariant_mbrl.trainers.discovery import (
     DISCOVERY_RULES,
@@ -139,6 +138,11 @@ CAUSAL_OPTION_CHECKS: dict[str, OptionCheck] = {
 FACTORED_SIZE_CHECKS: dict[str, OptionCheck] = {"hidden": layer_sizes}
 
 
+def rules_given_a_mask() -> list[str]:
+    """The names of the discovery rules given the parents (``takes_mask``), sorted; the research shelf's included."""
+    return [name for name in DISCOVERY_RULES.all_names() if DISCOVERY_RULES[name].takes_mask]
+
+
 def check_causal_options(options: Mapping[str, Any]) -> None:
     """
     The one check of the causal trainer's options, called when it is constructed: a one-line ``ValueError`` naming
@@ -156,7 +160,7 @@ def check_causal_options(options: Mapping[str, Any]) -> None:
         raise ValueError(
             f"discovery={name!r} needs mask= (the parents to use)"
             if rule.takes_mask
-            else "mask= (the parents to use) is only for discovery='oracle'."
+            else f"mask= (the parents to use) is only for discovery={' or '.join(map(repr, rules_given_a_mask()))}."
         )
     warmup_updates = WARMUP_UPDATES if options["warmup_updates"] is None else options["warmup_updates"]
     check_discovery_options(name, options_dict("discovery_kwargs", options["discovery_kwargs"]), warmup_updates)
@@ -329,8 +333,7 @@ class CausalModelTrainer(MLEModelTrainer):
         )
 
     def _fix_mask(self, sample: WindowSampler) -> None:
-        if hasattr(self.discovery, "data_size"):  # a rule whose test grows with the data
-            self.discovery.data_size = self.data_size
+        self.discovery.set_data_size(self.data_size)
         self.model.set_parent_mask(self.discovery.choose_mask(self.model, sample))
         self.discovery.mask_fixed.fill_(True)
         self._mask_cache = None
@@ -377,5 +380,16 @@ class CausalModelTrainer(MLEModelTrainer):
         return metrics
 
 
-#: The dense control moved to the research shelf, for old imports and save files.
-__getattr__ = moved_to_research(__name__, {"FactoredModelTrainer": "sb3_invariant_mbrl.research.trainers"})
+class FactoredModelTrainer(CausalModelTrainer):
+    """
+    The factored world model with every edge (``model_trainer="factored"``): one small network per state variable
+    reading the whole ``[state, action]``, fit by multi-step MSE from the first update; memoryless, unlike the GRU
+    model of ``"mle"``. It is :class:`CausalModelTrainer` with ``discovery="dense"`` (every option of that trainer is
+    taken). When to use it: ``docs/causal_model.md``.
+
+    :param discovery: As :class:`CausalModelTrainer`'s; ``"dense"`` (every edge) by default.
+    :param kwargs: :class:`CausalModelTrainer`'s other options.
+    """
+
+    def __init__(self, discovery: str = "dense", **kwargs: Any) -> None:
+        super().__init__(discovery=discovery, **kwargs)
