@@ -100,6 +100,13 @@ AGENTS: dict[str, Agent] = {
         "InvariantSACSVG",
         dict(SMALL_SVG, horizon=3, expansion_trust="in_range", model_trainer_kwargs=dict(invariance_weight=0.0)),
     ),
+    # issue 40: the evidence's SACSVG-H3 with the factored world models, learned parents and every edge
+    **{
+        f"SACSVG-H3-in_range-{trainer}-small": Agent(
+            "SACSVG", dict(SMALL_SVG, horizon=3, expansion_trust="in_range", model_trainer=trainer)
+        )
+        for trainer in ("causal", "factored")
+    },
     # SACSVG-H3-small with the causal world model (issue 23's learning curves)
     "SACSVG-H3-causal-small": Agent("SACSVG", dict(SMALL_SVG, horizon=3, model_trainer="causal")),
     # ... and with every edge: the per-variable architecture without the mask (issue 23's learning diagnosis)

@@ -3,6 +3,8 @@ Issue 39: learning evidence that can decide. Ten seeds per cell, 10 evaluation e
 metrics per run, rliable's statistics, stamped records, and runs that resume after a kill.
 
     OMP_NUM_THREADS=1 python -m benchmarks.evidence run [--commit]   # every run not yet recorded (two processes split them)
+    OMP_NUM_THREADS=1 python -m benchmarks.evidence run --agents SACSVG-H3-causal SACSVG-H3-factored \
+        --envs HalfCheetah-v4 Hopper-v4 --commit                     # issue 40's cells, after issue 39's
     python -m benchmarks.evidence report                            # only rebuild the table and the figures
 
 ``run`` first measures each env's random-policy return (the normalisation's zero; seconds), then trains, seed by
@@ -28,6 +30,7 @@ if not __package__:  # run by its path (python benchmarks/evidence.py): the pack
 from benchmarks.agents import EVAL_SEED_OFFSET, run_one
 from benchmarks.evidence_plan import (
     AGENTS,
+    ALL_AGENTS,
     CHECKPOINTS,
     ENVS,
     EVAL_EPISODES,
@@ -42,7 +45,7 @@ from benchmarks.jobs import Job, run_jobs
 
 def evidence_record(label: str, env_id: str, seed: int, checkpoint: Any = None) -> dict[str, Any]:
     """One learning run of the evidence (:func:`benchmarks.agents.run_one` under this module's protocol)."""
-    return run_one(label, env_id, seed, CHECKPOINTS, EVAL_EPISODES, agent=AGENTS[label], checkpoint=checkpoint)
+    return run_one(label, env_id, seed, CHECKPOINTS, EVAL_EPISODES, agent=ALL_AGENTS[label], checkpoint=checkpoint)
 
 
 def random_record(env_id: str, episodes: int = RANDOM_EPISODES) -> dict[str, Any]:
@@ -90,7 +93,9 @@ def progress_line(labels: list[str], envs: list[str], seeds: list[int]) -> str:
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawTextHelpFormatter)
     parser.add_argument("stage", choices=["run", "report"])
-    parser.add_argument("--agents", nargs="+", default=list(AGENTS), choices=list(AGENTS), metavar="LABEL")
+    parser.add_argument(
+        "--agents", nargs="+", default=list(AGENTS), choices=list(ALL_AGENTS), metavar="LABEL", help="default: issue 39's"
+    )
     parser.add_argument("--envs", nargs="+", default=ENVS, choices=ENVS, metavar="ENV")
     parser.add_argument("--seeds", nargs="+", type=int, default=SEEDS)
     parser.add_argument("--commit", action="store_true", help="git commit each record as it lands")

@@ -51,7 +51,27 @@ TRUST_RULE = (
     "becomes None, SAC-SVG's literal expansion: in_range was chosen on 3 seeds, costs 1.14x per step, and an option "
     "stays a default only on evidence that it wins."
 )
-RULES = {"metric": METRIC_RULE, "lead": LEAD_RULE, "trust": TRUST_RULE}
+#: Issue 40's learning cells, on the same protocol (run after issue 39's: ``run --agents`` names them). Both are
+#: SACSVG-H3-small with a factored world model: the causal trainer at its defaults (the discovery rule and its retests
+#: as the commit the runs are made with sets them), and every edge (``"factored"``).
+CAUSAL_AGENTS = {
+    "SACSVG-H3-causal": "SACSVG-H3-in_range-causal-small",
+    "SACSVG-H3-factored": "SACSVG-H3-in_range-factored-small",
+}
+CAUSAL_ENVS = ["HalfCheetah-v4", "Hopper-v4"]
+CAUSAL_RULE = (
+    "Issue 40's learning target: on each of HalfCheetah-v4 and Hopper-v4, the IQM of the area under the curve of "
+    "SACSVG-H3-causal is at least SACSVG-H3's (the MLE model), from one library set with 10 seeds each; the same is "
+    "reported for SACSVG-H3-factored. SACSVG-H3's records are issue 39's, a valid baseline for runs made at a later "
+    "commit while python -m benchmarks.mle_checksum prints the same digests at both commits. If SACSVG-H3-causal "
+    "meets the target on both envs, the causal model becomes InvariantSACSVG's default trainer only when "
+    "P(SACSVG-H3-causal > InvariantSACSVG-H3) over the two envs has its 95% interval wholly above 0.5; otherwise "
+    "InvariantSACSVG keeps the paper's invariant trainer. The causal runs start only after the parent-test "
+    "calibration's third round has decided the causal trainer's default rule."
+)
+RULES = {"metric": METRIC_RULE, "lead": LEAD_RULE, "trust": TRUST_RULE, "causal": CAUSAL_RULE}
+#: Every label the runs can train: issue 39's and issue 40's.
+ALL_AGENTS = {**AGENTS, **CAUSAL_AGENTS}
 
 
 def run_path(label: str, env_id: str, seed: int) -> Path:

@@ -228,6 +228,55 @@ def trust_answer(data: Evidence, cache: IntervalCache, envs: list[str]) -> str:
     return f"**The default becomes None** (SAC-SVG's literal expansion): {numbers}."
 
 
+def causal_answer(data: Evidence, cache: IntervalCache) -> str:
+    """The answer :data:`benchmarks.plan.CAUSAL_RULE` gives on the records, with its numbers."""
+    envs, seeds = plan.CAUSAL_ENVS, len(plan.SEEDS)
+    runs = thinnest(data, ["SACSVG-H3", "SACSVG-H3-causal"], envs)
+    iqm = {
+        (agent, env_id): env_estimate(data, cache, agent, env_id, "auc")
+        for agent in ("SACSVG-H3", "SACSVG-H3-causal")
+        for env_id in envs
+    }
+    numbers = ", ".join(
+        f"{env_id} IQM {interval_text(iqm[('SACSVG-H3-causal', env_id)])} against {interval_text(iqm[('SACSVG-H3', env_id)])}"
+        for env_id in envs
+    )
+    if runs < seeds or any(estimate is None for estimate in iqm.values()):
+        return f"**Not decided yet**: {runs} of {seeds} seeds in the thinnest cell ({numbers})."
+    missed = [env_id for env_id in envs if iqm[("SACSVG-H3-causal", env_id)].value < iqm[("SACSVG-H3", env_id)].value]
+    if missed:
+        return f"**Target missed** on {', '.join(missed)}: {numbers}; InvariantSACSVG keeps the invariant trainer."
+    lead, _ = improvement(data, cache, "SACSVG-H3-causal", "InvariantSACSVG-H3", envs)
+    over = f"P(SACSVG-H3-causal > InvariantSACSVG-H3) {interval_text(lead, 2)}"
+    if lead is not None and lead.above(0.5):
+        return f"**Target met; the causal model becomes InvariantSACSVG's default trainer**: {numbers}; {over}."
+    return f"**Target met; InvariantSACSVG keeps the invariant trainer**: {numbers}; {over}."
+
+
+def causal_lines(data: Evidence, cache: IntervalCache) -> list[str]:
+    """Issue 40's section: the factored world models against SACSVG-H3 (MLE), and the rule's answer."""
+    envs, agents = plan.CAUSAL_ENVS, ["SACSVG-H3", *plan.CAUSAL_AGENTS]
+    recorded = sum(len(data.seeds(agent, env_id)) for agent in plan.CAUSAL_AGENTS for env_id in envs)
+    lines = [
+        "## The causal world model in learning (issue 40)",
+        "",
+        f"{recorded} of {len(plan.CAUSAL_AGENTS) * len(envs) * len(plan.SEEDS)} planned runs are recorded "
+        f"(`run --agents {' '.join(plan.CAUSAL_AGENTS)} --envs {' '.join(envs)}`). Area under the curve:",
+        "",
+        *score_table(data, cache, "auc", envs, agents),
+        "",
+        f"| P(X > Y), auc | {' | '.join(envs)} | both envs |",
+        "|---|" + "---|" * (len(envs) + 1),
+    ]
+    for x, y in [(agent, "SACSVG-H3") for agent in plan.CAUSAL_AGENTS] + [("SACSVG-H3-causal", "InvariantSACSVG-H3")]:
+        cells = [
+            f"{interval_text(estimate, 2)} ({runs})" for estimate, runs in (improvement(data, cache, x, y, [e]) for e in envs)
+        ]
+        overall, runs = improvement(data, cache, x, y, envs)
+        lines.append(f"| {x} > {y} | {' | '.join(cells)} | {interval_text(overall, 2)} ({runs}) |")
+    return lines + ["", f"- Rule (causal): {plan.CAUSAL_RULE}", f"- Answer: {causal_answer(data, cache)}"]
+
+
 def locked_versions(lock: Path = LOCK_FILE) -> dict[str, str]:
     """``requirements/lock.txt``'s pins, by normalised distribution name."""
     pins = {}
@@ -362,7 +411,7 @@ def write_report(
         "",
         "Rebuilt by `python -m benchmarks.evidence report` from the records in `benchmarks/results/evidence/`; the runs "
         "by `OMP_NUM_THREADS=1 python -m benchmarks.evidence run` (resumable; two processes split the runs).",
-        f"{len(data.records)} of {planned} planned runs are recorded.",
+        f"{sum(record['algorithm'] in plan.AGENTS for record in data.records)} of {planned} planned runs are recorded.",
         "",
         *set_lines(data),
         "",
@@ -396,6 +445,8 @@ def write_report(
         "",
         "Figures: `evidence_curves_figure.png` (learning curves), `evidence_figure.png` (the AUC intervals), "
         "`evidence_profile_figure.png` (performance profiles of the normalised AUC).",
+        "",
+        *causal_lines(data, cache),
     ]
     if figures is not None:
         plot_figures(data, cache, envs, agents, figures, figure_reps)

@@ -16,6 +16,7 @@ from benchmarks.evidence_report import (
     COMPARISONS,
     Evidence,
     aggregate_estimate,
+    causal_answer,
     improvement,
     lead_answer,
     lead_verdict,
@@ -199,3 +200,37 @@ def test_the_bootstrap_leaves_the_logging_of_the_process_as_it_was():
     assert logging.root.handlers == before
     # absl's handler would close a captured stderr at a later logging shutdown (it broke a later test's capture)
     assert absl_logging.get_absl_handler().python_handler.stream is sys.__stderr__
+
+
+@pytest.mark.parametrize(
+    ("causal", "answer"),
+    [
+        (700.0, "Target missed** on HalfCheetah-v4, Hopper-v4"),  # below SACSVG-H3's 800 on both envs
+        (900.0, "Target met; InvariantSACSVG keeps the invariant trainer"),  # above MLE, below Invariant's 1500
+        (1800.0, "Target met; the causal model becomes InvariantSACSVG's default trainer"),
+    ],
+)
+def test_the_causal_rule_answers_from_the_records(causal, answer):
+    data = evidence_of({**LEVELS, "SACSVG-H3-causal": causal, "SACSVG-H3-factored": 900.0})
+    assert answer in causal_answer(data, small_cache())
+
+
+def test_the_causal_rule_reads_each_env_and_waits_for_ten_seeds():
+    levels = {**LEVELS, "SACSVG-H3-causal": 900.0}
+    one_env_below = [record("SACSVG-H3-causal", "Hopper-v4", seed, 500.0) for seed in range(10)]
+    data = evidence_of(levels)
+    data = Evidence(
+        [r for r in data.records if (r["algorithm"], r["env"]) != ("SACSVG-H3-causal", "Hopper-v4")] + one_env_below,
+        RANDOM,
+        "set-a",
+    )
+    assert "Target missed** on Hopper-v4:" in causal_answer(data, small_cache())
+    assert "Not decided yet**: 9 of 10" in causal_answer(evidence_of(levels, seeds=9), small_cache())
+
+
+def test_the_report_has_issue_40s_section_and_counts_issue_39s_runs_apart(tmp_path):
+    data = evidence_of({**LEVELS, "SACSVG-H3-causal": 900.0, "SACSVG-H3-factored": 900.0}, seeds=4)
+    text = write_report(data, output=tmp_path / "evidence.md", cache=small_cache(), figures=None)
+    assert "60 of 150 planned runs are recorded" in text  # issue 39's five agents on three envs, 4 seeds
+    assert "16 of 40 planned runs are recorded" in text  # issue 40's two agents on two envs (Walker2d's not counted)
+    assert "| SACSVG-H3-factored > SACSVG-H3 |" in text and "Rule (causal)" in text
