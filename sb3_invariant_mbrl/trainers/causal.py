@@ -350,8 +350,14 @@ class CausalModelTrainer(MLEModelTrainer):
             predicted.append(current)
         return multistep_mse(th.stack(predicted), windows.observations[1:])
 
-    def update(self, sample: WindowSampler) -> dict[str, float]:
-        self.check_setup("update()")
+    def advance_schedule(self, sample: WindowSampler) -> bool:
+        """
+        What :meth:`update` does before its step: start a retest (every edge back) when the rule says one is due at
+        the data size, and choose and fix the mask when the warm-up is over.
+
+        :return: Whether the mask was chosen now.
+        """
+        self.check_setup("advance_schedule()")
         discovery = self.discovery
         updates_done = int(discovery.updates_done)
         if self.mask_fixed and discovery.retest_due(self.data_size):
@@ -360,6 +366,14 @@ class CausalModelTrainer(MLEModelTrainer):
             self._mask_cache = None
         if not self.mask_fixed and discovery.warmup_over(updates_done):
             self._fix_mask(sample)
+            return True
+        return False
+
+    def update(self, sample: WindowSampler) -> dict[str, float]:
+        self.check_setup("update()")
+        discovery = self.discovery
+        self.advance_schedule(sample)
+        updates_done = int(discovery.updates_done)
         windows = self.fitted_windows(sample(self.batch_size))
         metrics: dict[str, float] = {}
         if self.mask_fixed:
