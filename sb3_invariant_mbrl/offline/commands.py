@@ -60,6 +60,7 @@ def run_collect(args: argparse.Namespace) -> None:
         progress=not args.no_progress,
         device=args.device,
         output_format=args.format,
+        checkpoint_every=args.checkpoint_every or None,
     )
     print(f"wrote {path}: {summarize(load_offline_data(path))}")
 

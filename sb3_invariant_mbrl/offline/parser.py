@@ -203,6 +203,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     collect.add_argument("--no-progress", action="store_true", help="no progress bar")
     collect.add_argument("--threads", type=positive_int, help="torch CPU threads (default: torch's choice)")
+    collect.add_argument(
+        "--checkpoint-every",
+        type=nonnegative_int,
+        default=10_000,
+        help="env steps between checkpoints of the agent and its buffer in OUTPUT.partial/, so that the same command "
+        "resumes a killed collection (0: none; default: %(default)s)",
+    )
 
     evaluate = commands.add_parser(
         "evaluate",
