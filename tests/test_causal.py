@@ -521,7 +521,8 @@ def test_the_trainer_tells_the_rule_its_data_size_through_the_hook_before_the_te
     trainer.fix_mask(sample)
     rule = trainer.discovery
     assert rule.data_size == 3000 and int(rule.tested_at_size) == 3000
-    assert rule.drop_errors(trainer.model, sample).full.shape[0] == 300  # every one of the 300 held-out transitions (10%), not the 512 of an unknown size
+    # every one of the 300 held-out transitions (10%), not the 512 of an unknown size
+    assert rule.drop_errors(trainer.model, sample).full.shape[0] == 300
 
 
 def test_held_out_transitions_are_always_the_same_and_never_fitted():
