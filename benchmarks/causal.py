@@ -72,14 +72,19 @@ def trainer_choices(env_id: str) -> dict[str, tuple[str, dict[str, Any]]]:
         "dense": ("causal", dict(discovery="dense")),
         "oracle": ("causal", dict(discovery="oracle", mask=env_id)),
     }
-    for rule in RULES:
+    for rule in (*RULES, DEFAULT_RULE):
         choices[rule] = ("causal", dict(discovery=rule))
     return choices
 
 
+#: Issue 40's default rule, chosen by the parent-test calibration (``benchmarks/parent_test_calibration.py``): the
+#: testbed table has its rows beside issue 23's rules.
+DEFAULT_RULE = "drop_test"
 STAGES: dict[str, dict[str, Any]] = {
     "select": dict(sizes=(1000, 4000), seeds=(100, 101, 102), trainers=("oracle", *RULES)),
-    "testbed": dict(sizes=(500, 1000, 4000, 16000), seeds=(0, 1, 2, 3, 4), trainers=("mle", "dense", "oracle", *RULES)),
+    "testbed": dict(
+        sizes=(500, 1000, 4000, 16000), seeds=(0, 1, 2, 3, 4), trainers=("mle", "dense", "oracle", *RULES, DEFAULT_RULE)
+    ),
 }
 
 

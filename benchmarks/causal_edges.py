@@ -1,6 +1,6 @@
 """
-Issue 23: which parents the causal trainer's discovery rules (drop, the default, and gated) keep on MuJoCo, and from
-which data.
+Issue 23: which parents the causal trainer's discovery rules (drop, the default then, and gated; ``--rules drop_test``
+adds issue 40's default) keep on MuJoCo, and from which data.
 
 In learning, SACSVG fixes the causal mask 500 model updates after the first (the CPU preset: ``learning_starts=1000``,
 one model update per env step), so on about 1500 transitions, 1000 of them from random actions. Each run here fits
@@ -47,8 +47,10 @@ RESULTS = Path(__file__).resolve().parent / "results" / "causal"
 RUNS = RESULTS / "edges"
 OUTPUT = RESULTS / "mujoco_edges.md"
 ENVS = ["HalfCheetah-v4", "Hopper-v4"]
-#: The discovery rules with a warm-up (``"drop"`` is the default), at their defaults.
+#: The discovery rules with a warm-up that the records hold (``"drop"`` was the default then), at their defaults;
+#: ``RULE_CHOICES`` adds issue 40's default, ``"drop_test"``.
 RULES = ["drop", "gated"]
+RULE_CHOICES = [*RULES, "drop_test"]
 #: About what an online run has when its mask is fixed: learning_starts (1000) + the warm-up's 500 model updates.
 ONLINE_FIX_STEPS = 1500
 SAC_SIZES = [ONLINE_FIX_STEPS, 20_000, 80_000]
@@ -89,6 +91,7 @@ def learned_mask(buffer: ReplayBuffer, size: int, seed: int, **trainer_kwargs: A
     world_model = WorldModel(trainer, obs_dim, action_dim, sampler=sampler, with_heads=False)
     world_model.observe(buffer.observations[chronological_rows(buffer, 0, size)].reshape(-1, obs_dim))
     world_model.update()  # the first update builds the trainer
+    trainer.set_data_size(size)  # as SACSVG tells it (drop_test's test grows with it; the other rules ignore it)
     while not trainer.mask_fixed:
         world_model.update()
     return trainer.parent_mask()
@@ -147,7 +150,12 @@ def table(records: list[dict[str, Any]]) -> str:
         "| env | rule | data | N | seeds | edges (mean) | of | action edges (mean) | from themselves alone, in every seed |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
-    order = sorted(groups.items(), key=lambda item: (item[0][0], RULES.index(item[0][1]), item[0][2] != "random", item[0][3]))
+
+    def order_key(item: Any) -> tuple:
+        env_id, rule, data, size = item[0]
+        return env_id, RULE_CHOICES.index(rule), data != "random", size
+
+    order = sorted(groups.items(), key=order_key)
     for (env_id, rule, data, size), group in order:
         alone = set.intersection(*(set(record["from_themselves_alone"]) for record in group))
         lines.append(
@@ -169,7 +177,7 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--envs", nargs="+", default=ENVS, choices=ENVS)
     parser.add_argument("--seeds", nargs="+", type=int, default=SEEDS)
-    parser.add_argument("--rules", nargs="+", default=RULES, choices=RULES)
+    parser.add_argument("--rules", nargs="+", default=RULES, choices=RULE_CHOICES)
     parser.add_argument("--report", action="store_true", help="only rebuild the table from the records")
     args = parser.parse_args(argv)
     if args.report:

@@ -138,10 +138,8 @@ class CalibrationRound:
     @staticmethod
     def discovery_kwargs(setting: Setting) -> dict[str, Any]:
         """drop_test's options for one setting."""
-        options: dict[str, Any] = dict(min_rise=setting.min_rise, fdr=setting.fdr)
-        if setting.rise_scale != "error":  # the first round ran without the option (its default)
-            options["rise_scale"] = setting.rise_scale
-        return options
+        # every option named: drop_test's defaults are the third round's choice, not the grid's
+        return dict(min_rise=setting.min_rise, fdr=setting.fdr, rise_scale=setting.rise_scale)
 
     def run_path(self, env_id: str, size: int, seed: int) -> Path:
         return self.runs / f"{env_id}_N{size}_s{seed}.json"

@@ -194,7 +194,9 @@ def test_defaults_through_update_alone_give_the_testbed_layout_and_metrics(small
     assert learned.dtype == bool and learned.shape == small_parents().shape
     assert metrics[-1]["n_edges"] == learned.sum()
     assert metrics[-1]["f1"] == pytest.approx(edge_agreement(learned, small_parents())["f1"])
-    np.testing.assert_array_equal(learned, small_parents())
+    # N = 1000 with the data size untold (so the test scores 512 draws of the 100 held-out transitions): every true
+    # edge and one extra (the calibration's bar, F1 >= 0.95, is at N >= 4000: the next tests)
+    assert edge_agreement(learned, small_parents())["recall"] == 1.0 and metrics[-1]["f1"] >= 0.9
 
 
 def test_edge_agreement_by_hand():
@@ -383,12 +385,15 @@ BAD_CAUSAL_OPTIONS = [
         "discovery_kwargs sparsity_price must be >= 0 \\(a number, nats per open edge\\)",
     ),
     (dict(discovery="gated", gate_learning_rate=-1.0), "gate_learning_rate must be > 0 \\(a number\\), got -1.0"),
-    (dict(discovery_kwargs=dict(drop_threshold=-1.0)), "discovery_kwargs drop_threshold must be >= 1 \\(a number"),
-    (dict(discovery_kwargs=dict(drop_threshold=0.0)), "discovery_kwargs drop_threshold must be >= 1 \\(a number"),
-    (dict(discovery_kwargs=dict(score_windows=0)), "discovery_kwargs score_windows must be an integer >= 1"),
-    (dict(discovery_kwargs=dict(score_windows=-3)), "discovery_kwargs score_windows must be an integer >= 1"),
+    (dict(discovery="drop", discovery_kwargs=dict(drop_threshold=-1.0)), "drop_threshold must be >= 1 \\(a number"),
+    (dict(discovery="drop", discovery_kwargs=dict(drop_threshold=0.0)), "drop_threshold must be >= 1 \\(a number"),
+    (dict(discovery="drop", discovery_kwargs=dict(score_windows=0)), "score_windows must be an integer >= 1"),
+    (dict(discovery="drop", discovery_kwargs=dict(score_windows=-3)), "score_windows must be an integer >= 1"),
     (dict(discovery_kwargs=dict(keep_probability=1.0)), "discovery_kwargs keep_probability must be a number in"),
-    (dict(discovery_kwargs=dict(foo=1)), "discovery_kwargs \\['foo'\\] are not options of the 'drop' rule"),
+    (dict(discovery="drop", discovery_kwargs=dict(foo=1)), "discovery_kwargs \\['foo'\\] are not options of the 'drop' rule"),
+    (dict(discovery_kwargs=dict(drop_threshold=2.0)), "\\['drop_threshold'\\] are not options of the 'drop_test' rule"),
+    (dict(discovery_kwargs=dict(score_windows=1)), "discovery_kwargs score_windows must be an integer >= 2, got 1"),
+    (dict(discovery_kwargs=dict(min_rise=-0.1)), "discovery_kwargs min_rise must be >= 0"),
     (dict(discovery="dense", discovery_kwargs=dict(score_windows=3)), "are not options of the 'dense' rule"),
     (dict(discovery_kwargs=dict(warmup_updates=3)), "options of the causal trainer itself"),
     (dict(discovery_kwargs=["score_windows"]), "discovery_kwargs must be a dict of options"),
@@ -491,12 +496,14 @@ def test_the_factored_trainer_is_the_causal_model_with_every_edge():
         make_trainer("factored", discovery="bogus")
 
 
-def test_drop_test_keeps_the_true_graph_on_the_small_testbed():
+@pytest.mark.parametrize("options", [dict(), dict(discovery="drop_test")])
+def test_the_default_rule_keeps_the_true_graph_on_the_small_testbed(options):
     data = shift.testbed_data(SMALL, [4000], 1000, 5, 300, seed=101)
     config = FitConfig(updates=520, batch_size=128)
-    _, _, trainer = shift.shift_run(("causal", dict(discovery="drop_test")), data, 4000, 0, (1,), config)
+    _, _, trainer = shift.shift_run(("causal", options), data, 4000, 0, (1,), config)
+    assert trainer.discovery_name == "drop_test" and trainer.discovery.rise_scale == "variance"
     assert trainer.mask_fixed and trainer.discovery.scored_transitions() == 400  # 10% of 4000 held out
-    assert edge_agreement(trainer.parent_mask(), small_parents())["f1"] >= 0.9
+    np.testing.assert_array_equal(trainer.parent_mask(), small_parents())
 
 
 def test_the_scored_transitions_grow_with_the_data_but_never_past_the_held_out_ones():
@@ -650,3 +657,33 @@ def test_drop_test_measures_the_change_variance_on_its_held_out_transitions():
     assert errors.full.shape == (4000, 2) and errors.dropped.shape == (4000, 2, 3)
     # x0 changes by 0.5 x1 (variance 0.25) and x1 by the noise alone (variance 1e-4)
     np.testing.assert_allclose(errors.change_variance.numpy(), [0.25, 1e-4], rtol=0.1)
+
+
+def test_a_state_saved_before_the_rule_was_named_loads_into_the_old_default_and_a_named_rule_refuses_another():
+    options = dict(warmup_updates=5, batch_size=16, dynamics_kwargs=dict(hidden=(8,)))
+    th.manual_seed(0)
+    old = make_trainer("causal", discovery="drop", **options)
+    old.setup(2, 1)
+    sample = toy_sampler({"second": False}, np.random.default_rng(0))
+    for _ in range(8):
+        old.update(sample)
+    state = old.state_dict()
+    assert state["discovery_rule"] == "drop"
+    legacy = {key: value for key, value in state.items() if key != "discovery_rule"}  # as files saved before
+    loaded = make_trainer("causal", **options)  # the default rule now: drop_test
+    loaded.setup(2, 1)
+    assert loaded.discovery_name == "drop_test"
+    loaded.load_state_dict(legacy)
+    assert loaded.discovery_name == "drop" and type(loaded.discovery).__name__ == "DropDiscovery" and loaded.mask_fixed
+    np.testing.assert_array_equal(loaded.parent_mask(), old.parent_mask())
+    for mine, theirs in zip(loaded.model.parameters(), old.model.parameters()):
+        assert th.equal(mine, theirs)
+    again = make_trainer("causal", **options)
+    again.setup(2, 1)
+    again.load_state_dict(loaded.state_dict())  # a new state names its rule
+    assert again.discovery_name == "drop"
+    named = make_trainer("causal", discovery="drop_test", **options)
+    named.setup(2, 1)
+    with pytest.raises(ValueError, match="saved with discovery='drop', not 'drop_test': build the trainer with") as error:
+        named.load_state_dict(state)
+    assert "\n" not in str(error.value)

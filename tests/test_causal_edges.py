@@ -11,7 +11,7 @@ SMALL = "SpuriousCorrelation-v0"
 
 def test_the_mask_is_fit_as_in_learning_and_finds_the_testbeds_parents():
     buffer = shift.collect_testbed_buffer(SMALL, "behaviour", 1000, 0)
-    mask = causal_edges.learned_mask(buffer, 1000, seed=0)
+    mask = causal_edges.learned_mask(buffer, 1000, seed=0, discovery="drop")  # the rule the records hold
     np.testing.assert_array_equal(mask, gym.make(SMALL).unwrapped.parents())
 
 

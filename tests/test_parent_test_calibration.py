@@ -85,7 +85,7 @@ def test_the_walker_command_names_every_setting_with_options_the_causal_trainer_
             continue
         assert trainer.discovery_name == "drop_test"
         rule = trainer.discovery_kwargs
-        setting = Setting(rule.get("rise_scale", "error"), rule["min_rise"], rule["fdr"])
+        setting = Setting(rule["rise_scale"], rule["min_rise"], rule["fdr"])
         assert setting in calibration_round.settings() and option_name == calibration_round.label(setting)
     assert command[command.index("--sizes") + 1 : command.index("--sizes") + 4] == ["5000", "20000", "80000"]
     assert "--resume" in command and str(calibration_round.walker_csv) in command

@@ -23,13 +23,13 @@ REGISTRIES["critic_update"] = CRITIC_UPDATES
 CORE = {
     "model_trainer": ["causal", "factored", "invariant", "mle"],
     "expansion_trust": ["in_range"],
-    "discovery": ["dense", "drop"],
+    "discovery": ["dense", "drop_test"],
     "critic_update": ["literal"],
 }
 RESEARCH = {
     "model_trainer": ["invariant_literal", "invariant_living"],
     "expansion_trust": ["disagreement", "error"],
-    "discovery": ["drop_test", "gated", "oracle"],
+    "discovery": ["drop", "gated", "oracle"],
     "critic_update": ["ema", "frozen", "relic"],
 }
 
@@ -98,7 +98,7 @@ def test_research_options_run_under_their_old_names():
         (lambda: SACSVG("Pendulum-v1", expansion_trust="steve"), r"Available: \['in_range'\] or None"),
         (
             lambda: make_trainer("causal", discovery="nosuch"),
-            r"use one of \['dense', 'drop'\] \(research options \['drop_test'",
+            r"use one of \['dense', 'drop_test'\] \(research options \['drop'",
         ),
         (lambda: make_trainer("invariant", critic_update="nosuch"), r"Unknown critic_update 'nosuch'. Available: \['lit"),
     ],

@@ -190,13 +190,14 @@ def test_plain_sac_at_horizon_0_and_the_legacy_entries_need_no_world_model_entry
         (
             dict(model_trainer="mle", model_trainer_kwargs={}),
             ValueError,
-            r"MLEModelTrainer state has parts \['discovery', 'model', 'optimizer'\], expected \['model', 'optimizer'\]",
+            r"MLEModelTrainer state has parts \['discovery', 'discovery_rule', 'model', 'optimizer'\], expected "
+            r"\['model', 'optimizer'\]",
         ),
         (
             dict(model_trainer_kwargs=dict(discovery="gated")),
             ValueError,
-            r"CausalModelTrainer part 'discovery' does not fit its saved state: Error\(s\) in loading state_dict for "
-            r"GatedDiscovery: Missing key\(s\) in state_dict: \"log_alpha\"\. load\(\) was given model_trainer_kwargs",
+            r"This causal trainer state was saved with discovery='drop_test', not 'gated': build the trainer with "
+            r"discovery='drop_test' to load it\. load\(\) was given model_trainer_kwargs",
         ),
     ],
 )

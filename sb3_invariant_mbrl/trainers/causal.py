@@ -19,6 +19,7 @@ import numpy as np
 import torch as th
 from torch import nn
 
+import sb3_invariant_mbrl.trainers.tested_discovery  # noqa: F401  (registers the default rule, "drop_test")
 from sb3_invariant_mbrl.buffers import TransitionWindows
 from sb3_invariant_mbrl.option_checks import (
     OptionCheck,
@@ -51,6 +52,9 @@ RECURRENT_SIZE_KEYS = frozenset({"encoder_hidden", "latent_dim", "gru_hidden", "
 #: What the warm-up fits: every transition of a window from its real state, or the open-loop window as after it.
 WARMUP_LOSSES = ("one_step", "multi_step")
 
+#: The default discovery rule; the rule of files saved before the rule's name was saved with the trainer's state (the
+#: default until issue 40's calibration); the key of that name in the state.
+DEFAULT_DISCOVERY, LEGACY_DISCOVERY, RULE_STATE_KEY = "drop_test", "drop", "discovery_rule"
 #: Defaults of the options whose use depends on the rule (None in the signature means "not given", so that an option
 #: given to a rule that does not use it is reported).
 WARMUP_UPDATES = 500
@@ -192,9 +196,11 @@ class CausalModelTrainer(MLEModelTrainer):
     """
     Fits a :class:`~sb3_invariant_mbrl.world_model.factored.FactoredDynamics` model and its parent mask.
 
-    :param discovery: How the parents are found: ``"drop"`` (the drop-one-input test, the default). The research
-        shelf's rules are found by name too (:mod:`sb3_invariant_mbrl.research.discovery`): ``"oracle"`` (the mask
-        given as ``mask``), ``"dense"`` (every edge), ``"drop_test"`` and ``"gated"``.
+    :param discovery: How the parents are found: ``"drop_test"`` (the default when None: the drop-one-input warm-up,
+        then a statistical test on held-out transitions, retested as the data grow;
+        :mod:`~sb3_invariant_mbrl.trainers.tested_discovery`) or ``"dense"`` (every edge). The research shelf's rules
+        are found by name too (:mod:`sb3_invariant_mbrl.research.discovery`): ``"oracle"`` (the mask given as
+        ``mask``), ``"drop"`` (the fixed-ratio test, the default before issue 40) and ``"gated"``.
     :param mask: The oracle's mask (only with ``discovery="oracle"``): a boolean ``(obs_dim, obs_dim + action_dim)``
         array in the layout of the testbed's ``parents()`` (True/False or 0/1 entries; anything else is refused, and
         a mask without an edge warns), or the id of an env with ``parents()`` (e.g. ``"SpuriousCorrelation-v0"``).
@@ -209,8 +215,9 @@ class CausalModelTrainer(MLEModelTrainer):
     :param warmup_loss: ``"one_step"`` (default): the warm-up fits each transition of a window from its real state,
         the question the parent tests ask (in open-loop rollouts the recorded actions leak unmodelled state, which
         rewards spurious edges); ``"multi_step"``: the open-loop multi-step MSE, as after the warm-up.
-    :param discovery_kwargs: Options of the rule (e.g. ``keep_probability``, ``drop_threshold``, ``score_windows``
-        for ``"drop"``; ``dense_updates``, ``sparsity_price``, ``initial_logit`` for ``"gated"``).
+    :param discovery_kwargs: Options of the rule (e.g. ``fdr``, ``min_rise``, ``rise_scale``, ``retest_growth`` for
+        ``"drop_test"``; ``drop_threshold``, ``score_windows`` for ``"drop"``; ``dense_updates``, ``sparsity_price``
+        for ``"gated"``).
     :param gate_learning_rate: Adam learning rate of the gates' logits (``"gated"`` only; default 1e-2).
     :param variable_hidden: Hidden widths of each variable's network, overriding ``dynamics_kwargs``' ``hidden`` (the
         offline commands fill ``dynamics_kwargs`` with recurrent sizes, so ``--trainer-kwargs`` sizes the model here).
@@ -222,7 +229,7 @@ class CausalModelTrainer(MLEModelTrainer):
 
     def __init__(
         self,
-        discovery: str = "drop",
+        discovery: str | None = None,
         mask: MaskSpec | None = None,
         reference_mask: MaskSpec | None = None,
         warmup_updates: int | None = None,
@@ -235,6 +242,9 @@ class CausalModelTrainer(MLEModelTrainer):
         **kwargs: Any,
     ) -> None:
         super().__init__(detach_feedback=detach_feedback, **kwargs)
+        #: Whether the rule was named (a state saved before rules' names were saved is then taken as that rule's).
+        self.discovery_given = discovery is not None
+        discovery = DEFAULT_DISCOVERY if discovery is None else discovery
         check_causal_options(
             dict(
                 discovery=discovery,
@@ -296,7 +306,27 @@ class CausalModelTrainer(MLEModelTrainer):
     def components(self) -> dict[str, nn.Module | th.optim.Optimizer]:
         return {"model": self.model, "discovery": self.discovery, "optimizer": self.optimizer}
 
+    def state_dict(self) -> dict[str, Any]:
+        return {**super().state_dict(), RULE_STATE_KEY: self.discovery_name}
+
     def load_state_dict(self, state: dict[str, Any], strict: bool = True) -> None:
+        """
+        Load a saved state. One saved by another discovery rule than this trainer's default is loaded into that rule
+        (a state without the rule's name, saved before names were saved, is the old default's, ``"drop"``); one saved
+        by another rule than a rule given by name is refused in one line.
+        """
+        state = dict(state)
+        saved_rule = state.pop(RULE_STATE_KEY, None)
+        if saved_rule is None and not self.discovery_given:
+            saved_rule = LEGACY_DISCOVERY
+        if saved_rule is not None and saved_rule != self.discovery_name:
+            if self.discovery_given:
+                raise ValueError(
+                    f"This causal trainer state was saved with discovery={saved_rule!r}, not {self.discovery_name!r}: "
+                    f"build the trainer with discovery={saved_rule!r} to load it."
+                )
+            self.discovery_name = saved_rule  # the saved rule, with the model and optimizer built again around it
+            self._build()
         super().load_state_dict(state, strict)
         self._mask_cache = None
 

@@ -7,17 +7,15 @@ A rule has a warm-up of ``warmup_updates`` updates, during which the trainer fit
 :meth:`ParentDiscovery.warmup_mask` (random drops) plus :meth:`ParentDiscovery.penalty`; then
 :meth:`ParentDiscovery.choose_mask` returns the mask, which is fixed for the rest of training.
 
-- ``"drop"`` (the default): the drop-one-input test, in the manner of Causal Dynamics Learning (Wang et al., ICML
-  2022): the warm-up drops each input of each variable with probability ``1 - keep_probability``, fresh per window
-  and variable, so each network learns to predict without any one input; then edge ``j -> i`` scores variable
-  ``i``'s one-step MSE with input ``j`` dropped over its MSE with every input, and is kept above
-  ``drop_threshold``. With a Gaussian likelihood of variance equal to the MSE, the CDL conditional mutual
-  information is ``0.5 log(ratio)``, so the ratio threshold 1.5 is a CMI threshold of 0.20 nats.
-
+- ``"drop_test"`` (the default, :mod:`~sb3_invariant_mbrl.trainers.tested_discovery`): the drop-one-input warm-up
+  (:class:`InputDropWarmup`: each input of each variable dropped with probability ``1 - keep_probability``, fresh
+  per window and variable, so each network learns to predict without any one input), then a statistical test on
+  held-out transitions, retested as the data grow.
 - ``"dense"``: every edge, no warm-up: the factored model with nothing masked (``model_trainer="factored"``).
 
-The control ``"oracle"`` and the other rules (``"drop_test"``, ``"gated"``) are on the research shelf,
-:mod:`sb3_invariant_mbrl.research.discovery`; their names work here too (:data:`DISCOVERY_RULES`).
+The control ``"oracle"`` and the rules that lost (``"drop"``, the fixed-ratio drop test and the default before
+issue 40's calibration; ``"gated"``) are on the research shelf, :mod:`sb3_invariant_mbrl.research.discovery`; their
+names work here too (:data:`DISCOVERY_RULES`).
 
 Self-edges (``x_i -> x_i'``): the model predicts deltas, so it carries ``x_i`` into ``x_i'`` whatever its mask, and
 the drop test cannot judge them. With ``keep_self_edges`` (the default) they are never dropped, gated nor priced, and
@@ -34,8 +32,6 @@ from sb3_invariant_mbrl.buffers import TransitionWindows
 from sb3_invariant_mbrl.option_checks import (
     OptionCheck,
     check_options,
-    integer_at_least,
-    number_above,
     number_between,
 )
 from sb3_invariant_mbrl.registry import Registry, moved_to_research
@@ -164,53 +160,6 @@ class InputDropWarmup(ParentDiscovery):
         return (kept | ~self.free_edges.unsqueeze(1)).to(self.scores.dtype)
 
 
-class DropDiscovery(InputDropWarmup):
-    """
-    The drop-one-input test (see the module docstring), after :class:`InputDropWarmup`'s warm-up.
-
-    :param drop_threshold: An edge is kept when the one-step MSE ratio (dropped / every input) exceeds this (1.5).
-    :param score_windows: Fresh windows the test is scored on.
-    :param error_floor: Added to both MSEs of the ratio (normalized units), so a variable fit almost exactly does not
-        turn a negligible change into a large ratio.
-    :param keep_probability: As :class:`InputDropWarmup`'s.
-    :param kwargs: :class:`ParentDiscovery`'s.
-    """
-
-    option_checks = {
-        **InputDropWarmup.option_checks,
-        # a ratio below 1 would keep an edge whose drop lowers the error; at or below 0 every edge is kept
-        "drop_threshold": number_above(1.0, inclusive=True, meaning="a ratio of one-step errors"),
-        "score_windows": integer_at_least(1),
-        "error_floor": number_above(0.0, inclusive=True),
-    }
-
-    def __init__(
-        self,
-        obs_dim: int,
-        action_dim: int,
-        keep_probability: float = 0.8,
-        drop_threshold: float = 1.5,
-        score_windows: int = 1024,
-        error_floor: float = 1e-6,
-        **kwargs: Any,
-    ) -> None:
-        super().__init__(obs_dim, action_dim, keep_probability=keep_probability, **kwargs)
-        self.drop_threshold, self.score_windows, self.error_floor = drop_threshold, score_windows, error_floor
-
-    @th.no_grad()
-    def choose_mask(self, model: FactoredDynamics, sample: Callable[[int], TransitionWindows]) -> th.Tensor:
-        windows = sample(self.score_windows)
-        full = one_step_errors(model, windows)
-        n_inputs = self.obs_dim + self.action_dim
-        dropped = th.empty_like(self.scores)
-        for j in range(n_inputs):
-            column = th.ones(n_inputs, device=full.device, dtype=full.dtype)
-            column[j] = 0.0
-            dropped[:, j] = one_step_errors(model, windows, column)
-        self.scores.copy_((dropped + self.error_floor) / (full.unsqueeze(1) + self.error_floor))
-        return (self.scores > self.drop_threshold) | ~self.free_edges
-
-
 class DenseDiscovery(ParentDiscovery):
     """Every edge: the factored architecture with nothing masked."""
 
@@ -239,17 +188,18 @@ def first_step_errors(model: FactoredDynamics, windows: TransitionWindows, input
     return (predicted - windows.observations[1]) ** 2
 
 
-#: Names accepted by ``CausalModelTrainer(discovery=...)``: the core's; the research shelf's are found too.
+#: Names accepted by ``CausalModelTrainer(discovery=...)``: the core's (``"drop_test"`` registers itself from
+#: :mod:`~sb3_invariant_mbrl.trainers.tested_discovery`, which builds on this module); the research shelf's are found
+#: too.
 DISCOVERY_RULES: Registry[type[ParentDiscovery]] = Registry(
-    "discovery", {"drop": DropDiscovery, "dense": DenseDiscovery}, research=("oracle", "drop_test", "gated")
+    "discovery", {"dense": DenseDiscovery}, research=("oracle", "drop", "gated")
 )
 
-#: The rules that moved to the research shelf, for old imports.
+#: The rules that moved to the research shelf, for old imports (the default rule's class: ``tested_discovery``).
 __getattr__ = moved_to_research(
     __name__,
     dict.fromkeys(
-        ("OracleDiscovery", "TestedDropDiscovery", "GatedDiscovery", "DENSE_UPDATES"),
-        "sb3_invariant_mbrl.research.discovery",
+        ("OracleDiscovery", "DropDiscovery", "GatedDiscovery", "DENSE_UPDATES"), "sb3_invariant_mbrl.research.discovery"
     ),
 )
 
