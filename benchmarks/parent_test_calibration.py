@@ -342,6 +342,38 @@ def separation(records: list[dict[str, Any]]) -> list[str]:
     ]
 
 
+def per_size(rows: list[dict[str, Any]], trainers: list[str]) -> list[str]:
+    """
+    Per trainer, slice and horizon, the mean over seeds of its error over MLE's on the same fit, at each Walker2d-v4 N
+    (a Markdown table; no lines without fits).
+    """
+    errors = {(r["trainer"], r["seed"], r["size"], r["test"], r["horizon"]): r["error"] for r in rows}
+    sizes = sorted({int(r["size"]) for r in rows})
+    lines = []
+    for trainer in trainers:
+        for test in ("shifted", "in_distribution"):
+            for horizon in sorted({int(r["horizon"]) for r in rows}):
+                cells = []
+                for size in sizes:
+                    ratios = [
+                        value / errors[("mle", seed, n, t, h)]
+                        for (name, seed, n, t, h), value in errors.items()
+                        if (name, int(n), t, int(h)) == (trainer, size, test, horizon) and ("mle", seed, n, t, h) in errors
+                    ]
+                    cells.append(f"{np.mean(ratios):.2f}" if ratios else "-")
+                lines.append(f"| {trainer} | {test} | {horizon} | " + " | ".join(cells) + " |")
+    if not lines:
+        return []
+    return [
+        "",
+        f"Per N on {WALKER} (the error over MLE's on the same fit, mean over the seeds):",
+        "",
+        "| trainer | slice | H | " + " | ".join(f"N={size}" for size in sizes) + " |",
+        "|---|---|---|" + "---|" * len(sizes),
+        *lines,
+    ]
+
+
 def table(calibration: CalibrationRound, records: list[dict[str, Any]], rows: list[dict[str, Any]]) -> str:
     """The table and the rule's verdict, from the testbed records and the Walker2d-v4 CSV's rows."""
     from sb3_invariant_mbrl.envs.spurious import TESTBED_ENVS
@@ -408,7 +440,10 @@ def table(calibration: CalibrationRound, records: list[dict[str, Any]], rows: li
                 f"{ratios.get(name, float('nan')):.3f}: {'it becomes' if beats else 'it does not become'} the causal "
                 "trainer's default."
             )
-    lines += ["", f"**Verdict.** {verdict}", *separation(records)]
+    chosen_now = choose(calibration, f1, ratios, list(TESTBED_ENVS)) if testbed_complete else None
+    shown = [chosen_now] if chosen_now else [name for name in names if name in ratios]
+    comparators = [name for name, _ in calibration.comparators if name in ratios]
+    lines += ["", f"**Verdict.** {verdict}", *per_size(rows, [*shown, *comparators]), *separation(records)]
     return "\n".join(lines)
 
 

@@ -178,3 +178,20 @@ def test_the_third_round_prefers_a_variance_share_on_a_tie_and_replaces_drop_onl
     errors["drop"] = 0.8
     text = calibration.table(band, records, rows())
     assert "Its ratio 0.850 is not below `drop`'s 0.800: it does not become the causal trainer's default." in text
+
+
+def test_the_per_size_table_pairs_each_fit_with_mle_at_its_n():
+    rows = [
+        dict(trainer=trainer, seed=seed, size=size, test=test, horizon=horizon, error=error * (2 if size == 80000 else 1))
+        for trainer, error in (("mle", 2.0), ("drop", 3.0))
+        for seed in (100, 101)
+        for size in (5000, 80000)
+        for test in ("shifted", "in_distribution")
+        for horizon in (1, 3)
+    ]
+    rows[-1] = dict(rows[-1], error=12.0)  # drop, seed 101, N = 80000, in distribution, H = 3: 12 / 4
+    lines = calibration.per_size(rows, ["drop"])
+    assert "| trainer | slice | H | N=5000 | N=80000 |" in lines
+    assert "| drop | shifted | 1 | 1.50 | 1.50 |" in lines
+    assert "| drop | in_distribution | 3 | 1.50 | 2.25 |" in lines  # (1.5 + 3.0) / 2
+    assert calibration.per_size([], ["drop"]) == []
