@@ -272,7 +272,7 @@ def test_evaluate_takes_trainer_kwargs_keyed_by_label(buffer_file, tmp_path, cap
         ("evaluate", '{"causal": {"variable_hidden": [-4]}}', "variable_hidden must be a list of layer widths"),
         ("evaluate", '{"causal": {"reference_mask": "NoSuchEnv-v0"}}', "is not a registered env id"),
         ("evaluate", '{"other": {}}', "--trainer-kwargs names ['other'], which are not among the --trainers labels"),
-        ("parents", '{"causal": {"discovery_kwargs": {"score_windows": 0}}}', "score_windows must be an integer >= 1"),
+        ("parents", '{"causal": {"discovery_kwargs": {"score_windows": 0}}}', "score_windows must be an integer >= 2, got 0"),
         ("parents", '{"causal": {"variable_hidden": "64"}}', "variable_hidden must be a list of layer widths"),
         ("parents", '{"causal": {"warmup_updates": 2.5}}', "warmup_updates must be an integer >= 1"),
     ],
