@@ -17,6 +17,7 @@ import pytest
 from benchmarks import (
     causal,
     causal_edges,
+    causal_run_cost,
     chaos,
     compare_algorithms,
     evidence_report,
@@ -70,6 +71,7 @@ REBUILT = {
     "causal/parent_test_calibration.md",
     "causal/parent_test_calibration_share.md",
     "causal/parent_test_calibration_band.md",
+    "causal/run_cost.md",
 }
 
 
@@ -221,3 +223,9 @@ def test_parent_test_calibration_tables_are_rebuilt_from_their_records(name):
     committed = calibration.output.read_text()
     rows = read_csv(calibration.walker_csv) if calibration.walker_csv.exists() else []
     assert parent_test_calibration.table(calibration, load_records(calibration.runs), rows) + "\n" == committed
+
+
+def test_causal_run_cost_table_is_rebuilt_from_its_record():
+    # `python -m benchmarks.causal_run_cost --report`
+    record = json.loads(causal_run_cost.RECORD.read_text())
+    assert causal_run_cost.table(record) + "\n" == causal_run_cost.OUTPUT.read_text()
