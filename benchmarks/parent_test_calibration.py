@@ -414,6 +414,7 @@ def table(calibration: CalibrationRound, records: list[dict[str, Any]], rows: li
             f"| {name} (comparator) | " + " | ".join("-" for _ in range(len(TESTBED_ENVS) * len(SIZES))) + f" | {ratio} |"
         )
     testbed_complete = len(records) == expected
+    chosen = choose(calibration, f1, ratios, list(TESTBED_ENVS)) if testbed_complete else None
     passing = [name for name in names if testbed_complete and passes_bar(f1, name, list(TESTBED_ENVS))]
     if testbed_complete and not passing:
         worst = {
@@ -431,7 +432,6 @@ def table(calibration: CalibrationRound, records: list[dict[str, Any]], rows: li
         passed = f" Passing the testbed's bar: {', '.join(f'`{name}`' for name in passing)}." if passing else ""
         verdict = "Not decided: the runs are not all recorded yet (the rule is applied to complete runs only)." + passed
     else:
-        chosen = choose(calibration, f1, ratios, list(TESTBED_ENVS))
         verdict = f"The rule chooses `{chosen}`." if chosen else "No setting passes the rule: none becomes a default."
         for name, _ in calibration.comparators if chosen else ():
             beats = ratios[chosen] < ratios.get(name, float("inf"))
@@ -440,8 +440,7 @@ def table(calibration: CalibrationRound, records: list[dict[str, Any]], rows: li
                 f"{ratios.get(name, float('nan')):.3f}: {'it becomes' if beats else 'it does not become'} the causal "
                 "trainer's default."
             )
-    chosen_now = choose(calibration, f1, ratios, list(TESTBED_ENVS)) if testbed_complete else None
-    shown = [chosen_now] if chosen_now else [name for name in names if name in ratios]
+    shown = [chosen] if chosen else [name for name in names if name in ratios]
     comparators = [name for name, _ in calibration.comparators if name in ratios]
     lines += ["", f"**Verdict.** {verdict}", *per_size(rows, [*shown, *comparators]), *separation(records)]
     return "\n".join(lines)
