@@ -1,21 +1,25 @@
 """
-Issue 23's MuJoCo evidence in the paper report: the causal world model on the Figure 5 buffers, and the Humanoid left
-knee's learned parents.
+The causal world model's MuJoCo evidence in the paper report: Figure 5 with the causal trainer (issue 40), and the
+Humanoid left knee's learned parents.
 
-The rules were fixed before the runs:
+The rules were fixed before the runs, by issue 40:
 
-- **Figure 5 with the causal trainer** (issue 23's target: the shifted-slice error at most 1.0x MLE's at every N, and
-  at most 0.9x at N <= 20k on at least one env). Per env, N and H, the causal fit's shifted error over MLE's is taken
-  per seed (same seed, size and data: MLE refit on the same buffer, in ``causal_fig5_<env>.csv``) and averaged over
-  the seeds. The first part holds when every such mean, on both envs, is at most 1.0; the second when on at least one
-  env every mean at N <= 20k is at most 0.9. Decided once both envs have, for MLE and the causal trainer, every size,
-  seed and H of the committed ``fig5_<env>.csv``'s MLE rows (the protocol's grid).
+- **Figure 5 with the causal trainer.** Per env, slice, N and H, the causal fit's error over MLE's is taken per seed
+  (same seed, size and data: MLE refit on the same buffer, in ``causal_fig5_<env>.csv``) and averaged over the seeds.
+  Two targets: every such mean at most 1.0, on both envs and both slices; and on Hopper-v4's shifted slice every mean
+  at N <= 10k at most 0.3 (the drop rule was 0.016x to 0.05x there on issue 23's buffer). Decided once every env has,
+  for MLE and the causal trainer, every size, seed and H of the committed ``fig5_<env>.csv``'s MLE rows on both slices
+  (the protocol's grid). Beside them, the count of cells where the new default beats the drop rule it replaced
+  (``causal_drop``), and the dense control.
 - **Which buffer**: ``offline collect`` is not bit-reproducible across machines, so a rebuilt buffer need not be the
   one ``fig5_<env>.csv`` was fit on. The MLE rows of both files are compared (the MLE fit is deterministic:
   ``benchmarks.mle_checksum``) and the report says whether the committed Figure 5 table describes the same data.
 - **The Humanoid left knee's learned parents**: no target; per fit, the edges the mask keeps into the knee's position
   from the paper's spurious joints (``Mask``: left shoulder and elbow) and from its parents (``Mask_2``: left hip and
   knee), beside the Jacobian ratio of ``parents_lines``.
+
+Issue 23's rows (its ``causal`` label was the drop rule, then the default, on an earlier rebuilt buffer) are kept in
+``issue23_causal/`` and not read here.
 """
 
 from pathlib import Path
@@ -27,12 +31,17 @@ from benchmarks.fig5_tables import fig5_lines, paired_ratios, plot_fig5_ratios
 from sb3_invariant_mbrl.offline.report import read_csv
 from sb3_invariant_mbrl.summary import t_interval
 
-#: The causal trainer's target ratios to MLE on the shifted slice (issue 23).
-AT_MOST_EVERYWHERE, AT_MOST_SMALL, SMALL_UP_TO = 1.0, 0.9, 20000
+#: Issue 40's targets: the causal trainer's error over MLE's at most this everywhere (both envs, both slices) ...
+AT_MOST_EVERYWHERE = 1.0
+#: ... and at most this on this env's shifted slice at N <= SMALL_UP_TO.
+AT_MOST_SMALL, SMALL_ENV, SMALL_UP_TO = 0.3, "Hopper-v4", 10000
 #: A rebuilt buffer is the committed one when the MLE refit's errors agree with the committed ones to this relative
 #: tolerance (the MLE path is bit-identical across the refactors: ``benchmarks.mle_checksum``).
 SAME_BUFFER_TOLERANCE = 1e-6
-CAUSAL_LABEL = "causal"
+CAUSAL_LABEL, BEFORE_LABEL = "causal", "causal_drop"
+#: The envs both targets need (Figure 5's buffers).
+REQUIRED_ENVS = ("HalfCheetah-v4", "Hopper-v4")
+TESTS = ("in_distribution", "shifted")
 
 
 def causal_fig5_path(results: Path, env_id: str) -> Path:
@@ -69,46 +78,80 @@ def buffer_check(results: Path, env_id: str) -> tuple[bool | None, str]:
     )
 
 
-def protocol_grid(results: Path, env_id: str) -> dict[tuple[int, int], set[int]]:
-    """The seeds of every (size, horizon) cell of the committed ``fig5_<env>.csv``'s shifted MLE rows."""
+def protocol_grid(results: Path, env_id: str) -> dict[tuple[str, int, int], set[int]]:
+    """The seeds of every (test slice, size, horizon) cell of the committed ``fig5_<env>.csv``'s MLE rows."""
     committed = results / f"fig5_{env_id}.csv"
-    grid: dict[tuple[int, int], set[int]] = {}
+    grid: dict[tuple[str, int, int], set[int]] = {}
     for seed, size, test, horizon in mle_errors(committed) if committed.exists() else {}:
-        if test == "shifted":
-            grid.setdefault((size, horizon), set()).add(seed)
+        grid.setdefault((test, size, horizon), set()).add(seed)
     return grid
 
 
-def shifted_means(rows: list[dict[str, Any]], trainer: str = CAUSAL_LABEL) -> dict[tuple[int, int], tuple[float, int]]:
-    """Per (N, H): the mean over seeds of ``trainer``'s shifted error over MLE's (same seed and size), and the seed count."""
-    return {key: (float(np.mean(values)), len(values)) for key, values in paired_ratios(rows, trainer, "shifted").items()}
+def ratio_means(rows: list[dict[str, Any]], trainer: str = CAUSAL_LABEL) -> dict[tuple[str, int, int], tuple[float, int]]:
+    """
+    Per (test slice, N, H): the mean over seeds of ``trainer``'s error over MLE's (same seed and size), and the seed
+    count.
+    """
+    return {
+        (test, *key): (float(np.mean(values)), len(values))
+        for test in TESTS
+        for key, values in paired_ratios(rows, trainer, test).items()
+    }
 
 
-def causal_fig5_verdict(results: Path, per_env: dict[str, list[dict[str, Any]]]) -> str:
-    """The target's verdict (module docstring) over the envs in ``per_env``, with what decides it."""
-    everywhere: list[bool] = []
-    small_on: list[bool] = []
+def worst_cell(means: dict[tuple[str, str, int, int], float]) -> str:
+    """The largest mean ratio of ``means`` (keyed by env, slice, N, H) and where it is."""
+    (env_id, test, size, horizon), value = max(means.items(), key=lambda item: item[1])
+    return f"{value:.3f}, {env_id} {test} N={size} H={horizon}"
+
+
+def causal_fig5_verdict(
+    results: Path, per_env: dict[str, list[dict[str, Any]]], required: tuple[str, ...] = REQUIRED_ENVS
+) -> str:
+    """
+    Issue 40's two targets (module docstring) over the envs in ``per_env``, each met or missed with its number; not
+    decided while an env of ``required`` has no rows.
+    """
+    absent = [env_id for env_id in required if env_id not in per_env]
+    if absent:
+        return f"not decided: no causal rows for {', '.join(absent)} yet"
+    means: dict[tuple[str, str, int, int], float] = {}
+    before_beaten = cells = 0
     for env_id, rows in per_env.items():
         grid = protocol_grid(results, env_id)
         if not grid:
             return f"not decided: {env_id} has no committed Figure 5 grid to complete"
-        means = shifted_means(rows)
-        missing = [key for key, seeds in grid.items() if means.get(key, (0.0, 0))[1] < len(seeds)]
+        ours, before = ratio_means(rows), ratio_means(rows, BEFORE_LABEL)
+        missing = [key for key, seeds in grid.items() if ours.get(key, (0.0, 0))[1] < len(seeds)]
         if missing:
-            return f"not decided: {env_id} lacks seeds at {len(missing)} of {len(grid)} (N, H) cells"
-        everywhere.append(all(mean <= AT_MOST_EVERYWHERE for mean, _ in means.values()))
-        small_on.append(all(mean <= AT_MOST_SMALL for (size, _), (mean, _) in means.items() if size <= SMALL_UP_TO))
-    worst = max(mean for rows in per_env.values() for mean, _ in shifted_means(rows).values())
-    first = f"at most {AT_MOST_EVERYWHERE}x MLE everywhere: {'yes' if all(everywhere) else 'no'} (worst {worst:.3f})"
-    second = f"at most {AT_MOST_SMALL}x at N <= {SMALL_UP_TO // 1000}k on one env: {'yes' if any(small_on) else 'no'}"
-    return ("met" if all(everywhere) and any(small_on) else "missed") + f" ({first}; {second})"
+            return f"not decided: {env_id} lacks seeds at {len(missing)} of {len(grid)} (slice, N, H) cells"
+        means.update({(env_id, *key): mean for key, (mean, _) in ours.items() if key in grid})
+        compared = [key for key in grid if key in before]
+        cells += len(compared)
+        before_beaten += sum(ours[key][0] < before[key][0] for key in compared)
+    small = {key: mean for key, mean in means.items() if key[:2] == (SMALL_ENV, "shifted") and key[2] <= SMALL_UP_TO}
+    everywhere = max(means.values()) <= AT_MOST_EVERYWHERE
+    first = f"at most {AT_MOST_EVERYWHERE}x MLE everywhere: {'met' if everywhere else 'missed'} (worst {worst_cell(means)})"
+    if small:
+        small_met = max(small.values()) <= AT_MOST_SMALL
+        second = (
+            f"at most {AT_MOST_SMALL}x on {SMALL_ENV}'s shifted slice at N <= {SMALL_UP_TO // 1000}k: "
+            f"{'met' if small_met else 'missed'} (worst {worst_cell(small)})"
+        )
+    else:
+        second = f"the {SMALL_ENV} target: not decided ({SMALL_ENV} is not among the envs)"
+    against = f"; below the drop rule's ratio in {before_beaten} of {cells} cells" if cells else ""
+    return f"{first}; {second}{against}"
 
 
-def causal_fig5_lines(results: Path, envs: list[str], repository: Path) -> list[str]:
+def causal_fig5_lines(
+    results: Path, envs: list[str], repository: Path, required: tuple[str, ...] = REQUIRED_ENVS
+) -> list[str]:
     """
-    The causal rows' Figure 5 tables per env (with their ratio figures), the buffer checks and the target's verdict.
+    The causal rows' Figure 5 tables per env (with their ratio figures), the buffer checks and the targets' verdicts.
 
     :param repository: The root the figures' paths are shown relative to.
+    :param required: The envs the verdict needs (Figure 5's by default).
     """
     envs = [env_id for env_id in envs if causal_fig5_path(results, env_id).exists()]
     if not envs:
@@ -117,14 +160,14 @@ def causal_fig5_lines(results: Path, envs: list[str], repository: Path) -> list[
     for env_id in envs:
         rows = per_env[env_id] = read_csv(causal_fig5_path(results, env_id))
         check_line = buffer_check(results, env_id)[1]
-        lines += fig5_lines(rows, env_id, title="Figure 5 with the causal world model (issue 23)", with_verdict=False)
+        lines += fig5_lines(rows, env_id, title="Figure 5 with the causal world model (issue 40)", with_verdict=False)
         lines += [check_line, ""]
         figure = plot_fig5_ratios(rows, env_id, results / f"causal_fig5_{env_id}_ratio_figure.png")
         lines += [f"Figure: `{figure.resolve().relative_to(repository)}`", ""] if figure else []
-    verdict = causal_fig5_verdict(results, per_env)
+    verdict = causal_fig5_verdict(results, per_env, required)
     return lines + [
-        f"Target (issue 23, shifted slice: causal at most {AT_MOST_EVERYWHERE}x MLE at every N and H, at most "
-        f"{AT_MOST_SMALL}x at N <= {SMALL_UP_TO // 1000}k on at least one env): **{verdict}**.",
+        f"Targets (issue 40; `{CAUSAL_LABEL}` is the default rule, `{BEFORE_LABEL}` the rule it replaced, "
+        f"`causal_dense` every edge): **{verdict}**.",
         "",
     ]
 

@@ -12,12 +12,17 @@ Stages (each resumable: a stage skips what it has already recorded, so rerun the
   H = 1, 3, 5 both ways: on the 10k transitions right after the training slice (``in_distribution``: the newest
   data when the fit ends, as the callback scores it) and on the buffer's last 10k (``shifted``: a later policy).
   One CSV per env, written after every fit.
-- ``causal``: issue 23's Figure 5 rows: MLE, ``invariant_living``, the causal trainer (defaults: the drop rule), the
-  gated rule and the dense control (``discovery="dense"``), with fig5's sizes, seeds, fits and scoring, all on the
-  same buffer, into ``causal_fig5_<env>.csv``. A rebuilt buffer need not be the one ``fig5_<env>.csv`` was fit on
-  (``offline collect`` is not bit-reproducible across machines), so the file holds its own MLE and
-  ``invariant_living`` rows; the report compares its MLE rows with the committed ones to say whether it is the same
-  buffer.
+- ``causal``: issue 40's Figure 5 rows: MLE, the causal trainer with its defaults (the statistical drop test,
+  ``discovery="drop_test"``), the dense control (``discovery="dense"``) and the fixed-ratio drop rule that was the
+  default before (``discovery="drop"``, for the before and after), with fig5's sizes, seeds, fits and scoring, all on
+  the same buffer, into ``causal_fig5_<env>.csv``. A rebuilt buffer need not be the one ``fig5_<env>.csv`` was fit on
+  (``offline collect`` is not bit-reproducible across machines), so the file holds its own MLE rows; the report
+  compares them with the committed ones to say whether it is the same buffer. Issue 23's rows (its ``causal`` was the
+  drop rule, on an earlier rebuilt buffer) are kept in ``issue23_causal/``.
+- ``knee``: issue 40's Humanoid left knee: ``offline parents`` on the Humanoid buffer with the causal trainer's default
+  rule and the drop rule it replaced, 3 seeds -> ``knee_humanoid.npz`` and its learned masks
+  (``knee_humanoid_masks.npz``, both git-ignored); the report counts the masks' edges into the knee
+  (``knee_humanoid_mask.csv``, committed). Issue 23's count (the drop rule, an earlier buffer) is in ``issue23_causal/``.
 - ``fig4``: Figure 4 with ``offline mask`` on the Humanoid buffer, one CSV per seed.
 - ``parents``: ``offline parents`` heat maps (Humanoid with the knee figure, and HalfCheetah), with the causal
   trainer's learned masks beside them (the Humanoid left knee's learned parents against the paper's joints).
@@ -62,20 +67,21 @@ BUFFER_STEPS = 100_000
 SIZES = ["5000", "10000", "20000", "40000", "80000"]
 SEEDS = ["0", "1", "2", "3", "4"]
 TRAINERS = ["mle", "invariant_literal", "invariant", "invariant_living"]
-#: Issue 23's Figure 5 rows: the causal trainer with its defaults (drop rule, per-variable (32, 32) networks), the
-#: other discovery rule (``discovery="gated"``), the same per-variable architecture with every edge
-#: (``discovery="dense"``, the control that tells the mask from the architecture), and MLE and ``invariant_living``
-#: refit on the same buffer (the ratios' denominators and the issue's comparison), into ``causal_fig5_<env>.csv``.
-CAUSAL_TRAINERS = ["mle", "invariant_living", "causal", "causal_gated=causal", "causal_dense=causal"]
+#: Issue 40's Figure 5 rows: the causal trainer with its defaults (the statistical drop test, per-variable (32, 32)
+#: networks), the same per-variable architecture with every edge (``discovery="dense"``, the control that tells the
+#: mask from the architecture), the fixed-ratio drop rule it replaced (``discovery="drop"``) and MLE refit on the same
+#: buffer (the ratios' denominators), into ``causal_fig5_<env>.csv``.
+CAUSAL_TRAINERS = ["mle", "causal", "causal_dense=causal", "causal_drop=causal"]
+#: Issue 40's knee fits: the causal trainer's default rule and the drop rule it replaced.
+KNEE_TRAINERS = ["causal", "causal_drop=causal"]
+KNEE_KWARGS = json.dumps({"causal_drop": {"discovery": "drop"}})
 #: One fit configuration for every trainer: 1000 gradient steps per model, width 128, windows of 5 transitions.
 FIT = ["--updates", "1000", "--batch-size", "128", "--hidden", "128", "--max-test-windows", "2000"]
 #: The invariant trainers' critic g at the CPU preset's size (64 hidden units, 32 outputs): the paper's 512 x 128
 #: critic costs about 11x an MLE update's arithmetic at these sizes, which this CPU cannot afford 200 times over.
 CRITIC = {"critic_hidden": [64], "critic_output_dim": 32}
 INVARIANT_KWARGS = json.dumps({label: CRITIC for label in ("invariant_literal", "invariant", "invariant_living")})
-CAUSAL_KWARGS = json.dumps(
-    {"invariant_living": CRITIC, "causal_gated": {"discovery": "gated"}, "causal_dense": {"discovery": "dense"}}
-)
+CAUSAL_KWARGS = json.dumps({"causal_dense": {"discovery": "dense"}, "causal_drop": {"discovery": "drop"}})
 
 
 def shift_scoring(seeds: list[str]) -> list[str]:
@@ -198,6 +204,25 @@ def commands(stage: str, envs: list[str], device: str, jobs: int = 1, curve_envs
             parents_command(HUMANOID, "parents_humanoid", threads, env_flag=True),
             parents_command("HalfCheetah-v4", "parents_halfcheetah", threads, env_flag=False),
         ]
+    if stage == "knee":
+        return [
+            offline(
+                "parents",
+                str(buffer_path(HUMANOID)),
+                "--env",
+                HUMANOID,
+                "--trainers",
+                *KNEE_TRAINERS,
+                "--trainer-kwargs",
+                KNEE_KWARGS,
+                "--seeds",
+                *SEEDS[:3],
+                "--test-size",
+                "10000",
+                *FIT,
+                *resumed_into(RESULTS / "knee_humanoid.npz", threads),
+            )
+        ]
     if stage == "ablation":
         return [
             offline(
@@ -272,7 +297,7 @@ def parents_command(env_id: str, name: str, threads: list[str], env_flag: bool) 
     )
 
 
-STAGES = ["collect", "fig5", "causal", "fig4", "parents", "ablation", "curves", "report"]
+STAGES = ["collect", "fig5", "causal", "knee", "fig4", "parents", "ablation", "curves", "report"]
 
 
 def main() -> None:

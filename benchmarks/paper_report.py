@@ -14,6 +14,8 @@ The verdict rules were fixed before the runs:
 - **Learning curves** (issue 11's target: at 50k steps both model-based agents beat SB3 SAC's mean return on
   both envs). Per env and agent, met when its mean return at 50k over at least 3 seeds is above SAC's; the
   difference is given with its 95% Welch interval, which the target does not ask for.
+- **Figure 5 with the causal trainer and the Humanoid knee's learned parents** (issue 40): the rules are in
+  ``benchmarks.paper_causal``.
 """
 
 import math
@@ -297,9 +299,9 @@ def write_report(results: Path, output: Path) -> Path:
         write_csv(knee_rows(results / "parents_humanoid.npz"), knee, ["trainer", "seed", "spurious", "parents", "ratio"])
     if knee.exists():
         lines += parents_lines(read_csv(knee))
-    knee_mask = results / "parents_humanoid_knee_mask.csv"
-    if (results / "parents_humanoid_masks.npz").exists():  # the causal trainer's masks (git-ignored like the .npz)
-        write_csv(knee_mask_rows(results / "parents_humanoid_masks.npz"), knee_mask, KNEE_MASK_FIELDS)
+    knee_mask = results / "knee_humanoid_mask.csv"  # issue 40's knee stage (issue 23's count: issue23_causal/)
+    if (results / "knee_humanoid_masks.npz").exists():  # the causal trainer's masks (git-ignored like the .npz)
+        write_csv(knee_mask_rows(results / "knee_humanoid_masks.npz"), knee_mask, KNEE_MASK_FIELDS)
     if knee_mask.exists():
         lines += knee_mask_lines(read_csv(knee_mask))
     records = load_records(results / "curves_runs")

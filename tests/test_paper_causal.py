@@ -1,4 +1,4 @@
-"""Issue 23's MuJoCo evidence in the paper report (benchmarks/paper_causal.py), on made-up records whose answer is known."""
+"""The causal model's MuJoCo evidence in the paper report (benchmarks/paper_causal.py), on made-up records."""
 
 from pathlib import Path
 
@@ -13,8 +13,9 @@ from sb3_invariant_mbrl.offline.mask import HUMANOID_SCHEMES, joint_observation_
 from sb3_invariant_mbrl.offline.parents import run_key, save_runs
 from sb3_invariant_mbrl.offline.records import write_csv
 
-SIZES, HORIZONS, SEEDS = [5000, 20000, 80000], [1, 3], [0, 1, 2]
+SIZES, HORIZONS, SEEDS = [5000, 10000, 20000, 80000], [1, 3], [0, 1, 2]
 FIELDS = ["trainer", "seed", "size", "test", "horizon", "error", "raw_error"]
+ENVS = ("A-v0", causal.SMALL_ENV)  # the small-data target is the second env's
 
 
 def mle_error(seed: int, size: int, test: str, horizon: int) -> float:
@@ -22,31 +23,41 @@ def mle_error(seed: int, size: int, test: str, horizon: int) -> float:
 
 
 def write_env(
-    results: Path, env_id: str, ratio_at: dict[int, float], seeds=SEEDS, refit_error_scale: float = 1.0, mle_seeds=SEEDS
+    results: Path,
+    env_id: str,
+    ratio_at: dict[int, float],
+    seeds=SEEDS,
+    refit_error_scale: float = 1.0,
+    mle_seeds=SEEDS,
+    in_distribution: dict[int, float] | None = None,
+    before: float = 1.2,
 ) -> None:
     """
     A committed fig5 CSV (MLE), and the causal CSV: MLE refit (``refit_error_scale`` x the committed errors: another
-    buffer unless 1), ``invariant_living`` at 2x and the causal trainer at ``ratio_at[size]`` x the refit MLE.
+    buffer unless 1), the causal trainer at ``ratio_at[size]`` x the refit MLE on the shifted slice
+    (``in_distribution[size]``, or the same, on the other), the drop rule at ``before`` x and the dense control at 1.5x.
     """
     committed, ours = [], []
     for seed in SEEDS:
         for size in SIZES:
             for test in ("in_distribution", "shifted"):
+                ratio = (in_distribution or ratio_at)[size] if test == "in_distribution" else ratio_at[size]
                 for h in HORIZONS:
                     base = dict(seed=seed, size=size, test=test, horizon=h, raw_error=0.0)
                     committed += [dict(trainer="mle", error=mle_error(seed, size, test, h), **base)]
                     refit = refit_error_scale * mle_error(seed, size, test, h)
                     ours += [dict(trainer="mle", error=refit, **base)] if seed in mle_seeds else []
-                    ours += [dict(trainer="invariant_living", error=2 * refit, **base)]
                     if seed in seeds:
-                        ours += [dict(trainer="causal", error=ratio_at[size] * refit, **base)]
+                        ours += [dict(trainer="causal", error=ratio * refit, **base)]
+                        ours += [dict(trainer="causal_drop", error=before * refit, **base)]
                         ours += [dict(trainer="causal_dense", error=1.5 * refit, **base)]
     write_csv(committed, results / f"fig5_{env_id}.csv", FIELDS)
     write_csv(ours, causal.causal_fig5_path(results, env_id), FIELDS)
 
 
-def verdict(results: Path, envs=("A-v0", "B-v0")) -> str:
-    return [line for line in causal.causal_fig5_lines(results, list(envs), results) if line.startswith("Target")][0]
+def verdict(results: Path, envs=ENVS) -> str:
+    lines = causal.causal_fig5_lines(results, list(envs), results, required=ENVS)
+    return [line for line in lines if line.startswith("Targets")][0]
 
 
 @pytest.fixture
@@ -55,47 +66,63 @@ def results(tmp_path, monkeypatch):
     return tmp_path
 
 
-def test_met_when_never_above_mle_and_below_0_9_at_small_data_on_one_env(results):
-    write_env(results, "A-v0", {5000: 0.8, 20000: 0.85, 80000: 1.0})
-    write_env(results, "B-v0", {5000: 0.95, 20000: 0.97, 80000: 0.99})
-    assert "**met" in verdict(results)
+SMALL_GAIN = {5000: 0.2, 10000: 0.25, 20000: 0.9, 80000: 1.0}  # meets both targets on the small-data env
+NO_LOSS = {5000: 0.95, 10000: 0.97, 20000: 0.99, 80000: 1.0}
 
 
-def test_missed_when_above_mle_anywhere_or_no_env_has_the_small_data_gain(results):
-    write_env(results, "A-v0", {5000: 0.8, 20000: 0.85, 80000: 1.02})  # a large-data penalty
-    write_env(results, "B-v0", {5000: 0.95, 20000: 0.97, 80000: 0.99})
+def test_met_when_never_above_mle_and_the_small_data_env_is_below_0_3_up_to_10k(results):
+    write_env(results, "A-v0", NO_LOSS)
+    write_env(results, causal.SMALL_ENV, SMALL_GAIN)  # 0.9 at 20k: beyond the small-data range
     line = verdict(results)
-    assert "**missed" in line and "everywhere: no (worst 1.020)" in line and "on one env: yes" in line
-    write_env(results, "A-v0", {5000: 0.91, 20000: 0.85, 80000: 1.0})  # 0.91 at 5k: no env has the gain
+    assert "everywhere: met (worst 1.000" in line and "N <= 10k: met (worst 0.250" in line
+    assert "below the drop rule's ratio in 32 of 32 cells" in line  # 2 envs x 2 slices x 4 sizes x 2 horizons
+
+
+def test_a_loss_on_either_slice_misses_the_first_target_and_names_its_cell(results):
+    write_env(results, "A-v0", NO_LOSS, in_distribution={**NO_LOSS, 80000: 1.02})  # in distribution only
+    write_env(results, causal.SMALL_ENV, SMALL_GAIN)
     line = verdict(results)
-    assert "**missed" in line and "everywhere: yes" in line and "on one env: no" in line
+    assert "everywhere: missed (worst 1.020, A-v0 in_distribution N=80000" in line and "N <= 10k: met" in line
+    write_env(results, "A-v0", NO_LOSS, before=0.9)  # the drop rule better everywhere on A
+    assert "everywhere: met" in verdict(results) and "in 16 of 32 cells" in verdict(results)
 
 
-def test_not_decided_until_mle_and_causal_cover_the_committed_grid(results):
-    write_env(results, "A-v0", {5000: 0.8, 20000: 0.8, 80000: 0.8}, seeds=[0, 1])
-    write_env(results, "B-v0", {5000: 0.8, 20000: 0.8, 80000: 0.8})
+def test_the_small_data_target_reads_only_its_env_and_its_shifted_slice(results):
+    write_env(results, "A-v0", {**NO_LOSS, 5000: 0.1, 10000: 0.1})  # A's gain does not count
+    write_env(results, causal.SMALL_ENV, {**SMALL_GAIN, 5000: 0.35})
+    line = verdict(results)
+    assert f"at most 0.3x on {causal.SMALL_ENV}'s shifted slice at N <= 10k: missed (worst 0.350" in line
+    # in distribution the small-data env may be well above 0.3 (the target is the shifted slice's)
+    write_env(results, causal.SMALL_ENV, SMALL_GAIN, in_distribution={**SMALL_GAIN, 5000: 0.8})
+    assert "N <= 10k: met" in verdict(results)
+
+
+def test_not_decided_until_both_envs_cover_the_committed_grid(results):
+    write_env(results, causal.SMALL_ENV, SMALL_GAIN)
+    assert "not decided: no causal rows for A-v0 yet" in verdict(results)
+    write_env(results, "A-v0", NO_LOSS, seeds=[0, 1])
     assert "not decided: A-v0 lacks seeds" in verdict(results)
-    write_env(results, "A-v0", {5000: 0.8, 20000: 0.8, 80000: 0.8}, mle_seeds=[0, 2])  # a causal fit without its MLE
+    write_env(results, "A-v0", NO_LOSS, mle_seeds=[0, 2])  # a causal fit without its MLE
     assert "not decided: A-v0 lacks seeds" in verdict(results)
     (results / "fig5_A-v0.csv").unlink()
     assert "not decided: A-v0 has no committed Figure 5 grid" in verdict(results)
 
 
 def test_another_buffer_is_said_and_the_ratios_use_the_mle_refit_on_it(results):
-    write_env(results, "A-v0", {5000: 0.8, 20000: 0.85, 80000: 1.0}, refit_error_scale=1.5)
-    write_env(results, "B-v0", {5000: 0.95, 20000: 0.97, 80000: 0.99})
-    lines = causal.causal_fig5_lines(results, ["A-v0", "B-v0"], results)
+    write_env(results, "A-v0", NO_LOSS, refit_error_scale=1.5)
+    write_env(results, causal.SMALL_ENV, SMALL_GAIN)
+    lines = causal.causal_fig5_lines(results, list(ENVS), results, required=ENVS)
     assert any("A-v0" in line and "by at most 5.0e-01" in line and "**another buffer**" in line for line in lines)
-    assert any("B-v0" in line and "the same buffer." in line for line in lines)
-    # divided by the committed MLE, A's causal rows would be 1.2x to 1.5x MLE: a miss
-    assert "**met" in verdict(results)
-    assert "| causal | 1 | 0.800 ± 0.000 (3)" in "\n".join(lines)
+    assert any(causal.SMALL_ENV in line and "the same buffer." in line for line in lines)
+    # divided by the committed MLE, A's causal rows would be 1.4x to 1.5x MLE: a miss
+    assert "everywhere: met" in verdict(results)
+    assert "| causal | 1 | 0.950 ± 0.000 (3)" in "\n".join(lines)
 
 
-def test_tables_hold_the_committed_and_the_causal_trainers(results):
-    write_env(results, "A-v0", {5000: 0.8, 20000: 0.85, 80000: 1.0})
-    text = "\n".join(causal.causal_fig5_lines(results, ["A-v0"], results))
-    for trainer, ratio in (("invariant_living", "2.000"), ("causal", "0.800"), ("causal_dense", "1.500")):
+def test_tables_hold_the_new_rule_the_old_rule_and_the_dense_control(results):
+    write_env(results, "A-v0", NO_LOSS)
+    text = "\n".join(causal.causal_fig5_lines(results, ["A-v0"], results, required=ENVS))
+    for trainer, ratio in (("causal", "0.950"), ("causal_drop", "1.200"), ("causal_dense", "1.500")):
         assert f"| {trainer} | 1 | {ratio} ± 0.000 (3)" in text
 
 

@@ -54,9 +54,9 @@ def test_causal_rows_are_fit_and_scored_exactly_as_the_committed_figure_5_rows()
         assert after(causal, flag) == after(fig5, flag), flag
     assert after(causal, "--sizes") == after(fig5, "--sizes") and after(causal, "--seeds") == after(fig5, "--seeds")
     assert causal[3] == fig5[3]  # the same buffer path
-    # MLE and invariant_living refit beside the causal rows, the latter with fig5's critic
-    assert after(causal, "--trainers") == ["mle", "invariant_living", "causal", "causal_gated=causal", "causal_dense=causal"]
-    kwargs, fig5_kwargs = (json.loads(after(c, "--trainer-kwargs")[0]) for c in (causal, fig5))
-    assert kwargs["invariant_living"] == fig5_kwargs["invariant_living"] and kwargs["causal_dense"] == {"discovery": "dense"}
-    assert kwargs["causal_gated"] == {"discovery": "gated"}
+    # MLE refit beside the causal rows (issue 40: the new default, the dense control and the old drop rule)
+    assert after(causal, "--trainers") == ["mle", "causal", "causal_dense=causal", "causal_drop=causal"]
+    kwargs = json.loads(after(causal, "--trainer-kwargs")[0])
+    assert kwargs == {"causal_dense": {"discovery": "dense"}, "causal_drop": {"discovery": "drop"}}
+    assert "causal" not in kwargs  # the causal row runs the trainer's defaults, whatever they are
     assert after(causal, "--output") == [str(experiments.RESULTS / "causal_fig5_Hopper-v4.csv")]
