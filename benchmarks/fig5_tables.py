@@ -50,10 +50,14 @@ def ratio_rows(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     ]
 
 
-def plot_fig5_ratios(rows: list[dict[str, Any]], env_id: str, path: Path) -> Path | None:
+def plot_fig5_ratios(
+    rows: list[dict[str, Any]], env_id: str, path: Path, trainers: str = "invariant trainers'"
+) -> Path | None:
     """
     Figure 5 as the paper's claim reads: each trainer's error over MLE's against N, paired by seed (each fit
     normalizes by its own training slice, so raw curves are not comparable across N; ratios are).
+
+    :param trainers: Who the figure's title says the lines are.
     """
     ratios = ratio_rows(rows)
     if not ratios:
@@ -69,7 +73,7 @@ def plot_fig5_ratios(rows: list[dict[str, Any]], env_id: str, path: Path) -> Pat
         panel_title="{}",
         columns=len({r["horizon"] for r in rows}),
         reference=1.0,
-        title=f"{env_id}: invariant trainers' H-step error over MLE's (mean, std. err. over seeds; below 1 = better)",
+        title=f"{env_id}: {trainers} H-step error over MLE's (mean, std. err. over seeds; below 1 = better)",
     )
 
 

@@ -162,7 +162,9 @@ def causal_fig5_lines(
         check_line = buffer_check(results, env_id)[1]
         lines += fig5_lines(rows, env_id, title="Figure 5 with the causal world model (issue 40)", with_verdict=False)
         lines += [check_line, ""]
-        figure = plot_fig5_ratios(rows, env_id, results / f"causal_fig5_{env_id}_ratio_figure.png")
+        figure = plot_fig5_ratios(
+            rows, env_id, results / f"causal_fig5_{env_id}_ratio_figure.png", trainers="the causal trainer's rules'"
+        )
         lines += [f"Figure: `{figure.resolve().relative_to(repository)}`", ""] if figure else []
     verdict = causal_fig5_verdict(results, per_env, required)
     return lines + [
