@@ -2,8 +2,10 @@
 
 import argparse
 import os
+import random
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch as th
 
@@ -11,6 +13,17 @@ from benchmarks.agents import tiny_sac_svg_kwargs  # noqa: F401  (the tests impo
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 th.set_num_threads(1)
+
+
+@pytest.fixture(autouse=True)
+def seeded_generators():
+    """
+    Every test starts from the same global generator states: torch seeds its default generator at random in each
+    process, so a test that builds a network before seeding would otherwise differ from run to run.
+    """
+    random.seed(0)
+    np.random.seed(0)
+    th.manual_seed(0)
 
 
 @pytest.fixture
