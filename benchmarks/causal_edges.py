@@ -19,7 +19,6 @@ Records go to ``benchmarks/results/causal/edges/`` (a rerun skips what is record
 ``benchmarks/results/causal/mujoco_edges.md``.
 """
 
-import argparse
 import sys
 import time
 from pathlib import Path
@@ -35,9 +34,8 @@ from stable_baselines3.common.buffers import ReplayBuffer
 
 from benchmarks.jobs import run_jobs
 from benchmarks.paper_experiments import buffer_path
-from benchmarks.records import load_records
+from benchmarks.records import rebuild_table, records_parser
 from sb3_invariant_mbrl.buffers import chronological_rows
-from sb3_invariant_mbrl.files import write_atomically
 from sb3_invariant_mbrl.learned_world_model import WorldModel
 from sb3_invariant_mbrl.offline.evaluate import window_sampler
 from sb3_invariant_mbrl.offline.shift import rollout_buffer
@@ -140,7 +138,7 @@ def table(records: list[dict[str, Any]]) -> str:
     for record in records:
         groups.setdefault((record["env"], record["rule"], record["data"], record["size"]), []).append(record)
     lines = [
-        "# The causal trainer's learned parents on MuJoCo (issue 23)",
+        "# The causal trainer's learned parents on MuJoCo (issues 23 and 40)",
         "",
         "Printed by `python -m benchmarks.causal_edges --report` from the records in `benchmarks/results/causal/edges/`:",
         "each rule at its defaults, fit as in learning (windows of 3, batches of 256, the mask fixed after the",
@@ -168,17 +166,12 @@ def table(records: list[dict[str, Any]]) -> str:
 
 
 def write_table() -> str:
-    text = table(load_records(RUNS))
-    write_atomically(OUTPUT, text)
-    return text
+    return rebuild_table(table, RUNS, OUTPUT)
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--envs", nargs="+", default=ENVS, choices=ENVS)
-    parser.add_argument("--seeds", nargs="+", type=int, default=SEEDS)
+    parser = records_parser(__doc__, ENVS, SEEDS)
     parser.add_argument("--rules", nargs="+", default=RULES, choices=RULE_CHOICES)
-    parser.add_argument("--report", action="store_true", help="only rebuild the table from the records")
     args = parser.parse_args(argv)
     if args.report:
         print(write_table())

@@ -7,8 +7,10 @@ ends, :func:`load_records` to build its tables (take the runs under :func:`bench
 ``(path, job)`` pairs to :func:`benchmarks.jobs.run_jobs`, which does all of it).
 """
 
+import argparse
 import json
 import warnings
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -58,3 +60,19 @@ def load_records(folder: Path, pattern: str = "*.json") -> list[dict[str, Any]]:
     """Every record in ``folder`` matching ``pattern``, in file-name order; broken ones left out (with a warning)."""
     records = (read_record(path) for path in sorted(Path(folder).glob(pattern)))
     return [record for record in records if record is not None]
+
+
+def rebuild_table(table: Callable[[list[dict[str, Any]]], str], runs: Path, output: Path) -> str:
+    """``table`` of the records in ``runs``, written atomically to ``output``; the text is returned."""
+    text = table(load_records(runs))
+    write_atomically(output, text)
+    return text
+
+
+def records_parser(description: str, envs: list[str], seeds: list[int]) -> argparse.ArgumentParser:
+    """The command line of a benchmark of one record per (env, ..., seed) run: ``--envs``, ``--seeds`` and ``--report``."""
+    parser = argparse.ArgumentParser(description=description, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--envs", nargs="+", default=envs, choices=envs)
+    parser.add_argument("--seeds", nargs="+", type=int, default=seeds)
+    parser.add_argument("--report", action="store_true", help="only rebuild the table from the records")
+    return parser

@@ -27,6 +27,7 @@ from benchmarks import (
     observation_scale,
     paper_report,
     parent_test_calibration,
+    parent_test_floor,
     parent_test_probe,
     presets_vs_sac,
     step_timing,
@@ -45,6 +46,7 @@ INVARIANCE_NOT_REBUILT: dict[str, str] = {}
 #: Hand-written notes, not tables: no command writes them, so there is nothing to rebuild; why each is here.
 HAND_WRITTEN = {
     "causal/selection_rule.md": "the selection rule written before the runs, quoting the outcome table of causal.md",
+    "paper/issue23_causal/README.md": "what the archived issue 23 rows are, and what their labels meant then",
 }
 #: Tables that no record holds because their command recomputes them whole, and the test that reruns them.
 RERUN_ELSEWHERE = {
@@ -71,7 +73,9 @@ REBUILT = {
     "causal/parent_test_calibration.md",
     "causal/parent_test_calibration_share.md",
     "causal/parent_test_calibration_band.md",
+    "causal/parent_test_calibration_decay.md",
     "causal/run_cost.md",
+    "causal/parent_test_floor.md",
 }
 
 
@@ -229,3 +233,8 @@ def test_causal_run_cost_table_is_rebuilt_from_its_record():
     # `python -m benchmarks.causal_run_cost --report`
     record = json.loads(causal_run_cost.RECORD.read_text())
     assert causal_run_cost.table(record) + "\n" == causal_run_cost.OUTPUT.read_text()
+
+
+def test_parent_test_floor_table_is_rebuilt_from_its_records():
+    # `python -m benchmarks.parent_test_floor --report`
+    assert parent_test_floor.table(load_records(parent_test_floor.RUNS)) == parent_test_floor.OUTPUT.read_text()
