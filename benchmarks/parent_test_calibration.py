@@ -1,6 +1,6 @@
 """
 Issue 40's calibration of ``discovery="drop_test"``: its effect floor ``min_rise`` and false discovery rate ``fdr``,
-chosen by a rule written before each round's runs, on data the tables never use. Two rounds (``--round``):
+chosen by a rule written before each round's runs, on data the tables never use. Four rounds (``--round``):
 
 - ``rise`` (:data:`~benchmarks.parent_test_probe.CALIBRATION_RULE`): the floor as a relative rise of the error;
 - ``share`` (:data:`SHARE_CALIBRATION_RULE`, written after the first round's verdict): the floor as a share of the
@@ -8,6 +8,9 @@ chosen by a rule written before each round's runs, on data the tables never use.
 - ``band`` (:data:`BAND_CALIBRATION_RULE`, written after the second round's testbed records): floors of both kinds
   inside the bands that separated the testbed's graph there, with the drop rule fit beside them on Walker2d-v4 (the
   winner replaces it as the causal trainer's default only if it beats it).
+- ``decay`` (:data:`DECAY_CALIBRATION_RULE`, written after issue 40's Figure 5 rows and the floor diagnostic): floors
+  that fall with the data as a standard error does (``floor_decay=0.5``), against the constant floor the third round
+  chose, the incumbent.
 
 Each round has three stages, each resumable (rerun the same command after a stop):
 
@@ -79,6 +82,21 @@ BAND_CALIBRATION_RULE = (
     "trainer's default discovery only if its ratio is also below the drop rule's on the same fits; otherwise the "
     "default stays 'drop'."
 )
+#: The fourth round's rule, written after issue 40's Figure 5 rows and the floor diagnostic, before any of its runs.
+DECAY_CALIBRATION_RULE = (
+    "Fourth round, written after issue 40's Figure 5 rows (both targets missed) and the floor diagnostic "
+    "(parent_test_floor.md: at the constant floor the MuJoCo masks do not grow with N, while the edges significant at "
+    "fdr 0.01 do, and the floor drops most of them at N = 80k), before any of its runs. drop_test at fdr 0.01 with "
+    "rise_scale='variance' and a floor that falls with the data size N as a standard error does, min_rise x (4000 / "
+    "N) ** 0.5, for min_rise 0.04, 0.06 or 0.08 at N = 4000, beside the incumbent, the constant floor 0.04 (the third "
+    "round's choice and the default). Testbed stage: the selection seeds 100-102, both variants, N = 1000, 4000 and "
+    "16000 (in-sample: the floors' bands were read off these seeds). Walker2d-v4 stage: the Figure 5 protocol on the "
+    "buffer of 100k SAC steps at N = 5k, 20k and 80k with seeds 100-102, beside MLE. Among the settings, the "
+    "incumbent included, whose mean graph F1 is at least 0.95 at N >= 4000 on both testbed variants, the one with the "
+    "lowest mean shifted 1-step error over MLE's wins; within 0.01 of it, the incumbent first, then the larger "
+    "min_rise. A decaying floor becomes the default only if it wins, and then only after the testbed rows, the Figure "
+    "5 rows, the knee and the cost are measured again with it."
+)
 #: A setting's label prefix, by drop_test's ``rise_scale``.
 SCALE_PREFIX = {"error": "rise", "variance": "share"}
 
@@ -89,6 +107,8 @@ class Setting(NamedTuple):
     rise_scale: str
     min_rise: float
     fdr: float
+    #: drop_test's ``floor_decay`` (0: a constant floor).
+    decay: float = 0.0
 
 
 def grid(rise_scale: str, min_rises: tuple[float, ...], fdrs: tuple[float, ...]) -> tuple[Setting, ...]:
@@ -109,6 +129,8 @@ class CalibrationRound:
     title: str
     #: Causal trainers fit beside MLE and the settings on Walker2d-v4 (label -> the causal trainer's options).
     comparators: tuple[tuple[str, dict[str, Any]], ...] = ()
+    #: The setting of the grid that is the default now (its label), if the round may replace it.
+    incumbent: str | None = None
 
     @property
     def runs(self) -> Path:
@@ -130,7 +152,8 @@ class CalibrationRound:
     @staticmethod
     def label(setting: Setting) -> str:
         """A setting's name in the records and the CSV (a plain identifier, as ``offline shift`` labels must be)."""
-        return f"{SCALE_PREFIX[setting.rise_scale]}{setting.min_rise:g}_fdr{setting.fdr:g}".replace(".", "p")
+        decay = f"_decay{setting.decay:g}" if setting.decay else ""
+        return f"{SCALE_PREFIX[setting.rise_scale]}{setting.min_rise:g}_fdr{setting.fdr:g}{decay}".replace(".", "p")
 
     def labels(self) -> list[str]:
         return [self.label(setting) for setting in self.settings()]
@@ -139,7 +162,8 @@ class CalibrationRound:
     def discovery_kwargs(setting: Setting) -> dict[str, Any]:
         """drop_test's options for one setting."""
         # every option named: drop_test's defaults are the third round's choice, not the grid's
-        return dict(min_rise=setting.min_rise, fdr=setting.fdr, rise_scale=setting.rise_scale)
+        options: dict[str, Any] = dict(min_rise=setting.min_rise, fdr=setting.fdr, rise_scale=setting.rise_scale)
+        return {**options, "floor_decay": setting.decay} if setting.decay else options
 
     def run_path(self, env_id: str, size: int, seed: int) -> Path:
         return self.runs / f"{env_id}_N{size}_s{seed}.json"
@@ -162,6 +186,14 @@ ROUNDS = {
         "drop_test's floor inside the bands that separated the testbed (issue 40, third round)",
         comparators=(("drop", dict(discovery="drop")),),
     ),
+    "decay": CalibrationRound(
+        "decay",
+        (Setting("variance", 0.04, 0.01),)
+        + tuple(Setting("variance", min_rise, 0.01, decay=0.5) for min_rise in (0.04, 0.06, 0.08)),
+        DECAY_CALIBRATION_RULE,
+        "drop_test's floor falling with the data (issue 40, fourth round)",
+        incumbent="share0p04_fdr0p01",
+    ),
 }
 
 
@@ -178,6 +210,7 @@ def testbed_record(calibration: CalibrationRound, env_id: str, size: int, seed: 
     from sb3_invariant_mbrl.offline.shift import testbed_data
     from sb3_invariant_mbrl.trainers.causal import edge_agreement
     from sb3_invariant_mbrl.trainers.parent_tests import paired_improvement_pvalues, significant_edges
+    from sb3_invariant_mbrl.trainers.tested_discovery import FLOOR_REFERENCE_SIZE, decayed_floor
 
     th.set_num_threads(1)
     data = testbed_data(env_id, [size], TEST_SIZE, max(HORIZONS), MAX_TEST_WINDOWS, seed=seed)
@@ -201,7 +234,8 @@ def testbed_record(calibration: CalibrationRound, env_id: str, size: int, seed: 
     record: dict[str, Any] = dict(env=env_id, size=size, seed=seed, scored=int(errors.full.shape[0]), f1={}, edges={})
     for setting in calibration.settings():
         scale = errors.change_variance if setting.rise_scale == "variance" else None
-        kept = significant_edges(errors.full, errors.dropped, setting.fdr, setting.min_rise, rule.free_edges, scale)[0]
+        floor = decayed_floor(setting.min_rise, trainer.data_size, setting.decay, FLOOR_REFERENCE_SIZE)
+        kept = significant_edges(errors.full, errors.dropped, setting.fdr, floor, rule.free_edges, scale)[0]
         learned = (kept | ~rule.free_edges).cpu().numpy()
         record["f1"][calibration.label(setting)] = edge_agreement(learned, data.parents)["f1"]
         record["edges"][calibration.label(setting)] = int(learned.sum())
@@ -293,8 +327,9 @@ def choose(
 ) -> str | None:
     """
     The rule: among the settings that pass the testbed's bar (:func:`passes_bar`), the lowest Walker2d-v4 ratio; within
-    :data:`TIE` of it, a variance share before a relative rise, then the larger min_rise, then the smaller fdr. None
-    when no setting passes the bar or none has a Walker2d-v4 ratio.
+    :data:`TIE` of it, a variance share before a relative rise, then a constant floor before a decaying one (the
+    fourth round's incumbent), then the larger min_rise, then the smaller fdr. None when no setting passes the bar or
+    none has a Walker2d-v4 ratio.
     """
     label = calibration.label
     passing = [s for s in calibration.settings() if passes_bar(f1, label(s), envs) and label(s) in ratios]
@@ -303,7 +338,7 @@ def choose(
     best = min(ratios[label(setting)] for setting in passing)
     tied = [setting for setting in passing if ratios[label(setting)] <= best + TIE]
     # a variance share before a relative rise (one scale per round before the third), then the sparser mask, then fdr
-    return label(max(tied, key=lambda s: (s.rise_scale == "variance", s.min_rise, -s.fdr)))
+    return label(max(tied, key=lambda s: (s.rise_scale == "variance", not s.decay, s.min_rise, -s.fdr)))
 
 
 def separation(records: list[dict[str, Any]]) -> list[str]:
@@ -440,6 +475,14 @@ def table(calibration: CalibrationRound, records: list[dict[str, Any]], rows: li
                 f"{ratios.get(name, float('nan')):.3f}: {'it becomes' if beats else 'it does not become'} the causal "
                 "trainer's default."
             )
+        if chosen and calibration.incumbent:
+            verdict += (
+                " It is the incumbent: the default stays."
+                if chosen == calibration.incumbent
+                else f" It beats the incumbent `{calibration.incumbent}` ({ratios[calibration.incumbent]:.3f}): it "
+                "becomes the default once the testbed rows, the Figure 5 rows, the knee and the cost are measured "
+                "again with it."
+            )
     shown = [chosen] if chosen else [name for name in names if name in ratios]
     comparators = [name for name, _ in calibration.comparators if name in ratios]
     lines += ["", f"**Verdict.** {verdict}", *per_size(rows, [*shown, *comparators]), *separation(records)]
@@ -460,7 +503,7 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--stage", choices=["testbed", "collect", "walker", "report"], required=True)
     parser.add_argument(
-        "--round", choices=list(ROUNDS), default="rise", help="the calibration round (rise: the first; share; band)"
+        "--round", choices=list(ROUNDS), default="rise", help="the calibration round (rise: the first; share; band; decay)"
     )
     parser.add_argument("--device", default="cpu", help="the walker stage's fits (cpu or cuda)")
     args = parser.parse_args(argv)

@@ -649,6 +649,29 @@ def test_drop_test_floors_the_rise_by_the_error_or_by_the_change_variance(monkey
         make_trainer("causal", discovery="drop_test", discovery_kwargs=dict(rise_scale="errors"))
 
 
+def test_a_decaying_floor_keeps_a_small_measured_effect_once_the_data_grow(monkeypatch):
+    from sb3_invariant_mbrl.trainers.tested_discovery import DropErrors, TestedDropDiscovery, decayed_floor
+
+    assert decayed_floor(0.04, 16_000, 0.5, 4000) == pytest.approx(0.02)
+    assert decayed_floor(0.04, 1000, 0.5, 4000) == pytest.approx(0.08)  # few data: a higher floor
+    assert decayed_floor(0.04, None, 0.5, 4000) == decayed_floor(0.04, 16_000, 0.0, 4000) == 0.04
+    # dropping the action raises x1's error by 3% of its change's variance (significant on 1000 transitions), and
+    # dropping x0 raises x0's... nothing: only the edge a -> x1' is in question
+    full = th.as_tensor(np.random.default_rng(0).uniform(0.5, 1.5, size=(1000, 2)))
+    dropped = full.unsqueeze(-1).repeat(1, 1, 3)
+    dropped[:, 1, 2] = full[:, 1] + 0.03
+    errors = DropErrors(full, dropped, th.ones(2, dtype=th.float64))
+    kept = {}
+    for decay, data_size in ((0.0, 16_000), (0.5, 4000), (0.5, 16_000)):
+        rule = TestedDropDiscovery(2, 1, floor_decay=decay)  # min_rise 0.04, the default
+        rule.set_data_size(data_size)
+        monkeypatch.setattr(rule, "drop_errors", lambda model, sample: errors)
+        kept[(decay, data_size)] = bool(rule.choose_mask(None, None)[1, 2])  # type: ignore[arg-type]
+    assert kept == {(0.0, 16_000): False, (0.5, 4000): False, (0.5, 16_000): True}
+    with pytest.raises(ValueError, match="floor_decay"):
+        make_trainer("causal", discovery="drop_test", discovery_kwargs=dict(floor_decay=-0.5))
+
+
 def test_drop_test_measures_the_change_variance_on_its_held_out_transitions():
     from sb3_invariant_mbrl.research.discovery import TestedDropDiscovery
 

@@ -30,6 +30,28 @@ def f1_table(values: dict[str, float], small_n: float = 0.5) -> dict:
     }
 
 
+def complete_testbed(labels: list[str]) -> list[dict]:
+    """Every testbed run of a round, each setting at F1 1.0."""
+    from sb3_invariant_mbrl.envs.spurious import TESTBED_ENVS
+
+    return [
+        dict(env=env, size=size, seed=seed, scored=1, f1=dict.fromkeys(labels, 1.0), edges={})
+        for env in TESTBED_ENVS
+        for size in (1000, 4000, 16000)
+        for seed in (100, 101, 102)
+    ]
+
+
+def walker_rows(errors: dict[str, float]) -> list[dict]:
+    """Walker2d-v4 rows at every N and seed of the protocol, each trainer's shifted 1-step error as given."""
+    return [
+        dict(trainer=trainer, seed=seed, size=size, test="shifted", horizon=1, error=error)
+        for trainer, error in errors.items()
+        for seed in (100, 101, 102)
+        for size in (5000, 20000, 80000)
+    ]
+
+
 def test_the_lowest_walker_ratio_wins_among_the_settings_that_keep_the_graph():
     ratios = {RISE.label(setting): 1.0 for setting in settings()}
     ratios[label(0.05, 0.05)] = 0.80  # the best ratio, but its graph fails the bar
@@ -77,7 +99,7 @@ def test_the_walker_command_names_every_setting_with_options_the_causal_trainer_
     comparators = [comparator for comparator, _ in calibration_round.comparators]
     assert labels == ["mle", *(f"{trainer}=causal" for trainer in [*comparators, *calibration_round.labels()])]
     options = json.loads(command[command.index("--trainer-kwargs") + 1])
-    assert len(options) == len(comparators) + len(calibration_round.settings()) and len(calibration_round.settings()) == 6
+    assert len(options) == len(comparators) + len(calibration_round.settings()) >= 4
     for option_name, kwargs in options.items():
         assert option_name.isidentifier()
         trainer = make_trainer("causal", **kwargs)  # refused here if an option were wrong
@@ -85,7 +107,7 @@ def test_the_walker_command_names_every_setting_with_options_the_causal_trainer_
             continue
         assert trainer.discovery_name == "drop_test"
         rule = trainer.discovery_kwargs
-        setting = Setting(rule["rise_scale"], rule["min_rise"], rule["fdr"])
+        setting = Setting(rule["rise_scale"], rule["min_rise"], rule["fdr"], rule.get("floor_decay", 0.0))
         assert setting in calibration_round.settings() and option_name == calibration_round.label(setting)
     assert command[command.index("--sizes") + 1 : command.index("--sizes") + 4] == ["5000", "20000", "80000"]
     assert "--resume" in command and str(calibration_round.walker_csv) in command
@@ -152,31 +174,17 @@ def test_the_separation_table_reads_the_least_true_edge_and_the_largest_non_edge
 
 
 def test_the_third_round_prefers_a_variance_share_on_a_tie_and_replaces_drop_only_if_it_beats_it():
-    from sb3_invariant_mbrl.envs.spurious import TESTBED_ENVS
 
     band = ROUNDS["band"]
-    records = [
-        dict(env=env, size=size, seed=seed, scored=1, f1=dict.fromkeys(band.labels(), 1.0), edges={})
-        for env in TESTBED_ENVS
-        for size in (1000, 4000, 16000)
-        for seed in (100, 101, 102)
-    ]
+    records = complete_testbed(band.labels())
     errors = dict.fromkeys(band.labels(), 0.99) | {"mle": 1.0, "drop": 0.9}
     errors |= {"rise1p2_fdr0p01": 0.845, "share0p04_fdr0p01": 0.85}  # within 0.01 of the best: the variance share
 
-    def rows() -> list[dict]:
-        return [
-            dict(trainer=trainer, seed=seed, size=size, test="shifted", horizon=1, error=error)
-            for trainer, error in errors.items()
-            for seed in (100, 101, 102)
-            for size in (5000, 20000, 80000)
-        ]
-
-    text = calibration.table(band, records, rows())
+    text = calibration.table(band, records, walker_rows(errors))
     assert "Walker2d-v4 fits recorded: 72 of 72" in text and "| drop (comparator) |" in text
     assert "The rule chooses `share0p04_fdr0p01`. Its ratio 0.850 is below `drop`'s 0.900: it becomes" in text
     errors["drop"] = 0.8
-    text = calibration.table(band, records, rows())
+    text = calibration.table(band, records, walker_rows(errors))
     assert "Its ratio 0.850 is not below `drop`'s 0.800: it does not become the causal trainer's default." in text
 
 
@@ -195,3 +203,31 @@ def test_the_per_size_table_pairs_each_fit_with_mle_at_its_n():
     assert "| drop | shifted | 1 | 1.50 | 1.50 |" in lines
     assert "| drop | in_distribution | 3 | 1.50 | 2.25 |" in lines  # (1.5 + 3.0) / 2
     assert calibration.per_size([], ["drop"]) == []
+
+
+def test_the_fourth_round_keeps_the_incumbent_on_a_tie_and_says_when_a_decaying_floor_beats_it():
+
+    decay = ROUNDS["decay"]
+    assert decay.labels() == [
+        "share0p04_fdr0p01",
+        "share0p04_fdr0p01_decay0p5",
+        "share0p06_fdr0p01_decay0p5",
+        "share0p08_fdr0p01_decay0p5",
+    ]
+    assert decay.incumbent == decay.labels()[0] and decay.discovery_kwargs(decay.settings()[0]) == dict(
+        min_rise=0.04, fdr=0.01, rise_scale="variance"
+    )  # the incumbent as the third round fit it
+    records = complete_testbed(decay.labels())
+    errors = {"mle": 1.0, "share0p04_fdr0p01": 0.95, "share0p04_fdr0p01_decay0p5": 0.945}
+    errors |= {"share0p06_fdr0p01_decay0p5": 0.99, "share0p08_fdr0p01_decay0p5": 0.99}
+
+    text = calibration.table(decay, records, walker_rows(errors))  # 0.945 is within 0.01 of the incumbent's 0.95
+    assert "Walker2d-v4 fits recorded: 45 of 45" in text
+    assert "The rule chooses `share0p04_fdr0p01`. It is the incumbent: the default stays." in text
+    errors["share0p04_fdr0p01_decay0p5"] = 0.90
+    text = calibration.table(decay, records, walker_rows(errors))
+    assert "chooses `share0p04_fdr0p01_decay0p5`. It beats the incumbent `share0p04_fdr0p01` (0.950)" in text
+    for record in records:  # a decaying floor that loses the testbed's graph cannot win
+        if record["size"] == 16000:
+            record["f1"]["share0p04_fdr0p01_decay0p5"] = 0.9
+    assert "The rule chooses `share0p04_fdr0p01`." in calibration.table(decay, records, walker_rows(errors))

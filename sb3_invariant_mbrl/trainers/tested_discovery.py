@@ -10,6 +10,10 @@ The causal trainer's default discovery rule, ``"drop_test"`` (issue 40): the dro
   discovery rate ``fdr`` over the edges), and by at least ``min_rise`` of the ``rise_scale``: of the variance of
   ``i``'s one-step change (``"variance"``, the default: the share of it the input explains), or of ``i``'s error with
   every input (``"error"``, the relative rise, which grows large where a variable is fit almost exactly).
+- **A floor that falls with the data** (``floor_decay``, off by default): the floor at data size N is
+  ``min_rise * (floor_reference_size / N) ** floor_decay``, so that edges whose effect is small but measured on many
+  transitions can stay (issue 40: at the constant floor the MuJoCo masks do not grow with N,
+  ``benchmarks/results/causal/parent_test_floor.md``).
 - **Retests.** Told the data size (SACSVG tells it before every ``train()``), the mask is tested again each time the
   data have grown by ``retest_growth`` (2): ``retest_updates`` (200) warm-up updates with every edge back, then the
   test, so edges can come back and go.
@@ -36,6 +40,19 @@ from sb3_invariant_mbrl.world_model.factored import FactoredDynamics
 DEFAULT_TEST: dict[str, Any] = dict(fdr=0.01, min_rise=0.04, rise_scale="variance")
 #: What drop_test's ``min_rise`` can be a share of (``rise_scale``).
 RISE_SCALES = ("error", "variance")
+#: The data size at which a decaying floor equals ``min_rise`` (the testbed's size from which the calibration's bar
+#: on the graph's F1 applies).
+FLOOR_REFERENCE_SIZE = 4000
+
+
+def decayed_floor(min_rise: float, data_size: int | None, decay: float, reference_size: int) -> float:
+    """
+    The floor at ``data_size`` transitions: ``min_rise * (reference_size / data_size) ** decay`` (above ``min_rise``
+    below the reference size, below it above); ``min_rise`` when ``decay`` is 0 or the data size is not known.
+    """
+    if not decay or not data_size:
+        return min_rise
+    return min_rise * (reference_size / data_size) ** decay
 
 
 class DropErrors(NamedTuple):
@@ -61,6 +78,9 @@ class TestedDropDiscovery(InputDropWarmup):
         input (the relative rise); ``"variance"``, the variance of its one-step change on the held-out transitions
         (the share of it the input explains; it stays small where a variable is fit almost exactly, where a relative
         rise does not).
+    :param floor_decay: How fast the floor falls as the data grow (see :func:`decayed_floor`); 0 (the default): a
+        constant ``min_rise``, the calibrated rule. 0.5 makes it fall as a standard error does.
+    :param floor_reference_size: The data size at which a decaying floor is ``min_rise``.
     :param held_out_share: The share of transitions held out of every fit and scored by the test.
     :param score_windows: Held-out transitions the test scores; None: as many as the data allow, half the held-out
         transitions (windows are drawn with replacement), between ``min_score_windows`` and ``max_score_windows``, and
@@ -78,6 +98,8 @@ class TestedDropDiscovery(InputDropWarmup):
         "fdr": number_between(0.0, 1.0),
         "min_rise": number_above(0.0, inclusive=True, meaning="a share of the rise_scale"),
         "rise_scale": one_of(RISE_SCALES),
+        "floor_decay": number_above(0.0, inclusive=True, meaning="an exponent"),
+        "floor_reference_size": integer_at_least(1),
         "held_out_share": number_between(0.0, 1.0),
         "score_windows": optional(integer_at_least(2)),
         "min_score_windows": integer_at_least(2),
@@ -96,6 +118,8 @@ class TestedDropDiscovery(InputDropWarmup):
         fdr: float = DEFAULT_TEST["fdr"],
         min_rise: float = DEFAULT_TEST["min_rise"],
         rise_scale: str = DEFAULT_TEST["rise_scale"],
+        floor_decay: float = 0.0,
+        floor_reference_size: int = FLOOR_REFERENCE_SIZE,
         held_out_share: float = 0.1,
         score_windows: int | None = None,
         min_score_windows: int = 512,
@@ -106,6 +130,7 @@ class TestedDropDiscovery(InputDropWarmup):
     ) -> None:
         super().__init__(obs_dim, action_dim, keep_probability=keep_probability, **kwargs)
         self.fdr, self.min_rise, self.rise_scale, self.held_out_share = fdr, min_rise, rise_scale, held_out_share
+        self.floor_decay, self.floor_reference_size = floor_decay, floor_reference_size
         self.score_windows = score_windows
         self.min_score_windows, self.max_score_windows = min_score_windows, max_score_windows
         self.retest_growth, self.retest_updates = retest_growth, retest_updates
@@ -119,6 +144,10 @@ class TestedDropDiscovery(InputDropWarmup):
     def set_data_size(self, data_size: int | None) -> None:
         """Keep the data size: :meth:`scored_transitions` follows it, and a test records it (``tested_at_size``)."""
         self.data_size = data_size
+
+    def floor(self) -> float:
+        """The floor on an edge's rise at the data size told last (:func:`decayed_floor`)."""
+        return decayed_floor(self.min_rise, self.data_size, self.floor_decay, self.floor_reference_size)
 
     def scored_transitions(self) -> int:
         """How many held-out transitions the test scores now (see ``score_windows``)."""
@@ -175,7 +204,7 @@ class TestedDropDiscovery(InputDropWarmup):
     def choose_mask(self, model: FactoredDynamics, sample: Callable[[int], TransitionWindows]) -> th.Tensor:
         errors = self.drop_errors(model, sample)
         kept, pvalues = significant_edges(
-            errors.full, errors.dropped, self.fdr, self.min_rise, self.free_edges, self.rise_scale_of(errors)
+            errors.full, errors.dropped, self.fdr, self.floor(), self.free_edges, self.rise_scale_of(errors)
         )
         self.scores.copy_(pvalues)
         self.tested_at_size.fill_(max(self.data_size or 0, 1))
