@@ -479,9 +479,9 @@ def table(calibration: CalibrationRound, records: list[dict[str, Any]], rows: li
             verdict += (
                 " It is the incumbent: the default stays."
                 if chosen == calibration.incumbent
-                else f" It beats the incumbent `{calibration.incumbent}` ({ratios[calibration.incumbent]:.3f}): it "
-                "becomes the default once the testbed rows, the Figure 5 rows, the knee and the cost are measured "
-                "again with it."
+                else f" Its ratio {ratios[chosen]:.3f} beats the incumbent `{calibration.incumbent}`'s "
+                f"{ratios[calibration.incumbent]:.3f}: it becomes the default once the testbed rows, the Figure 5 "
+                "rows, the knee and the cost are measured again with it."
             )
     shown = [chosen] if chosen else [name for name in names if name in ratios]
     comparators = [name for name, _ in calibration.comparators if name in ratios]

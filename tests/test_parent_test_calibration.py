@@ -226,7 +226,7 @@ def test_the_fourth_round_keeps_the_incumbent_on_a_tie_and_says_when_a_decaying_
     assert "The rule chooses `share0p04_fdr0p01`. It is the incumbent: the default stays." in text
     errors["share0p04_fdr0p01_decay0p5"] = 0.90
     text = calibration.table(decay, records, walker_rows(errors))
-    assert "chooses `share0p04_fdr0p01_decay0p5`. It beats the incumbent `share0p04_fdr0p01` (0.950)" in text
+    assert "chooses `share0p04_fdr0p01_decay0p5`. Its ratio 0.900 beats the incumbent `share0p04_fdr0p01`'s 0.950" in text
     for record in records:  # a decaying floor that loses the testbed's graph cannot win
         if record["size"] == 16000:
             record["f1"]["share0p04_fdr0p01_decay0p5"] = 0.9
