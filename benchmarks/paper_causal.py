@@ -39,6 +39,9 @@ AT_MOST_SMALL, SMALL_ENV, SMALL_UP_TO = 0.3, "Hopper-v4", 10000
 #: tolerance (the MLE path is bit-identical across the refactors: ``benchmarks.mle_checksum``).
 SAME_BUFFER_TOLERANCE = 1e-6
 CAUSAL_LABEL, BEFORE_LABEL = "causal", "causal_drop"
+#: The calibration's fourth-round choice (a floor falling with the data), judged by the same targets before it may
+#: become the default.
+CANDIDATE_LABEL = "causal_decay"
 #: The envs both targets need (Figure 5's buffers).
 REQUIRED_ENVS = ("HalfCheetah-v4", "Hopper-v4")
 TESTS = ("in_distribution", "shifted")
@@ -106,11 +109,14 @@ def worst_cell(means: dict[tuple[str, str, int, int], float]) -> str:
 
 
 def causal_fig5_verdict(
-    results: Path, per_env: dict[str, list[dict[str, Any]]], required: tuple[str, ...] = REQUIRED_ENVS
+    results: Path,
+    per_env: dict[str, list[dict[str, Any]]],
+    required: tuple[str, ...] = REQUIRED_ENVS,
+    label: str = CAUSAL_LABEL,
 ) -> str:
     """
-    Issue 40's two targets (module docstring) over the envs in ``per_env``, each met or missed with its number; not
-    decided while an env of ``required`` has no rows.
+    Issue 40's two targets (module docstring) for the rows of ``label`` over the envs in ``per_env``, each met or
+    missed with its number; not decided while an env of ``required`` has no rows.
     """
     absent = [env_id for env_id in required if env_id not in per_env]
     if absent:
@@ -121,7 +127,7 @@ def causal_fig5_verdict(
         grid = protocol_grid(results, env_id)
         if not grid:
             return f"not decided: {env_id} has no committed Figure 5 grid to complete"
-        ours, before = ratio_means(rows), ratio_means(rows, BEFORE_LABEL)
+        ours, before = ratio_means(rows, label), ratio_means(rows, BEFORE_LABEL)
         missing = [key for key, seeds in grid.items() if ours.get(key, (0.0, 0))[1] < len(seeds)]
         if missing:
             return f"not decided: {env_id} lacks seeds at {len(missing)} of {len(grid)} (slice, N, H) cells"
@@ -167,11 +173,19 @@ def causal_fig5_lines(
         )
         lines += [f"Figure: `{figure.resolve().relative_to(repository)}`", ""] if figure else []
     verdict = causal_fig5_verdict(results, per_env, required)
-    return lines + [
+    lines += [
         f"Targets (issue 40; `{CAUSAL_LABEL}` is the default rule, `{BEFORE_LABEL}` the rule it replaced, "
         f"`causal_dense` every edge): **{verdict}**.",
         "",
     ]
+    if any(row["trainer"] == CANDIDATE_LABEL for rows in per_env.values() for row in rows):
+        candidate = causal_fig5_verdict(results, per_env, required, CANDIDATE_LABEL)
+        lines += [
+            f"The same targets for `{CANDIDATE_LABEL}` (the calibration's fourth-round choice, a floor falling with "
+            f"the data, not yet the default): **{candidate}**.",
+            "",
+        ]
+    return lines
 
 
 KNEE_MASK_FIELDS = ["trainer", "seed", "mask_edges", "mask_2_edges", "other_joint_edges", "action_edges", "parent_joints"]

@@ -14,15 +14,16 @@ Stages (each resumable: a stage skips what it has already recorded, so rerun the
   One CSV per env, written after every fit.
 - ``causal``: issue 40's Figure 5 rows: MLE, the causal trainer with its defaults (the statistical drop test,
   ``discovery="drop_test"``), the dense control (``discovery="dense"``) and the fixed-ratio drop rule that was the
-  default before (``discovery="drop"``, for the before and after), with fig5's sizes, seeds, fits and scoring, all on
+  default before (``discovery="drop"``, for the before and after) and the calibration's fourth-round choice
+  (``causal_decay``: ``floor_decay=0.5``), with fig5's sizes, seeds, fits and scoring, all on
   the same buffer, into ``causal_fig5_<env>.csv``. A rebuilt buffer need not be the one ``fig5_<env>.csv`` was fit on
   (``offline collect`` is not bit-reproducible across machines), so the file holds its own MLE rows; the report
   compares them with the committed ones to say whether it is the same buffer. Issue 23's rows (its ``causal`` was the
   drop rule, on an earlier rebuilt buffer) are kept in ``issue23_causal/``.
 - ``knee``: issue 40's Humanoid left knee: ``offline parents`` on the Humanoid buffer with the causal trainer's default
-  rule and the drop rule it replaced, 3 seeds -> ``knee_humanoid.npz`` and its learned masks
-  (``knee_humanoid_masks.npz``, both git-ignored); the report counts the masks' edges into the knee
-  (``knee_humanoid_mask.csv``, committed). Issue 23's count (the drop rule, an earlier buffer) is in ``issue23_causal/``.
+  rule, the drop rule it replaced and the fourth round's choice (``causal_decay``), 3 seeds -> ``knee_humanoid.npz``
+  and its learned masks (``knee_humanoid_masks.npz``, both git-ignored); the report counts the masks' edges into the
+  knee (``knee_humanoid_mask.csv``, committed). Issue 23's count (the drop rule, an earlier buffer) is in ``issue23_causal/``.
 - ``fig4``: Figure 4 with ``offline mask`` on the Humanoid buffer, one CSV per seed.
 - ``parents``: ``offline parents`` heat maps (Humanoid with the knee figure, and HalfCheetah), with the causal
   trainer's learned masks beside them (the Humanoid left knee's learned parents against the paper's joints).
@@ -71,17 +72,25 @@ TRAINERS = ["mle", "invariant_literal", "invariant", "invariant_living"]
 #: networks), the same per-variable architecture with every edge (``discovery="dense"``, the control that tells the
 #: mask from the architecture), the fixed-ratio drop rule it replaced (``discovery="drop"``) and MLE refit on the same
 #: buffer (the ratios' denominators), into ``causal_fig5_<env>.csv``.
-CAUSAL_TRAINERS = ["mle", "causal", "causal_dense=causal", "causal_drop=causal"]
-#: Issue 40's knee fits: the causal trainer's default rule and the drop rule it replaced.
-KNEE_TRAINERS = ["causal", "causal_drop=causal"]
-KNEE_KWARGS = json.dumps({"causal_drop": {"discovery": "drop"}})
+#: ``causal_decay`` is the calibration's fourth-round choice, the floor falling with the data (``floor_decay=0.5``),
+#: measured here before it may become the default.
+CAUSAL_TRAINERS = ["mle", "causal", "causal_dense=causal", "causal_drop=causal", "causal_decay=causal"]
+#: Issue 40's knee fits: the causal trainer's default rule, the drop rule it replaced, and the fourth round's choice.
+KNEE_TRAINERS = ["causal", "causal_drop=causal", "causal_decay=causal"]
+KNEE_KWARGS = json.dumps({"causal_drop": {"discovery": "drop"}, "causal_decay": {"discovery_kwargs": {"floor_decay": 0.5}}})
 #: One fit configuration for every trainer: 1000 gradient steps per model, width 128, windows of 5 transitions.
 FIT = ["--updates", "1000", "--batch-size", "128", "--hidden", "128", "--max-test-windows", "2000"]
 #: The invariant trainers' critic g at the CPU preset's size (64 hidden units, 32 outputs): the paper's 512 x 128
 #: critic costs about 11x an MLE update's arithmetic at these sizes, which this CPU cannot afford 200 times over.
 CRITIC = {"critic_hidden": [64], "critic_output_dim": 32}
 INVARIANT_KWARGS = json.dumps({label: CRITIC for label in ("invariant_literal", "invariant", "invariant_living")})
-CAUSAL_KWARGS = json.dumps({"causal_dense": {"discovery": "dense"}, "causal_drop": {"discovery": "drop"}})
+CAUSAL_KWARGS = json.dumps(
+    {
+        "causal_dense": {"discovery": "dense"},
+        "causal_drop": {"discovery": "drop"},
+        "causal_decay": {"discovery_kwargs": {"floor_decay": 0.5}},
+    }
+)
 
 
 def shift_scoring(seeds: list[str]) -> list[str]:

@@ -31,11 +31,13 @@ def write_env(
     mle_seeds=SEEDS,
     in_distribution: dict[int, float] | None = None,
     before: float = 1.2,
+    candidate: float | None = None,
 ) -> None:
     """
     A committed fig5 CSV (MLE), and the causal CSV: MLE refit (``refit_error_scale`` x the committed errors: another
     buffer unless 1), the causal trainer at ``ratio_at[size]`` x the refit MLE on the shifted slice
-    (``in_distribution[size]``, or the same, on the other), the drop rule at ``before`` x and the dense control at 1.5x.
+    (``in_distribution[size]``, or the same, on the other), the drop rule at ``before`` x, the dense control at 1.5x
+    and, if given, the fourth round's candidate at ``candidate`` x.
     """
     committed, ours = [], []
     for seed in SEEDS:
@@ -51,6 +53,7 @@ def write_env(
                         ours += [dict(trainer="causal", error=ratio * refit, **base)]
                         ours += [dict(trainer="causal_drop", error=before * refit, **base)]
                         ours += [dict(trainer="causal_dense", error=1.5 * refit, **base)]
+                        ours += [dict(trainer="causal_decay", error=candidate * refit, **base)] if candidate else []
     write_csv(committed, results / f"fig5_{env_id}.csv", FIELDS)
     write_csv(ours, causal.causal_fig5_path(results, env_id), FIELDS)
 
@@ -147,3 +150,15 @@ def test_knee_mask_rows_count_the_kept_edges_of_each_joint_group(tmp_path):
     assert set(row["parent_joints"].split(";")) == {"left_knee", "left_hip_y", "left_shoulder1", "right_knee"}
     text = "\n".join(causal.knee_mask_lines([row]))
     assert "| causal | 4 | 1 | 3 | 2 | 1 |" in text and all(joint in text for joint in HUMANOID_SCHEMES["Mask"])
+
+
+def test_the_candidate_rule_is_judged_by_the_same_targets_once_it_has_rows(results):
+    write_env(results, "A-v0", NO_LOSS)
+    write_env(results, causal.SMALL_ENV, SMALL_GAIN)
+    assert not any("causal_decay" in line for line in causal.causal_fig5_lines(results, list(ENVS), results, ENVS))
+    write_env(results, "A-v0", NO_LOSS, candidate=1.1)
+    write_env(results, causal.SMALL_ENV, SMALL_GAIN, candidate=0.2)
+    lines = causal.causal_fig5_lines(results, list(ENVS), results, ENVS)
+    (line,) = [line for line in lines if line.startswith("The same targets for `causal_decay`")]
+    assert "everywhere: missed (worst 1.100, A-v0" in line and "N <= 10k: met (worst 0.200" in line
+    assert "everywhere: met" in verdict(results)  # the default's verdict is its own rows'

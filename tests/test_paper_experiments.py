@@ -55,8 +55,18 @@ def test_causal_rows_are_fit_and_scored_exactly_as_the_committed_figure_5_rows()
     assert after(causal, "--sizes") == after(fig5, "--sizes") and after(causal, "--seeds") == after(fig5, "--seeds")
     assert causal[3] == fig5[3]  # the same buffer path
     # MLE refit beside the causal rows (issue 40: the new default, the dense control and the old drop rule)
-    assert after(causal, "--trainers") == ["mle", "causal", "causal_dense=causal", "causal_drop=causal"]
+    assert after(causal, "--trainers") == [
+        "mle",
+        "causal",
+        "causal_dense=causal",
+        "causal_drop=causal",
+        "causal_decay=causal",
+    ]
     kwargs = json.loads(after(causal, "--trainer-kwargs")[0])
-    assert kwargs == {"causal_dense": {"discovery": "dense"}, "causal_drop": {"discovery": "drop"}}
+    assert kwargs == {
+        "causal_dense": {"discovery": "dense"},
+        "causal_drop": {"discovery": "drop"},
+        "causal_decay": {"discovery_kwargs": {"floor_decay": 0.5}},
+    }
     assert "causal" not in kwargs  # the causal row runs the trainer's defaults, whatever they are
     assert after(causal, "--output") == [str(experiments.RESULTS / "causal_fig5_Hopper-v4.csv")]
