@@ -74,16 +74,22 @@ def trainer_choices(env_id: str) -> dict[str, tuple[str, dict[str, Any]]]:
     }
     for rule in (*RULES, DEFAULT_RULE):
         choices[rule] = ("causal", dict(discovery=rule))
+    choices[CANDIDATE_RULE] = ("causal", dict(discovery=DEFAULT_RULE, discovery_kwargs=dict(floor_decay=0.5)))
     return choices
 
 
 #: Issue 40's default rule, chosen by the parent-test calibration (``benchmarks/parent_test_calibration.py``): the
 #: testbed table has its rows beside issue 23's rules.
 DEFAULT_RULE = "drop_test"
+#: The calibration's fourth-round choice (drop_test with a floor falling with the data, ``floor_decay=0.5``), measured
+#: beside the default before it may replace it.
+CANDIDATE_RULE = "drop_test_decay"
 STAGES: dict[str, dict[str, Any]] = {
     "select": dict(sizes=(1000, 4000), seeds=(100, 101, 102), trainers=("oracle", *RULES)),
     "testbed": dict(
-        sizes=(500, 1000, 4000, 16000), seeds=(0, 1, 2, 3, 4), trainers=("mle", "dense", "oracle", *RULES, DEFAULT_RULE)
+        sizes=(500, 1000, 4000, 16000),
+        seeds=(0, 1, 2, 3, 4),
+        trainers=("mle", "dense", "oracle", *RULES, DEFAULT_RULE, CANDIDATE_RULE),
     ),
 }
 

@@ -710,3 +710,15 @@ def test_a_state_saved_before_the_rule_was_named_loads_into_the_old_default_and_
     with pytest.raises(ValueError, match="saved with discovery='drop', not 'drop_test': build the trainer with") as error:
         named.load_state_dict(state)
     assert "\n" not in str(error.value)
+
+
+def test_the_testbed_table_fits_the_fourth_rounds_choice_beside_the_default():
+    from benchmarks.causal import CANDIDATE_RULE, DEFAULT_RULE, STAGES, trainer_choices
+
+    assert {DEFAULT_RULE, CANDIDATE_RULE} <= set(STAGES["testbed"]["trainers"])
+    choices = trainer_choices("SpuriousCorrelation-v0")
+    for label, decay in ((DEFAULT_RULE, 0.0), (CANDIDATE_RULE, 0.5)):
+        name, options = choices[label]
+        trainer = make_trainer(name, **options)
+        trainer.setup(2, 1)
+        assert trainer.discovery_name == "drop_test" and trainer.discovery.floor_decay == decay
