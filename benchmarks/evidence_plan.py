@@ -67,7 +67,8 @@ CAUSAL_RULE = (
     "meets the target on both envs, the causal model becomes InvariantSACSVG's default trainer only when "
     "P(SACSVG-H3-causal > InvariantSACSVG-H3) over the two envs has its 95% interval wholly above 0.5; otherwise "
     "InvariantSACSVG keeps the paper's invariant trainer. The causal runs start only after the parent-test "
-    "calibration's third round has decided the causal trainer's default rule."
+    "calibration has decided the causal trainer's default rule, and run on that default (the third round chose a "
+    "constant floor; the fourth chose a floor falling with the data, the default once it is measured again)."
 )
 RULES = {"metric": METRIC_RULE, "lead": LEAD_RULE, "trust": TRUST_RULE, "causal": CAUSAL_RULE}
 #: Every label the runs can train: issue 39's and issue 40's.
