@@ -4,7 +4,8 @@ tests and retests included, against an MLE update. The run is the evidence proto
 1000, one model update per env step, so the data grow by one transition per update) at the CPU preset's model size
 (HalfCheetah-v4's sizes: 17 state variables, 6 action dimensions; batch 256, windows of 3).
 
-Per rule (``drop``, the default, and ``drop_test`` with its retests):
+Per rule (``drop``, ``drop_test``, the default, with its retests, and ``drop_test_decay``, the calibration's fourth-round
+choice):
 
 - the wall seconds of one update in the warm-up and after the mask is fixed (blocks of updates, interleaved with
   MLE's, the median of each);
@@ -52,7 +53,12 @@ STEPS, LEARNING_STARTS = 50_000, 1000
 #: HalfCheetah-v4's sizes and the windows of the CPU preset's horizon 3.
 OBS_DIM, ACTION_DIM, HORIZON = 17, 6, 3
 #: The rules measured: label -> the causal trainer's options.
-RULES: dict[str, dict[str, Any]] = {"drop": dict(discovery="drop"), "drop_test": dict(discovery="drop_test")}
+RULES: dict[str, dict[str, Any]] = {
+    "drop": dict(discovery="drop"),
+    "drop_test": dict(discovery="drop_test"),
+    # the calibration's fourth-round choice, measured before it may become the default
+    "drop_test_decay": dict(discovery="drop_test", discovery_kwargs=dict(floor_decay=0.5)),
+}
 #: Issue 40's bar on the run average of a rule with retests.
 TARGET = 1.3
 
@@ -164,7 +170,7 @@ def table(record: dict[str, Any]) -> str:
         f"| tests' time | run average over MLE (target {TARGET}x) |",
         "|---|---|---|---|---|---|---|",
     ]
-    for rule in RULES:
+    for rule in record["run_average"]:  # the rules the record measured
         schedule, average = record["schedules"][rule], record["run_average"][rule]
         verdict = "met" if average <= TARGET else "missed"
         lines.append(
